@@ -1,0 +1,1 @@
+//! TD-Net layers for nsdp.
