@@ -1,0 +1,291 @@
+"""Tests of the training recipe (tools/train.py) on a tiny fake data set and a tiny fake model; one test runs
+the real reference model when tools/nsdp_ref is importable."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+TOOLS = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(TOOLS))
+import train  # noqa: E402
+
+
+# ---------------------------------------------------------------- fakes
+
+def uv_sphere(n_lat=8, n_lon=12):
+    """A closed triangle mesh (poles + rings), outward-facing."""
+    verts = [[0.0, 0.0, 1.0]]
+    for i in range(1, n_lat):
+        th = np.pi * i / n_lat
+        for j in range(n_lon):
+            ph = 2 * np.pi * j / n_lon
+            verts.append([np.sin(th) * np.cos(ph), np.sin(th) * np.sin(ph), np.cos(th)])
+    verts.append([0.0, 0.0, -1.0])
+    verts = np.array(verts) * 0.4
+    ring = lambda i, j: 1 + (i - 1) * n_lon + (j % n_lon)
+    faces = []
+    for j in range(n_lon):
+        faces.append([0, ring(1, j), ring(1, j + 1)])
+    for i in range(1, n_lat - 1):
+        for j in range(n_lon):
+            a, b, c, d = ring(i, j), ring(i, j + 1), ring(i + 1, j), ring(i + 1, j + 1)
+            faces += [[a, c, b], [b, c, d]]
+    last = len(verts) - 1
+    for j in range(n_lon):
+        faces.append([last, ring(n_lat - 1, j + 1), ring(n_lat - 1, j)])
+    return verts.astype(np.float32), np.array(faces, dtype=np.int64)
+
+
+def regions_of(v, r=0.1):
+    lo, hi = v.min(0), v.max(0)
+    feet = v[:, 2] < lo[2] + r
+    out = {"head": v[:, 1] < lo[1] + r, "tail": v[:, 1] > hi[1] - r, "feet": feet}
+    for fb, front in [("front", True), ("back", False)]:
+        for lr, left in [("left", True), ("right", False)]:
+            out[f"{fb}-{lr}-foot"] = feet & ((v[:, 0] > 0) == left) & ((v[:, 1] < 0) == front)
+    return out
+
+
+def rotation(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]], dtype=np.float64)
+
+
+class FakePair:
+    def __init__(self, rng):
+        self.canonical, self.faces = uv_sphere()
+        scale = np.array([1.0, 1.5, 0.8])
+        self.source = (self.canonical * scale @ rotation(rng.uniform(-0.3, 0.3)).T).astype(np.float32)
+        self.target = (self.canonical * scale @ rotation(rng.uniform(-0.3, 0.3)).T + [0, 0, 0.05]).astype(np.float32)
+        self.regions = regions_of(self.source)
+
+    def random_patch(self, rng, radius):
+        centre = self.source[rng.integers(len(self.source))]
+        return np.linalg.norm(self.source - centre, axis=1) <= radius
+
+
+class FakeDataset:
+    def sample_pair(self, rng):
+        return FakePair(rng)
+
+
+class FakeNet(torch.nn.Module):
+    """encode/decode with the reference's call shapes: a pooled code shifts a per-point linear map."""
+
+    def __init__(self, channels):
+        super().__init__()
+        self.enc = torch.nn.Linear(channels, 8)
+        self.dec = torch.nn.Linear(3 + 8, 3)
+
+    def encode(self, cloud):
+        return self.enc(cloud).max(dim=1).values
+
+    def decode(self, code, queries):
+        code = code[:, None, :].expand(-1, queries.shape[1], -1)
+        return queries + self.dec(torch.cat([queries, code], -1))
+
+
+class FakeNSDP(torch.nn.Module):
+    def __init__(self, cfg=None):
+        super().__init__()
+        self.model_canonicalize = FakeNet(3)
+        self.model_deform = FakeNet(7)
+
+
+def tiny_config(**train_overrides):
+    raw = {"name": "tiny",
+           "model": {"encoder_kwargs": {"npoints_per_layer": [64, 16, 8], "nneighbor": 8, "nneighbor_reduced": 4,
+                                        "nfinal_transformers": 1, "d_transformer": 16, "d_reduced": 8,
+                                        "full_SA": True},
+                     "decoder_kwargs": {"dim_inp": 16, "dim": 16, "nneigh": 4, "hidden_dim": 16, "n_blocks": 2,
+                                        "out_dim": 3}},
+           "train": {"batch_size": 2, "n_surface": 32, "n_space": 32, "val_pairs": 2, "log_every": 1,
+                     "val_every": 2, "stage1_steps": 3, **train_overrides}}
+    return train.complete_config(raw)
+
+
+def fake_datasets():
+    return {"train": FakeDataset(), "s1": FakeDataset(), "s2": FakeDataset()}
+
+
+# ---------------------------------------------------------------- sampling
+
+def test_samples_share_barycentrics_across_poses():
+    """A rigidly moved pose carries every surface and space sample with it (same face, weights and eps)."""
+    rng = np.random.default_rng(0)
+    verts, faces = uv_sphere()
+    R, t = rotation(0.7), np.array([0.1, -0.2, 0.3])
+    moved = verts.astype(np.float64) @ R.T + t
+    q = train.sample_queries([verts.astype(np.float64), moved], faces, 50, 60, [0.02, 0.1], rng)
+    np.testing.assert_allclose(q[0] @ R.T + t, q[1], atol=1e-9)
+
+
+def test_space_samples_split_over_sigmas_along_normals():
+    """On a flat square the displacement is the normal coordinate: half std 0.02, half std 0.1."""
+    verts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float64)
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    rng = np.random.default_rng(1)
+    (q,) = train.sample_queries([verts], faces, 100, 20000, [0.02, 0.1], rng)
+    assert np.all(q[:100, 2] == 0)
+    assert np.std(q[100:10100, 2]) == pytest.approx(0.02, rel=0.05)
+    assert np.std(q[10100:, 2]) == pytest.approx(0.1, rel=0.05)
+    assert np.all((q[:, :2] >= 0) & (q[:, :2] <= 1))
+
+
+def test_surface_sampling_is_area_weighted():
+    verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 0], [3, 0, 0], [0, 3, 0]], dtype=np.float64)
+    faces = np.array([[0, 1, 2], [3, 4, 5]])  # areas 0.5 and 4.5
+    fidx, bary = train.sample_surface(verts, faces, 20000, np.random.default_rng(2))
+    assert np.mean(fidx == 1) == pytest.approx(0.9, abs=0.01)
+    assert np.allclose(bary.sum(1), 1) and bary.min() >= 0
+
+
+def test_cloud_sample_is_handle_iff_all_three_vertices_are():
+    faces = np.array([[0, 1, 2], [1, 2, 3], [2, 3, 4]])
+    vmask = np.array([True, True, True, True, False])
+    assert train.cloud_handle_mask(faces, np.array([0, 1, 2, 0]), vmask).tolist() == [True, True, False, True]
+
+
+def test_release_handles_are_head_tail_feet():
+    regions = regions_of(uv_sphere()[0])
+    expected = regions["head"] | regions["tail"] | regions["feet"]
+    assert np.array_equal(train.release_handles(regions), expected)
+
+
+def test_at_least_half_of_pairs_use_release_handles_and_the_rest_vary():
+    cfg = tiny_config()["train"]
+    rng = np.random.default_rng(3)
+    pair = FakePair(rng)
+    kinds, masks = [], set()
+    for _ in range(400):
+        mask, kind = train.choose_handles(pair, rng, cfg)
+        assert mask.any()
+        kinds.append(kind)
+        if kind == "random":
+            masks.add(mask.tobytes())
+    assert 0.44 < np.mean(np.array(kinds) == "release") < 0.56
+    assert len(masks) > 50
+
+
+def test_config_refuses_less_than_half_release_handles_and_unknown_keys():
+    with pytest.raises(ValueError):
+        tiny_config(release_handle_prob=0.3)
+    with pytest.raises(ValueError):
+        tiny_config(lr_stage_two=1e-4)
+
+
+def test_example_appends_handle_vertices_with_their_targets():
+    cfg = tiny_config()["train"]
+    rng = np.random.default_rng(4)
+    pair = FakePair(rng)
+    vmask = train.release_handles(pair.regions)
+    ex = train.make_example(pair, rng, cfg, 64, vmask)
+    n_handles = int(vmask.sum())
+    assert len(ex["cloud_source"]) == 64 + n_handles
+    np.testing.assert_allclose(ex["cloud_target"][64:], pair.target[vmask], atol=1e-6)
+    np.testing.assert_allclose(ex["cloud_canonical"][64:], pair.canonical[vmask], atol=1e-6)
+    assert ex["cloud_mask"][64:].all()
+    assert ex["query_source"].shape == (64, 3)
+
+
+def test_collate_pads_with_own_points_and_builds_seven_channel_input():
+    cfg = tiny_config()["train"]
+    rng = np.random.default_rng(5)
+    examples = [train.make_example(FakePair(rng), rng, cfg, 64) for _ in range(3)]
+    batch = train.collate(examples, rng)
+    longest = max(len(e["cloud_mask"]) for e in examples)
+    assert batch["cloud_source"].shape == (3, longest, 3)
+    for b, e in enumerate(examples):
+        own = {tuple(p) for p in e["cloud_source"].tolist()}
+        assert {tuple(p) for p in batch["cloud_source"][b].tolist()} <= own
+    x = train.forward_input(batch["cloud_canonical"], batch["cloud_target"], batch["cloud_mask"])
+    assert x.shape == (3, longest, 7)
+    m = batch["cloud_mask"][..., 0] > 0
+    assert torch.all(x[..., 3:6][~m] == 0) and torch.equal(x[..., 3:6][m], batch["cloud_target"][m])
+
+
+# ---------------------------------------------------------------- training loop
+
+def run_trainer(tmp_path, name, steps, cfg=None, forced=None):
+    cfg = cfg or tiny_config()
+    trainer = train.Trainer(cfg, tmp_path / name, fake_datasets(), model_factory=FakeNSDP,
+                            forced_stage=forced, log=lambda *_: None)
+    trainer.run(max_steps=steps)
+    return trainer
+
+
+def train_losses(run_dir):
+    lines = [json.loads(l) for l in (run_dir / "log.jsonl").read_text().splitlines()]
+    return [(r["step"], r["loss"]) for r in lines if r["kind"] == "train"]
+
+
+def test_resume_continues_exactly_where_it_stopped(tmp_path):
+    """Two runs of 3 + 3 steps (checkpoint between) log the same losses as one run of 6."""
+    run_trainer(tmp_path, "whole", 6)
+    run_trainer(tmp_path, "split", 3)
+    resumed = run_trainer(tmp_path, "split", 6)
+    assert resumed.state["step"] == 6 and resumed.state["stage"] == 2
+    whole, split = train_losses(tmp_path / "whole"), train_losses(tmp_path / "split")
+    assert [s for s, _ in split] == [1, 2, 3, 4, 5, 6]
+    np.testing.assert_allclose([l for _, l in split], [l for _, l in whole], rtol=1e-6)
+
+
+def test_checkpoint_holds_model_optimizer_step_rng_and_config(tmp_path):
+    run_trainer(tmp_path, "r", 2)
+    blob = train.load_checkpoint(tmp_path / "r" / "last.pt")
+    assert set(blob) >= {"model_state_dict", "optimizer", "state", "numpy_rng", "torch_rng", "config"}
+    assert blob["state"]["step"] == 2
+    assert json.loads(blob["config"])["name"] == "tiny"
+    vals = [json.loads(l) for l in (tmp_path / "r" / "log.jsonl").read_text().splitlines()]
+    val = [v for v in vals if v["kind"] == "val"]
+    assert val and {"s1_l2", "s2_l2", "s2_free_l2"} <= set(val[0])
+
+
+def test_stage_schedule_and_forced_stage():
+    t = tiny_config()["train"]
+    assert [train.stage_for(s, None, t) for s in [0, 2, 3, 10]] == [1, 1, 2, 2]
+    assert train.stage_for(0, 2, t) == 2 and train.stage_for(100, 1, t) == 1
+
+
+def test_stage1_trains_networks_separately():
+    """Stage 1's backward loss does not reach the forward net and vice versa (GT canonical feeds it)."""
+    cfg = tiny_config()
+    rng = np.random.default_rng(6)
+    batch = train.collate([train.make_example(FakePair(rng), rng, cfg["train"], 64) for _ in range(2)], rng)
+    model = FakeNSDP()
+    _, terms = train.stage1_losses(model, batch, cfg["train"])
+    (terms["backward_surface"] + terms["backward_space"]).backward()
+    assert all(p.grad is None for p in model.model_deform.parameters())
+    model.zero_grad(set_to_none=True)
+    _, terms = train.stage2_losses(model, batch, cfg["train"])
+    terms["e2e_surface"].backward()
+    assert all(p.grad is not None for p in model.model_canonicalize.parameters())
+
+
+def test_training_reduces_the_loss(tmp_path):
+    cfg = tiny_config(stage1_steps=1000, lr=1e-2, val_every=1000)
+    run_trainer(tmp_path, "fit", 60, cfg)
+    losses = [l for _, l in train_losses(tmp_path / "fit")]
+    assert np.mean(losses[-10:]) < 0.5 * np.mean(losses[:5])
+
+
+def test_help_runs():
+    out = subprocess.run([sys.executable, str(TOOLS / "train.py"), "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "--max-minutes" in out.stdout and "--stage" in out.stdout
+
+
+def test_reference_model_trains_a_step(tmp_path):
+    """The real TD-Nets under the recipe: one step of each stage runs and gives finite losses."""
+    pytest.importorskip("nsdp_ref")
+    cfg = tiny_config(stage1_steps=1)
+    trainer = train.Trainer(cfg, tmp_path / "ref", fake_datasets(), log=lambda *_: None)
+    for _ in range(2):
+        terms = trainer.step()
+        assert all(np.isfinite(v) for v in terms.values())
+    assert trainer.state["stage"] == 2

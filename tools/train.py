@@ -1,0 +1,590 @@
+#!/usr/bin/env python3
+"""Train the NSDP prior (backward + forward TD-Net) on synthquad, on the CPU.
+
+Recipe (issue 4, item 2; docs/MODEL.md): per pair (source, canonical, target) of one animal, surface samples
+share face and barycentric weights across the three poses; space samples add eps * n_pose (each pose's own
+unit face normal, one eps ~ N(0, sigma^2) per sample, half sigma=0.02 and half sigma=0.1). Stage 1 trains
+the backward net (source -> canonical) and the forward net (GT canonical + handles -> target) separately;
+stage 2 fine-tunes end to end (source -> Omega_b -> Omega_f -> target). L2 = mean squared distance. Adam.
+
+Handles: with probability `release_handle_prob` (>= 0.5) the release's set (head u tail u feet of
+SPEC section 5), otherwise random regions and random surface patches. A cloud sample is a handle iff its
+triangle's three vertices are; handle vertices are also appended to the cloud (SPEC section 5).
+
+Runs resume from RUN_DIR/last.pt automatically. Examples:
+  nice -n 19 python tools/train.py --config tools/train_config/small.yaml --run-dir runs/small
+  python tools/train.py --config tools/train_config/small.yaml --bench 5        # steps/s, parameter count
+  python tools/train.py --run-dir runs/small --export models/default.safetensors
+"""
+
+import argparse
+import copy
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+TOOLS = Path(__file__).resolve().parent
+REPO = TOOLS.parent
+if str(TOOLS) not in sys.path:
+    sys.path.insert(0, str(TOOLS))
+
+# Everything the recipe reads, with its default; a config file may override any of it (unknown keys are
+# refused so a typo does not silently train the default).
+DEFAULT_TRAIN = {
+    "data_root": "data/synthquad",
+    "data_seed": 0,              # synthquad Dataset seed (identities, splits)
+    "seed": 0,                   # sampling, handles, init
+    "threads": 2,
+    "batch_size": 4,
+    "n_surface": 1024,           # surface query samples per pair
+    "n_space": 1024,             # space query samples per pair, half per sigma
+    "space_sigmas": [0.02, 0.1],
+    "w_surface": 1.0,
+    "w_space": 1.0,
+    "release_handle_prob": 0.5,  # the rest: random regions + random patches
+    "patch_radius": [0.04, 0.15],
+    "max_random_regions": 3,
+    "max_random_patches": 3,
+    "append_handle_vertices": True,
+    "stage1_steps": 6000,
+    "lr": 5.0e-4,
+    "lr_stage2": 1.0e-4,
+    "w_canonical_stage2": 1.0,   # stage 2 keeps the canonical pose anchored with this weight
+    "adam_betas": [0.9, 0.999],
+    "adam_eps": 1.0e-8,
+    "grad_clip": 10.0,
+    "checkpoint_minutes": 5.0,
+    "log_every": 10,
+    "val_every": 250,
+    "val_pairs": 8,              # per split
+    "val_seed": 1234,
+}
+
+REGION_NAMES = ["head", "tail", "front-left-foot", "front-right-foot", "back-left-foot", "back-right-foot"]
+
+
+# ----------------------------------------------------------------------------------------------------------
+# configuration
+
+def load_config(path):
+    """Reads a YAML/JSON config: `model: {encoder_kwargs, decoder_kwargs}` (release layout) and `train: {...}`."""
+    with open(path) as f:
+        raw = yaml.safe_load(f)
+    return complete_config(raw, name=Path(path).stem)
+
+
+def complete_config(raw, name="config"):
+    """Fills train defaults, refuses unknown keys."""
+    raw = copy.deepcopy(raw)
+    model = raw.get("model") or {}
+    if "encoder_kwargs" not in model or "decoder_kwargs" not in model:
+        raise ValueError("config needs model.encoder_kwargs and model.decoder_kwargs")
+    train = dict(DEFAULT_TRAIN)
+    unknown = set(raw.get("train") or {}) - set(DEFAULT_TRAIN)
+    if unknown:
+        raise ValueError(f"unknown train keys: {sorted(unknown)}")
+    train.update(raw.get("train") or {})
+    if not 0.5 <= train["release_handle_prob"] <= 1.0:
+        raise ValueError("release_handle_prob must be in [0.5, 1] (issue 4: at least half use the release set)")
+    return {"name": raw.get("name", name), "model": model, "train": train}
+
+
+def net_config(cfg):
+    """The networks' configuration in the layout of SPEC section 3 (`nsdp.config`)."""
+    return {"encoder": dict(cfg["model"]["encoder_kwargs"]), "decoder": dict(cfg["model"]["decoder_kwargs"])}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# sampling (numpy; one pair at a time)
+
+def sample_surface(verts, faces, n, rng):
+    """Area-weighted face choice on `verts`, uniform barycentric weights: (face index [n], bary [n,3])."""
+    tri = verts[faces]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    fidx = rng.choice(len(faces), size=n, p=area / area.sum())
+    r1, r2 = rng.random(n), rng.random(n)
+    s = np.sqrt(r1)
+    bary = np.stack([1.0 - s, s * (1.0 - r2), s * r2], axis=1)
+    return fidx, bary
+
+
+def on_triangles(verts, faces, fidx, bary):
+    """Points with barycentric weights `bary` on triangles `fidx` of a pose."""
+    return np.einsum("nk,nkc->nc", bary, verts[faces[fidx]])
+
+
+def face_normals(verts, faces):
+    """Unit face normals of a pose (zero for degenerate faces)."""
+    tri = verts[faces]
+    n = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    length = np.linalg.norm(n, axis=1, keepdims=True)
+    return n / np.maximum(length, 1e-12)
+
+
+def sample_queries(poses, faces, n_surface, n_space, sigmas, rng):
+    """Query samples shared across poses: a list (one [n_surface + n_space, 3] array per pose).
+
+    The first n_surface rows lie on the surface; the rest are displaced by eps along each pose's own face
+    normal, eps ~ N(0, sigma^2) identical across poses, the space samples split evenly over `sigmas`.
+    """
+    n = n_surface + n_space
+    fidx, bary = sample_surface(poses[0], faces, n, rng)
+    sigma = np.zeros(n)
+    groups = np.array_split(np.arange(n_surface, n), len(sigmas))
+    for group, s in zip(groups, sigmas):
+        sigma[group] = s
+    eps = rng.standard_normal(n) * sigma
+    out = []
+    for verts in poses:
+        normals = face_normals(verts, faces)[fidx]
+        out.append(on_triangles(verts, faces, fidx, bary) + eps[:, None] * normals)
+    return out
+
+
+def release_handles(regions):
+    """The release's handle set: head u tail u feet (SPEC section 5, partial range 0.1)."""
+    return regions["head"] | regions["tail"] | regions["feet"]
+
+
+def random_handles(pair, rng, tcfg):
+    """A random non-empty union of named regions and surface patches, so handles can go anywhere."""
+    n_vertices = len(pair.source)
+    while True:
+        mask = np.zeros(n_vertices, dtype=bool)
+        k_regions = int(rng.integers(0, tcfg["max_random_regions"] + 1))
+        k_patches = int(rng.integers(0, tcfg["max_random_patches"] + 1))
+        if k_regions + k_patches == 0:
+            k_patches = 1
+        for name in rng.choice(REGION_NAMES, size=k_regions, replace=False):
+            mask |= pair.regions[str(name)]
+        lo, hi = tcfg["patch_radius"]
+        for _ in range(k_patches):
+            mask |= pair.random_patch(rng, float(rng.uniform(lo, hi)))
+        if mask.any():
+            return mask
+
+
+def choose_handles(pair, rng, tcfg):
+    """Handle vertices of one training pair: (bool [V], "release" | "random")."""
+    if rng.random() < tcfg["release_handle_prob"]:
+        mask = release_handles(pair.regions)
+        if mask.any():
+            return mask, "release"
+    return random_handles(pair, rng, tcfg), "random"
+
+
+def cloud_handle_mask(faces, fidx, vertex_mask):
+    """SPEC section 5: a surface sample is a handle iff all three vertices of its triangle are."""
+    return vertex_mask[faces[fidx]].all(axis=1)
+
+
+def make_example(pair, rng, tcfg, n_cloud, handle_mask=None):
+    """Arrays for one pair: encoder clouds (source / canonical / target), handle mask, and query triplets."""
+    faces = np.asarray(pair.faces, dtype=np.int64)
+    poses = [np.asarray(p, dtype=np.float64) for p in (pair.source, pair.canonical, pair.target)]
+    if handle_mask is None:
+        handle_mask, _ = choose_handles(pair, rng, tcfg)
+    fidx, bary = sample_surface(poses[0], faces, n_cloud, rng)
+    clouds = [on_triangles(v, faces, fidx, bary) for v in poses]
+    mask = cloud_handle_mask(faces, fidx, handle_mask)
+    if tcfg["append_handle_vertices"]:
+        idx = np.flatnonzero(handle_mask)
+        clouds = [np.concatenate([c, v[idx]]) for c, v in zip(clouds, poses)]
+        mask = np.concatenate([mask, np.ones(len(idx), dtype=bool)])
+    queries = sample_queries(poses, faces, tcfg["n_surface"], tcfg["n_space"], tcfg["space_sigmas"], rng)
+    f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)
+    return {
+        "cloud_source": f32(clouds[0]), "cloud_canonical": f32(clouds[1]), "cloud_target": f32(clouds[2]),
+        "cloud_mask": mask,
+        "query_source": f32(queries[0]), "query_canonical": f32(queries[1]), "query_target": f32(queries[2]),
+        "n_surface": tcfg["n_surface"],
+    }
+
+
+def collate(examples, rng):
+    """Stacks examples into tensors; clouds are padded to the longest by repeating the example's own points."""
+    longest = max(len(e["cloud_mask"]) for e in examples)
+    cloud_keys = ["cloud_source", "cloud_canonical", "cloud_target", "cloud_mask"]
+    batch = {k: [] for k in cloud_keys}
+    for e in examples:
+        n = len(e["cloud_mask"])
+        idx = np.concatenate([np.arange(n), rng.integers(0, n, size=longest - n)])
+        for k in cloud_keys:
+            batch[k].append(e[k][idx])
+    out = {k: torch.from_numpy(np.stack(v)) for k, v in batch.items()}
+    out["cloud_mask"] = out["cloud_mask"].to(torch.float32).unsqueeze(-1)
+    for k in ["query_source", "query_canonical", "query_target"]:
+        out[k] = torch.from_numpy(np.stack([e[k] for e in examples]))
+    out["n_surface"] = examples[0]["n_surface"]
+    return out
+
+
+def forward_input(cloud_canonical, cloud_target, mask):
+    """Encoder input of the forward net: [canonical cloud, target * mask, mask], 7 channels (SPEC 2)."""
+    return torch.cat([cloud_canonical, cloud_target * mask, mask], dim=-1)
+
+
+# ----------------------------------------------------------------------------------------------------------
+# model and losses
+
+def build_model(cfg):
+    """The reference end-to-end model (tools/nsdp_ref) in the configuration of `cfg`."""
+    from nsdp_ref import NSDP, Config
+    return NSDP(Config.from_dict(net_config(cfg)))
+
+
+def squared_error(pred, target, n_surface):
+    """(surface, space) mean squared distances: the L2 of the recipe."""
+    d = ((pred - target) ** 2).sum(-1)
+    surface = d[:, :n_surface].mean()
+    space = d[:, n_surface:].mean() if d.shape[1] > n_surface else d.new_zeros(())
+    return surface, space
+
+
+def weighted(tcfg, surface, space):
+    return tcfg["w_surface"] * surface + tcfg["w_space"] * space
+
+
+def stage1_losses(model, batch, tcfg):
+    """Backward and forward nets trained separately: GT canonical cloud feeds the forward net."""
+    ns = batch["n_surface"]
+    enc_b = model.model_canonicalize.encode(batch["cloud_source"])
+    canon = model.model_canonicalize.decode(enc_b, batch["query_source"])
+    cloud_f = forward_input(batch["cloud_canonical"], batch["cloud_target"], batch["cloud_mask"])
+    enc_f = model.model_deform.encode(cloud_f)
+    deformed = model.model_deform.decode(enc_f, batch["query_canonical"])
+    b_surf, b_space = squared_error(canon, batch["query_canonical"], ns)
+    f_surf, f_space = squared_error(deformed, batch["query_target"], ns)
+    loss = weighted(tcfg, b_surf, b_space) + weighted(tcfg, f_surf, f_space)
+    return loss, {"backward_surface": b_surf, "backward_space": b_space,
+                  "forward_surface": f_surf, "forward_space": f_space}
+
+
+def end_to_end(model, batch):
+    """SPEC 2 pipeline: (canonicalised queries, deformed queries) from the source cloud and handles."""
+    n_cloud = batch["cloud_source"].shape[1]
+    enc_b = model.model_canonicalize.encode(batch["cloud_source"])
+    both = model.model_canonicalize.decode(enc_b, torch.cat([batch["cloud_source"], batch["query_source"]], 1))
+    cloud_c, query_c = both[:, :n_cloud], both[:, n_cloud:]
+    enc_f = model.model_deform.encode(forward_input(cloud_c, batch["cloud_target"], batch["cloud_mask"]))
+    return query_c, model.model_deform.decode(enc_f, query_c)
+
+
+def stage2_losses(model, batch, tcfg):
+    """End-to-end fine-tuning, with the canonical pose kept as an auxiliary target."""
+    ns = batch["n_surface"]
+    query_c, query_t = end_to_end(model, batch)
+    e_surf, e_space = squared_error(query_t, batch["query_target"], ns)
+    c_surf, c_space = squared_error(query_c, batch["query_canonical"], ns)
+    loss = weighted(tcfg, e_surf, e_space) + tcfg["w_canonical_stage2"] * weighted(tcfg, c_surf, c_space)
+    return loss, {"e2e_surface": e_surf, "e2e_space": e_space,
+                  "canonical_surface": c_surf, "canonical_space": c_space}
+
+
+# ----------------------------------------------------------------------------------------------------------
+# data
+
+def open_dataset(split, tcfg):
+    from synthquad import Dataset
+    return Dataset(split=split, root=str(REPO / tcfg["data_root"]), seed=tcfg["data_seed"])
+
+
+def validation_sets(tcfg, n_cloud, datasets):
+    """Fixed validation batches (seeded apart from training): S1 and S2 with the release's handles, and S2
+    with random patches only ("free handles")."""
+    out = {}
+    for split in ["s1", "s2"]:
+        rng = np.random.default_rng([tcfg["val_seed"], 1 if split == "s1" else 2])
+        pairs = [datasets[split].sample_pair(rng) for _ in range(tcfg["val_pairs"])]
+        out[split] = collate([make_example(p, rng, tcfg, n_cloud, release_handles(p.regions)) for p in pairs], rng)
+        if split == "s2":
+            free = dict(tcfg, max_random_regions=0)
+            examples = [make_example(p, rng, tcfg, n_cloud, random_handles(p, rng, free)) for p in pairs]
+            out["s2_free"] = collate(examples, rng)
+    return out
+
+
+@torch.no_grad()
+def evaluate(model, val_sets):
+    """Surface l2 of the end-to-end output, of the canonical pose, and of 'no deformation', per val set."""
+    was_training = model.training
+    model.eval()
+    out = {}
+    for name, batch in val_sets.items():
+        ns = batch["n_surface"]
+        query_c, query_t = end_to_end(model, batch)
+        out[f"{name}_l2"] = squared_error(query_t, batch["query_target"], ns)[0].item()
+        out[f"{name}_canonical_l2"] = squared_error(query_c, batch["query_canonical"], ns)[0].item()
+        out[f"{name}_identity_l2"] = squared_error(batch["query_source"], batch["query_target"], ns)[0].item()
+    model.train(was_training)
+    return out
+
+
+# ----------------------------------------------------------------------------------------------------------
+# checkpoints
+
+def save_checkpoint(path, model, optimizer, state, rng, cfg):
+    """Atomic write of everything a resume needs (weights, optimiser, step, RNG states, config)."""
+    path = Path(path)
+    blob = {
+        "model_state_dict": model.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "state": dict(state),
+        "numpy_rng": json.dumps(rng.bit_generator.state),
+        "torch_rng": torch.get_rng_state(),
+        "config": json.dumps(cfg),
+    }
+    tmp = path.with_suffix(".pt.tmp")
+    torch.save(blob, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path):
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def make_optimizer(model, tcfg, lr):
+    return torch.optim.Adam(model.parameters(), lr=lr, betas=tuple(tcfg["adam_betas"]), eps=tcfg["adam_eps"])
+
+
+def stage_for(step, forced, tcfg):
+    if forced in (1, 2):
+        return forced
+    return 1 if step < tcfg["stage1_steps"] else 2
+
+
+def set_lr(optimizer, lr):
+    for g in optimizer.param_groups:
+        g["lr"] = lr
+
+
+# ----------------------------------------------------------------------------------------------------------
+# training loop
+
+class Trainer:
+    """One run: model, optimiser, data and the loop; resumable from `run_dir/last.pt`."""
+
+    def __init__(self, cfg, run_dir, datasets, model_factory=build_model, forced_stage=None, log=print):
+        self.cfg, self.tcfg = cfg, cfg["train"]
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.datasets = datasets
+        self.forced_stage = forced_stage
+        self.log = log
+        self.n_cloud = cfg["model"]["encoder_kwargs"]["npoints_per_layer"][0]
+        torch.manual_seed(self.tcfg["seed"])
+        self.model = model_factory(cfg)
+        self.model.train()
+        self.rng = np.random.default_rng(self.tcfg["seed"])
+        self.state = {"step": 0, "stage": 1, "elapsed_s": 0.0}
+        self.optimizer = make_optimizer(self.model, self.tcfg, self.tcfg["lr"])
+        self.ckpt = self.run_dir / "last.pt"
+        if self.ckpt.exists():
+            self._resume()
+        self.val_sets = validation_sets(self.tcfg, self.n_cloud, datasets) if "s1" in datasets else {}
+        self.stop = False
+
+    def _resume(self):
+        blob = load_checkpoint(self.ckpt)
+        saved = json.loads(blob["config"])
+        if saved["model"] != self.cfg["model"]:
+            raise SystemExit(f"{self.ckpt}: its model config differs from the one given; use another --run-dir")
+        self.model.load_state_dict(blob["model_state_dict"])
+        self.state = dict(blob["state"])
+        self.optimizer.load_state_dict(blob["optimizer"])
+        self.rng.bit_generator.state = json.loads(blob["numpy_rng"])
+        torch.set_rng_state(blob["torch_rng"])
+        self.log(f"resumed {self.ckpt} at step {self.state['step']} (stage {self.state['stage']}, "
+                 f"{self.state['elapsed_s'] / 3600:.2f} h trained)")
+
+    def save(self):
+        save_checkpoint(self.ckpt, self.model, self.optimizer, self.state, self.rng, self.cfg)
+
+    def write_log(self, record):
+        with open(self.run_dir / "log.jsonl", "a") as f:
+            f.write(json.dumps(record) + "\n")
+
+    def next_batch(self):
+        pairs = [self.datasets["train"].sample_pair(self.rng) for _ in range(self.tcfg["batch_size"])]
+        return collate([make_example(p, self.rng, self.tcfg, self.n_cloud) for p in pairs], self.rng)
+
+    def step(self):
+        """One optimiser step; returns the loss terms as floats."""
+        stage = stage_for(self.state["step"], self.forced_stage, self.tcfg)
+        if stage != self.state["stage"]:
+            self.log(f"step {self.state['step']}: entering stage {stage}")
+            self.optimizer = make_optimizer(self.model, self.tcfg, self.tcfg["lr"])  # fresh moments per stage
+            self.state["stage"] = stage
+        set_lr(self.optimizer, self.tcfg["lr"] if stage == 1 else self.tcfg["lr_stage2"])
+        batch = self.next_batch()
+        losses_fn = stage1_losses if stage == 1 else stage2_losses
+        loss, terms = losses_fn(self.model, batch, self.tcfg)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.tcfg["grad_clip"]:
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.tcfg["grad_clip"])
+        self.optimizer.step()
+        self.state["step"] += 1
+        out = {"loss": loss.item()}
+        out.update({k: v.item() for k, v in terms.items()})
+        return out
+
+    def validate(self):
+        if not self.val_sets:
+            return
+        metrics = evaluate(self.model, self.val_sets)
+        record = {"kind": "val", "step": self.state["step"], "stage": self.state["stage"],
+                  "elapsed_s": round(self.state["elapsed_s"], 1), **metrics}
+        self.write_log(record)
+        self.log("val " + " ".join(f"{k}={v:.5f}" for k, v in metrics.items() if not k.endswith("identity_l2")))
+
+    def run(self, max_minutes=None, max_steps=None):
+        """Trains until `max_minutes` of wall time, `max_steps` total steps, or a stop signal; then saves."""
+        start = time.time()
+        last_ckpt = start
+        window = []
+        if self.state["step"] == 0:
+            self.validate()
+        while not self.stop:
+            if max_steps is not None and self.state["step"] >= max_steps:
+                break
+            if max_minutes is not None and time.time() - start >= 60.0 * max_minutes:
+                break
+            t0 = time.time()
+            terms = self.step()
+            dt = time.time() - t0
+            self.state["elapsed_s"] += dt
+            window.append((terms, dt))
+            step = self.state["step"]
+            if step % self.tcfg["log_every"] == 0:
+                mean = {k: float(np.mean([t[k] for t, _ in window])) for k in window[0][0]}
+                sps = len(window) / sum(d for _, d in window)
+                self.write_log({"kind": "train", "step": step, "stage": self.state["stage"],
+                                "elapsed_s": round(self.state["elapsed_s"], 1), "steps_per_s": round(sps, 4),
+                                "lr": self.optimizer.param_groups[0]["lr"], **mean})
+                self.log(f"step {step} stage {self.state['stage']} loss {mean['loss']:.5f} "
+                         f"({sps:.3f} steps/s, {self.state['elapsed_s'] / 3600:.2f} h)")
+                window = []
+            if step % self.tcfg["val_every"] == 0:
+                self.validate()
+            if time.time() - last_ckpt >= 60.0 * self.tcfg["checkpoint_minutes"]:
+                self.save()
+                last_ckpt = time.time()
+        self.save()
+        self.log(f"saved {self.ckpt} at step {self.state['step']}")
+
+
+# ----------------------------------------------------------------------------------------------------------
+# bench and export
+
+def count_parameters(model):
+    """(parameter count, bytes of the exported float32 model: parameters + BatchNorm running stats)."""
+    n_params = sum(p.numel() for p in model.parameters())
+    n_all = sum(t.numel() for name, t in model.state_dict().items() if not name.endswith("num_batches_tracked"))
+    return n_params, 4 * n_all
+
+
+def bench(cfg, datasets, steps, stage):
+    """Times `steps` optimiser steps (after one warm-up step) of the given stage; prints one JSON line."""
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = Trainer(cfg, tmp, {"train": datasets["train"]}, forced_stage=stage, log=lambda *_: None)
+        t0 = time.time()
+        trainer.next_batch()
+        data_s = time.time() - t0
+        trainer.step()
+        t0 = time.time()
+        for _ in range(steps):
+            trainer.step()
+        dt = (time.time() - t0) / steps
+    n_params, n_bytes = count_parameters(trainer.model)
+    result = {"config": cfg["name"], "stage": stage, "s_per_step": round(dt, 3), "steps_per_s": round(1 / dt, 4),
+              "data_s_per_batch": round(data_s, 3), "parameters": n_params, "model_mb": round(n_bytes / 1e6, 2),
+              "batch_size": cfg["train"]["batch_size"], "threads": torch.get_num_threads()}
+    print(json.dumps(result), flush=True)
+    return result
+
+
+def trained_on(cfg, state):
+    t = cfg["train"]
+    return (f"synthquad train split (tools/synthquad, data seed {t['data_seed']}); recipe tools/train.py, "
+            f"config {cfg['name']}: stage 1 (separate backward/forward) {min(state['step'], t['stage1_steps'])} "
+            f"steps, stage 2 (end to end) {max(0, state['step'] - t['stage1_steps'])} steps, batch "
+            f"{t['batch_size']}, {t['n_surface']}+{t['n_space']} queries/pair, handles {t['release_handle_prob']:g} "
+            f"release set else random regions+patches; {state['elapsed_s'] / 3600:.2f} h on 2 CPU cores")
+
+
+def export(run_dir, out_path):
+    """Converts RUN_DIR/last.pt into an nsdp model file with tools/export_weights.py."""
+    blob = load_checkpoint(Path(run_dir) / "last.pt")
+    cfg = json.loads(blob["config"])
+    with tempfile.TemporaryDirectory() as tmp:
+        ckpt = Path(tmp) / "model.pt"
+        torch.save({"model_state_dict": blob["model_state_dict"]}, ckpt)
+        config = Path(tmp) / "config.yaml"
+        config.write_text(yaml.safe_dump({"model": cfg["model"]}))
+        cmd = [sys.executable, str(TOOLS / "export_weights.py"), str(ckpt), "--config", str(config),
+               "-o", str(out_path), "--trained-on", trained_on(cfg, blob["state"])]
+        subprocess.run(cmd, check=True)
+    print(f"exported step {blob['state']['step']} of {run_dir} to {out_path}")
+
+
+# ----------------------------------------------------------------------------------------------------------
+
+def parse_args(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", help="YAML/JSON config (tools/train_config/*.yaml); a resume uses the run's own")
+    p.add_argument("--run-dir", help="output folder: last.pt, log.jsonl (resumed automatically)")
+    p.add_argument("--max-minutes", type=float, help="stop (and checkpoint) after this many minutes")
+    p.add_argument("--max-steps", type=int, help="stop (and checkpoint) at this total step count")
+    p.add_argument("--stage", choices=["auto", "1", "2"], default="auto",
+                   help="auto: stage 1 for train.stage1_steps steps, then stage 2; 1/2: force a stage")
+    p.add_argument("--bench", type=int, metavar="STEPS", help="time STEPS steps of --config and exit")
+    p.add_argument("--export", metavar="OUT", help="export --run-dir's last.pt to an nsdp model file and exit")
+    return p.parse_args(argv)
+
+
+def main(argv=None):
+    args = parse_args(argv)
+    if args.export:
+        if not args.run_dir:
+            raise SystemExit("--export needs --run-dir")
+        export(args.run_dir, args.export)
+        return
+    ckpt = Path(args.run_dir) / "last.pt" if args.run_dir else None
+    if args.config:
+        cfg = load_config(args.config)
+    elif ckpt is not None and ckpt.exists():
+        cfg = json.loads(load_checkpoint(ckpt)["config"])
+    else:
+        raise SystemExit("need --config (or a --run-dir holding last.pt)")
+    torch.set_num_threads(cfg["train"]["threads"])
+    forced = None if args.stage == "auto" else int(args.stage)
+    if args.bench:
+        bench(cfg, {"train": open_dataset("train", cfg["train"])}, args.bench, forced or 1)
+        return
+    if not args.run_dir:
+        raise SystemExit("need --run-dir")
+    datasets = {s: open_dataset(s, cfg["train"]) for s in ["train", "s1", "s2"]}
+    trainer = Trainer(cfg, args.run_dir, datasets, forced_stage=forced, log=lambda m: print(m, flush=True))
+    (Path(args.run_dir) / "config.json").write_text(json.dumps(cfg, indent=1))
+
+    def request_stop(signum, _frame):
+        print(f"signal {signum}: saving and stopping", flush=True)
+        trainer.stop = True
+    signal.signal(signal.SIGTERM, request_stop)
+    signal.signal(signal.SIGINT, request_stop)
+    trainer.run(max_minutes=args.max_minutes, max_steps=args.max_steps)
+
+
+if __name__ == "__main__":
+    main()
