@@ -1,0 +1,176 @@
+//! Farthest point sampling with the rules of the release's CUDA kernel (SPEC 2).
+
+use crate::{squared_distance, Point3};
+
+/// Points with `(x*x + y*y) + z*z <= 1e-3` are never chosen nor updated. The kernel compares its f32
+/// magnitude with the double literal `1e-3`, so the comparison is done in f64.
+const ORIGIN_EPS: f64 = 1e-3;
+/// Initial min-distance of every point, as in the kernel.
+const FAR: f32 = 1e10;
+/// Lanes of the max reduction; a multiple of common SIMD widths.
+const LANES: usize = 8;
+
+/// Indices of `npoint` points picked by farthest point sampling: the first is index 0 (whatever it is); every
+/// point's min-squared-distance to the chosen set starts at 1e10; each step takes the largest, lowest index on
+/// ties; points within √1e-3 of the origin are never chosen nor updated; when no eligible point exists the
+/// step picks index 0. O(N · npoint), no allocation after setup. An empty `points` gives an empty result.
+pub fn farthest_point_sampling(points: &[Point3], npoint: usize) -> Vec<u32> {
+    let mut chosen = Vec::with_capacity(npoint);
+    if points.is_empty() || npoint == 0 {
+        return chosen;
+    }
+    // Compact the eligible points (in index order, so "lowest position" = "lowest index") into SoA arrays.
+    let eligible: Vec<u32> = (0..points.len() as u32)
+        .filter(|&i| {
+            let p = points[i as usize];
+            f64::from((p[0] * p[0] + p[1] * p[1]) + p[2] * p[2]) > ORIGIN_EPS
+        })
+        .collect();
+    let xyz: Vec<Point3> = eligible.iter().map(|&i| points[i as usize]).collect();
+    let mut dist = vec![FAR; eligible.len()];
+
+    let mut last = 0u32;
+    chosen.push(last);
+    for _ in 1..npoint {
+        let centre = points[last as usize];
+        let best = update_and_max(&xyz, &mut dist, centre);
+        last = match best {
+            // First position holding the maximum = lowest index on ties.
+            Some(best) => eligible[dist.iter().position(|&d| d == best).unwrap_or(0)],
+            None => 0,
+        };
+        chosen.push(last);
+    }
+    chosen
+}
+
+/// `dist[i] = min(dist[i], |xyz[i] − centre|²)` and the maximum of the new `dist` (None when empty).
+/// Lane-wise maxima keep the loop vectorisable; max is exact, so the result does not depend on lane order.
+#[inline]
+fn update_and_max(xyz: &[Point3], dist: &mut [f32], centre: Point3) -> Option<f32> {
+    if dist.is_empty() {
+        return None;
+    }
+    let mut lane_max = [f32::NEG_INFINITY; LANES];
+    let mut p_chunks = xyz.chunks_exact(LANES);
+    let mut d_chunks = dist.chunks_exact_mut(LANES);
+    for (p, d) in (&mut p_chunks).zip(&mut d_chunks) {
+        for l in 0..LANES {
+            let v = d[l].min(squared_distance(p[l], centre));
+            d[l] = v;
+            lane_max[l] = if v > lane_max[l] { v } else { lane_max[l] };
+        }
+    }
+    let mut best = f32::NEG_INFINITY;
+    for (p, d) in p_chunks.remainder().iter().zip(d_chunks.into_remainder()) {
+        let v = d.min(squared_distance(*p, centre));
+        *d = v;
+        best = if v > best { v } else { best };
+    }
+    for m in lane_max {
+        best = if m > best { m } else { best };
+    }
+    Some(best)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Rng;
+
+    /// Straight transcription of the kernel's serial semantics, for comparison.
+    fn fps_reference(points: &[Point3], npoint: usize) -> Vec<u32> {
+        let mut temp = vec![FAR; points.len()];
+        let mut out = vec![0u32];
+        let mut old = 0usize;
+        for _ in 1..npoint {
+            let (mut best, mut besti) = (-1.0f32, 0usize);
+            for k in 0..points.len() {
+                let p = points[k];
+                let mag = (p[0] * p[0] + p[1] * p[1]) + p[2] * p[2];
+                if (mag as f64) <= 1e-3 {
+                    continue;
+                }
+                let d2 = squared_distance(p, points[old]).min(temp[k]);
+                temp[k] = d2;
+                if d2 > best {
+                    best = d2;
+                    besti = k;
+                }
+            }
+            old = besti;
+            out.push(old as u32);
+        }
+        out
+    }
+
+    fn random_points(n: usize, seed: u64) -> Vec<Point3> {
+        let mut r = Rng::new(seed);
+        (0..n).map(|_| [r.next_f32() * 2.0 - 1.0, r.next_f32() * 2.0 - 1.0, r.next_f32() * 2.0 - 1.0]).collect()
+    }
+
+    fn grid(n: usize) -> Vec<Point3> {
+        let mut v = Vec::new();
+        for i in 0..n {
+            for j in 0..n {
+                for k in 0..n {
+                    v.push([i as f32 * 0.25 - 1.0, j as f32 * 0.25 - 0.5, k as f32 * 0.25 + 0.125]);
+                }
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn fps_matches_reference_on_random_points() {
+        for (n, m, seed) in [(1000, 200, 1), (37, 37, 2), (5, 12, 3), (2048, 512, 4)] {
+            let p = random_points(n, seed);
+            assert_eq!(farthest_point_sampling(&p, m), fps_reference(&p, m), "n={n} m={m}");
+        }
+    }
+
+    #[test]
+    fn fps_breaks_ties_by_lowest_index_on_grids() {
+        let p = grid(9);
+        let got = farthest_point_sampling(&p, 300);
+        assert_eq!(got, fps_reference(&p, 300));
+        // Symmetric grid: the second pick is the farthest corner; all 729 points are used before repeats.
+        let all = farthest_point_sampling(&p, p.len());
+        let mut sorted = all.clone();
+        sorted.sort();
+        sorted.dedup();
+        assert_eq!(sorted.len(), p.len());
+    }
+
+    #[test]
+    fn fps_handles_duplicates_and_more_points_than_distinct() {
+        let mut p = vec![[0.5f32, 0.5, 0.5]; 10];
+        p.extend([[1.0, 1.0, 1.0]; 3]);
+        let got = farthest_point_sampling(&p, 20);
+        assert_eq!(got, fps_reference(&p, 20));
+        assert_eq!(&got[..3], &[0, 10, 0]);
+    }
+
+    #[test]
+    fn fps_skips_points_near_origin() {
+        // Index 2 is far from everything but sits at the origin: never chosen, never updated.
+        let p = vec![[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.02, 0.02, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0316]];
+        let got = farthest_point_sampling(&p, 6);
+        assert_eq!(got, fps_reference(&p, 6));
+        assert_eq!(&got[..3], &[0, 4, 1]);
+        assert!(!got.contains(&2) && !got.contains(&3));
+        // The magnitude test is (x*x + y*y) + z*z <= 1e-3 in f64: 0.0316² = 0.00099856 (skipped),
+        // and index 0 is taken first even when it is at the origin.
+        assert!(!got.contains(&5));
+        let q = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0]];
+        assert_eq!(farthest_point_sampling(&q, 3), vec![0, 2, 1]);
+    }
+
+    #[test]
+    fn fps_picks_index_zero_when_nothing_is_eligible() {
+        let p = vec![[0.01f32, 0.0, 0.0]; 4];
+        assert_eq!(farthest_point_sampling(&p, 3), vec![0, 0, 0]);
+        assert!(farthest_point_sampling(&[], 3).is_empty());
+        assert!(farthest_point_sampling(&p, 0).is_empty());
+    }
+}

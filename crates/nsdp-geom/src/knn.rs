@@ -1,0 +1,226 @@
+//! Exact k-nearest neighbours with the tie rule of SPEC 2: the k smallest squared distances (computed by
+//! [`squared_distance`]), ascending, lowest index first on ties.
+//!
+//! A kd-tree's traversal order decides which of several equidistant points it reports, so kiddo is used only
+//! to bound the answer: its k nearest give a radius R (the largest exact distance among them) that the true k-th
+//! distance cannot exceed; every point within R (slightly widened against rounding differences between kiddo's
+//! metric and ours) is then ranked exactly by (distance, index). Small reference sets are scanned directly.
+
+use std::num::NonZero;
+
+use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use rayon::prelude::*;
+
+use crate::{squared_distance, Point3};
+
+/// Reference sets up to this size are scanned by brute force; larger ones get a kd-tree. Measured with
+/// `cargo run --release -p nsdp-geom --example knn_crossover` (k = 16 and k = 7, queries = reference set).
+pub const BRUTE_FORCE_MAX_REFERENCE: usize = 256;
+/// Query sets at least this large are split over rayon's pool (results do not depend on the split).
+const PARALLEL_MIN_QUERIES: usize = 512;
+/// Queries per rayon task.
+const CHUNK_QUERIES: usize = 64;
+
+/// For each query, the indices of its `k` nearest reference points, row-major `[queries.len() × k]`,
+/// ascending squared distance, lowest index first on ties; identical for every path and thread count.
+///
+/// `k > reference.len()` is a programming error (callers clamp k): it trips a debug assertion; release builds
+/// pad each row by repeating its farthest neighbour (an empty reference gives an empty result).
+pub fn knn(reference: &[Point3], queries: &[Point3], k: usize) -> Vec<u32> {
+    debug_assert!(k <= reference.len(), "knn: k = {k} > {} reference points", reference.len());
+    let mut out = vec![0u32; queries.len() * k];
+    if k == 0 || queries.is_empty() {
+        return out;
+    }
+    if reference.is_empty() {
+        return Vec::new();
+    }
+    let kk = k.min(reference.len());
+    let finite = reference.iter().all(|p| p.iter().all(|c| c.is_finite()));
+    let tree = if reference.len() > BRUTE_FORCE_MAX_REFERENCE && finite {
+        ImmutableKdTree::<f32, 3>::new_from_slice(reference).ok()
+    } else {
+        None
+    };
+    let solve_chunk = |first_query: usize, rows: &mut [u32]| {
+        let mut best = TopK::new(kk);
+        for (row, q) in rows.chunks_exact_mut(k).zip(&queries[first_query..]) {
+            best.clear();
+            match &tree {
+                Some(tree) if q.iter().all(|c| c.is_finite()) => tree_query(tree, reference, *q, &mut best),
+                _ => {
+                    for (j, p) in reference.iter().enumerate() {
+                        best.offer(squared_distance(*q, *p), j as u32);
+                    }
+                }
+            }
+            best.write(row);
+        }
+    };
+    if queries.len() >= PARALLEL_MIN_QUERIES {
+        out.par_chunks_mut(CHUNK_QUERIES * k)
+            .enumerate()
+            .for_each(|(c, rows)| solve_chunk(c * CHUNK_QUERIES, rows));
+    } else {
+        solve_chunk(0, &mut out);
+    }
+    out
+}
+
+fn tree_query(tree: &ImmutableKdTree<f32, 3>, reference: &[Point3], q: Point3, best: &mut TopK) {
+    let k = NonZero::new(best.k).expect("k > 0");
+    let radius = tree
+        .query(&q)
+        .nearest_n::<SquaredEuclidean<f32>>(k)
+        .execute()
+        .iter()
+        .map(|r| squared_distance(q, reference[r.item as usize]))
+        .fold(0.0f32, f32::max);
+    // Our distance and kiddo's can differ by a few ulps (summation order); widen by ~2⁻²⁰ relative.
+    let widened = radius + radius * (1.0 / (1u32 << 20) as f32);
+    tree.query(&q)
+        .within::<SquaredEuclidean<f32>>(widened)
+        .unsorted()
+        .visit(|r| best.offer(squared_distance(q, reference[r.item as usize]), r.item));
+}
+
+/// The k best (distance, index) pairs seen so far, kept sorted; ties resolved by index, so the result does
+/// not depend on the order candidates are offered in. Distances compare with `total_cmp` (NaN last).
+struct TopK {
+    k: usize,
+    items: Vec<(f32, u32)>,
+}
+
+impl TopK {
+    fn new(k: usize) -> Self {
+        TopK { k, items: Vec::with_capacity(k + 1) }
+    }
+
+    fn clear(&mut self) {
+        self.items.clear();
+    }
+
+    #[inline]
+    fn offer(&mut self, d: f32, index: u32) {
+        let less = |a: (f32, u32), b: (f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).is_lt();
+        if self.items.len() == self.k && !less((d, index), self.items[self.k - 1]) {
+            return;
+        }
+        let mut pos = self.items.len();
+        while pos > 0 && less((d, index), self.items[pos - 1]) {
+            pos -= 1;
+        }
+        if self.items.len() == self.k {
+            self.items.pop();
+        }
+        self.items.insert(pos, (d, index));
+    }
+
+    /// Write the indices; a row longer than k (k > reference size) repeats the farthest.
+    fn write(&self, row: &mut [u32]) {
+        for (i, slot) in row.iter_mut().enumerate() {
+            *slot = self.items[i.min(self.items.len() - 1)].1;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Rng;
+
+    /// Sort every index by (distance, index): the definition itself.
+    fn knn_reference(reference: &[Point3], queries: &[Point3], k: usize) -> Vec<u32> {
+        let mut out = Vec::new();
+        for q in queries {
+            let mut all: Vec<(f32, u32)> = reference.iter().enumerate().map(|(j, p)| (squared_distance(*q, *p), j as u32)).collect();
+            all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            out.extend(all[..k].iter().map(|x| x.1));
+        }
+        out
+    }
+
+    fn random_points(n: usize, seed: u64) -> Vec<Point3> {
+        let mut r = Rng::new(seed);
+        (0..n).map(|_| [r.next_f32() - 0.5, r.next_f32() - 0.5, r.next_f32() - 0.5]).collect()
+    }
+
+    /// A grid in shuffled order, so equal distances are everywhere and index order is not spatial order.
+    fn shuffled_grid(n: usize, seed: u64) -> Vec<Point3> {
+        let mut v = Vec::new();
+        for i in 0..n {
+            for j in 0..n {
+                for k in 0..n {
+                    v.push([i as f32 * 0.1, j as f32 * 0.1, k as f32 * 0.1]);
+                }
+            }
+        }
+        let mut r = Rng::new(seed);
+        for i in (1..v.len()).rev() {
+            v.swap(i, (r.next_u64() % (i as u64 + 1)) as usize);
+        }
+        v
+    }
+
+    #[test]
+    fn knn_matches_brute_force_on_random_points() {
+        for (n, m, k, seed) in [(100, 50, 16, 1), (5000, 700, 16, 2), (1000, 1000, 7, 3), (300, 20, 300, 4), (257, 9, 1, 5)] {
+            let r = random_points(n, seed);
+            let q = random_points(m, seed + 100);
+            assert_eq!(knn(&r, &q, k), knn_reference(&r, &q, k), "n={n} m={m} k={k}");
+        }
+    }
+
+    #[test]
+    fn knn_breaks_ties_by_lowest_index_on_grids() {
+        let g = shuffled_grid(12, 7); // 1728 points: kd-tree path
+        // Queries on grid points, cell centres, face centres and edge midpoints: many equidistant neighbours.
+        let mut q: Vec<Point3> = g.iter().step_by(3).copied().collect();
+        q.extend(g.iter().step_by(5).map(|p| [p[0] + 0.05, p[1] + 0.05, p[2] + 0.05]));
+        q.extend(g.iter().step_by(7).map(|p| [p[0] + 0.05, p[1], p[2] + 0.05]));
+        q.extend(g.iter().step_by(11).map(|p| [p[0] + 0.05, p[1], p[2]]));
+        for k in [1, 6, 7, 10, 16, 27] {
+            assert_eq!(knn(&g, &q, k), knn_reference(&g, &q, k), "k={k}");
+        }
+        let small = shuffled_grid(5, 8); // 125 points: brute-force path
+        assert_eq!(knn(&small, &q, 16), knn_reference(&small, &q, 16));
+    }
+
+    #[test]
+    fn knn_handles_duplicate_points() {
+        let mut r = vec![[0.25f32, 0.25, 0.25]; 400];
+        r.extend(random_points(400, 9));
+        let q = random_points(50, 10);
+        let mut q2 = q.clone();
+        q2.push([0.25, 0.25, 0.25]);
+        assert_eq!(knn(&r, &q2, 16), knn_reference(&r, &q2, 16));
+    }
+
+    #[test]
+    fn knn_is_identical_across_thread_counts() {
+        let r = shuffled_grid(10, 11);
+        let q = random_points(3000, 12);
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap().install(|| knn(&r, &q, 16));
+        let two = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap().install(|| knn(&r, &q, 16));
+        assert_eq!(one, two);
+        assert_eq!(one, knn_reference(&r, &q, 16));
+    }
+
+    #[test]
+    fn knn_includes_the_query_itself_first() {
+        let r = random_points(600, 13);
+        let got = knn(&r, &r, 4);
+        for (i, row) in got.chunks(4).enumerate() {
+            assert_eq!(row[0] as usize, i);
+        }
+    }
+
+    #[test]
+    fn knn_survives_non_finite_input_without_panicking() {
+        let mut r = random_points(400, 14);
+        r[3] = [f32::NAN, 0.0, 0.0];
+        let q = vec![[0.0, 0.0, 0.0], [f32::INFINITY, 0.0, 0.0]];
+        assert_eq!(knn(&r, &q, 5).len(), 10);
+        assert!(knn(&[], &q, 0).is_empty());
+    }
+}

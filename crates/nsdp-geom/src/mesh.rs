@@ -1,0 +1,288 @@
+//! Triangle meshes and Wavefront OBJ in and out.
+//!
+//! The OBJ reader is hand-written rather than tobj: tobj renumbers each object's vertices in order of first use
+//! by a face and drops unreferenced ones, while nsdp must keep vertex order and face order exactly so that an
+//! output line `v` N is the input's vertex N (SPEC 1: T' = (V + D(V), F)).
+
+use std::fs;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use crate::{GeomError, Point3};
+
+/// A triangle mesh: vertices in file order, faces as 0-based vertex indices in file order.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Mesh {
+    pub vertices: Vec<Point3>,
+    pub faces: Vec<[u32; 3]>,
+}
+
+impl Mesh {
+    /// Read an OBJ file; see [`Mesh::parse_obj`] for what is accepted. Errors name the file and line.
+    pub fn read_obj(path: &Path) -> Result<Mesh, GeomError> {
+        let bytes = fs::read(path).map_err(|source| GeomError::Io { path: path.to_path_buf(), source })?;
+        // Names and comments may be in any 8-bit encoding; numbers are ASCII either way.
+        let text = String::from_utf8_lossy(&bytes);
+        Mesh::parse_obj(&text).map_err(|e| e.with_path(path.to_path_buf()))
+    }
+
+    /// Parse OBJ text. `v` lines give vertices (extra values such as `w` or colours are ignored), `f` lines give
+    /// polygons (`i`, `i/t`, `i//n`, `i/t/n`, negative = relative), fan-triangulated as (0, i, i+1). Other
+    /// statements (vt, vn, o, g, s, usemtl, mtllib, l, p, ...) are ignored. Errors: a malformed or non-finite
+    /// number, a face index of 0 or out of range, a face with fewer than 3 vertices, no face at all.
+    pub fn parse_obj(text: &str) -> Result<Mesh, GeomError> {
+        let mut vertices: Vec<Point3> = Vec::new();
+        let mut faces: Vec<[u32; 3]> = Vec::new();
+        // Positive indices may point forward; they are range-checked once all vertices are known.
+        let mut face_lines: Vec<usize> = Vec::new();
+        let mut polygon: Vec<i64> = Vec::new();
+        for (line_index, raw) in text.lines().enumerate() {
+            let line_no = line_index + 1;
+            let err = |message: String| GeomError::Obj { path: None, line: line_no, message };
+            let content = raw.split('#').next().unwrap_or("").trim();
+            let mut tokens = content.split_whitespace();
+            match tokens.next() {
+                Some("v") => {
+                    let mut p = [0.0f32; 3];
+                    for (axis, slot) in p.iter_mut().enumerate() {
+                        let token = tokens.next().ok_or_else(|| err(format!("vertex has {axis} coordinates, 3 needed")))?;
+                        let value: f32 = token.parse().map_err(|_| err(format!("vertex coordinate `{token}` is not a number")))?;
+                        if !value.is_finite() {
+                            return Err(err(format!("vertex coordinate `{token}` is not finite")));
+                        }
+                        *slot = value;
+                    }
+                    vertices.push(p);
+                }
+                Some("f") => {
+                    polygon.clear();
+                    for token in tokens {
+                        let first = token.split('/').next().unwrap_or("");
+                        let index: i64 = first.parse().map_err(|_| err(format!("face index `{token}` is not an integer")))?;
+                        let absolute = match index {
+                            0 => return Err(err("face index 0 (OBJ indices start at 1)".to_string())),
+                            i if i < 0 => {
+                                let a = vertices.len() as i64 + i;
+                                if a < 0 {
+                                    return Err(err(format!(
+                                        "relative face index {i} points before the first vertex ({} defined so far)",
+                                        vertices.len()
+                                    )));
+                                }
+                                a
+                            }
+                            i => i - 1,
+                        };
+                        polygon.push(absolute);
+                    }
+                    if polygon.len() < 3 {
+                        return Err(err(format!("face has {} vertices, at least 3 needed", polygon.len())));
+                    }
+                    for i in 1..polygon.len() - 1 {
+                        // Range is checked below; clamp keeps the cast lossless meanwhile.
+                        let idx = |j: usize| polygon[j].min(u32::MAX as i64) as u32;
+                        faces.push([idx(0), idx(i), idx(i + 1)]);
+                        face_lines.push(line_no);
+                    }
+                }
+                _ => {}
+            }
+        }
+        if faces.is_empty() {
+            return Err(GeomError::NoFaces { path: None });
+        }
+        for (face, &line) in faces.iter().zip(&face_lines) {
+            if let Some(&bad) = face.iter().find(|&&i| i as usize >= vertices.len()) {
+                return Err(GeomError::Obj {
+                    path: None,
+                    line,
+                    message: format!("face index {} is out of range (the file has {} vertices)", bad as u64 + 1, vertices.len()),
+                });
+            }
+        }
+        Ok(Mesh { vertices, faces })
+    }
+
+    /// Serialise as OBJ text: `v x y z` lines (Rust's shortest round-trip float formatting, so reading the
+    /// text back gives bit-identical f32s) followed by `f a b c` lines, 1-based.
+    pub fn to_obj_string(&self) -> String {
+        let mut out = String::with_capacity(self.vertices.len() * 36 + self.faces.len() * 20);
+        use std::fmt::Write as _;
+        for v in &self.vertices {
+            let _ = writeln!(out, "v {} {} {}", v[0], v[1], v[2]);
+        }
+        for f in &self.faces {
+            let _ = writeln!(out, "f {} {} {}", f[0] as u64 + 1, f[1] as u64 + 1, f[2] as u64 + 1);
+        }
+        out
+    }
+
+    /// Write an OBJ file atomically: the text goes to a temporary file in the same directory, which is then
+    /// renamed over `path`, so a reader never sees a partial file and a failure leaves no output.
+    pub fn write_obj(&self, path: &Path) -> Result<(), GeomError> {
+        let io_err = |source| GeomError::Io { path: path.to_path_buf(), source };
+        let temp = temp_path(path);
+        let result = (|| {
+            let file = fs::File::create(&temp)?;
+            let mut writer = BufWriter::new(file);
+            writer.write_all(self.to_obj_string().as_bytes())?;
+            let file = writer.into_inner().map_err(|e| e.into_error())?;
+            file.sync_all()?;
+            fs::rename(&temp, path)
+        })();
+        if result.is_err() {
+            let _ = fs::remove_file(&temp);
+        }
+        result.map_err(io_err)
+    }
+
+    /// Area of each face (half the cross-product norm), in mesh units squared.
+    pub fn face_areas(&self) -> Vec<f32> {
+        self.faces.iter().map(|f| (0.5 * norm(self.face_cross(f))) as f32).collect()
+    }
+
+    /// Unit normal of each face, right-handed in the vertex order; `[0, 0, 0]` for a degenerate face.
+    pub fn face_normals(&self) -> Vec<Point3> {
+        self.face_normals_f64().map(|n| n.map(|c| c as f32)).collect()
+    }
+
+    /// Unit face normals in f64 (metrics use these so |n · n| is 1 to 1e-15).
+    pub(crate) fn face_normals_f64(&self) -> impl Iterator<Item = [f64; 3]> + '_ {
+        self.faces.iter().map(|f| {
+            let c = self.face_cross(f);
+            let n = norm(c);
+            if n > 0.0 && n.is_finite() {
+                c.map(|x| x / n)
+            } else {
+                [0.0; 3]
+            }
+        })
+    }
+
+    /// (b − a) × (c − a) in f64.
+    pub(crate) fn face_cross(&self, f: &[u32; 3]) -> [f64; 3] {
+        triangle_cross(self.vertices[f[0] as usize], self.vertices[f[1] as usize], self.vertices[f[2] as usize])
+    }
+}
+
+/// (b − a) × (c − a), evaluated in f64.
+pub(crate) fn triangle_cross(a: Point3, b: Point3, c: Point3) -> [f64; 3] {
+    let u = [b[0] as f64 - a[0] as f64, b[1] as f64 - a[1] as f64, b[2] as f64 - a[2] as f64];
+    let v = [c[0] as f64 - a[0] as f64, c[1] as f64 - a[1] as f64, c[2] as f64 - a[2] as f64];
+    [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]]
+}
+
+pub(crate) fn norm(v: [f64; 3]) -> f64 {
+    (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt()
+}
+
+/// `dir/.name.<pid>.tmp`: same directory, so the rename cannot cross file systems.
+fn temp_path(path: &Path) -> PathBuf {
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out.obj".into());
+    path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn obj_round_trip_is_bit_exact() {
+        let mut vertices = vec![[0.1f32, -0.0, 1e-30], [f32::MAX, f32::MIN_POSITIVE, -3.4028e-38], [1.0 / 3.0, 2.0f32.sqrt(), -7.25]];
+        let mut s = 12345u64;
+        for _ in 0..300 {
+            s = crate::splitmix64(s);
+            let bits = (s as u32) & 0xBFFF_FFFF; // exponent < 255: finite
+            vertices.push([f32::from_bits(bits), f32::from_bits((s >> 32) as u32 & 0xBFFF_FFFF), (s % 1000) as f32 * 0.001]);
+        }
+        let faces = (0..vertices.len() as u32 - 2).map(|i| [i, i + 1, i + 2]).collect();
+        let mesh = Mesh { vertices, faces };
+        let back = Mesh::parse_obj(&mesh.to_obj_string()).unwrap();
+        assert_eq!(back.faces, mesh.faces);
+        for (a, b) in back.vertices.iter().zip(&mesh.vertices) {
+            for k in 0..3 {
+                assert_eq!(a[k].to_bits(), b[k].to_bits(), "{} vs {}", a[k], b[k]);
+            }
+        }
+    }
+
+    #[test]
+    fn write_obj_is_atomic_and_reads_back() {
+        let dir = std::env::temp_dir().join(format!("nsdp-geom-write-{}", std::process::id()));
+        fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("m.obj");
+        let mesh = Mesh { vertices: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.5, 0.0]], faces: vec![[0, 1, 2]] };
+        mesh.write_obj(&path).unwrap();
+        assert_eq!(Mesh::read_obj(&path).unwrap(), mesh);
+        let leftovers: Vec<_> = fs::read_dir(&dir).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(leftovers.len(), 1, "temporary file left behind: {leftovers:?}");
+        let bad = dir.join("no-such-dir").join("m.obj");
+        assert!(matches!(mesh.write_obj(&bad), Err(GeomError::Io { .. })));
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn polygons_are_fan_triangulated_in_order() {
+        let text = "# quad and pentagon\nv 0 0 0\nv 1 0 0\nv 1 1 0\nv 0 1 0\nv 0.5 2 0\nf 1/1/1 2/2/2 3/3/3 4/4/4\nf 1//1 2//1 3//1 5//1 4//1\n";
+        let m = Mesh::parse_obj(text).unwrap();
+        assert_eq!(m.faces, vec![[0, 1, 2], [0, 2, 3], [0, 1, 2], [0, 2, 4], [0, 4, 3]]);
+    }
+
+    #[test]
+    fn vertex_order_is_kept_and_unreferenced_vertices_stay() {
+        let text = "o a\nv 9 9 9\nv 0 0 0\nv 1 0 0\no b\nv 0 1 0\nv 7 7 7\nf 4 3 2\n";
+        let m = Mesh::parse_obj(text).unwrap();
+        assert_eq!(m.vertices.len(), 5);
+        assert_eq!(m.vertices[0], [9.0, 9.0, 9.0]);
+        assert_eq!(m.vertices[4], [7.0, 7.0, 7.0]);
+        assert_eq!(m.faces, vec![[3, 2, 1]]);
+    }
+
+    #[test]
+    fn negative_indices_are_relative_and_extra_vertex_values_ignored() {
+        let text = "v 0 0 0 1\nv 1 0 0 0.5 0.5 0.5\nv 0 1 0\nf -3 -2 -1\n";
+        let m = Mesh::parse_obj(text).unwrap();
+        assert_eq!(m.faces, vec![[0, 1, 2]]);
+        assert_eq!(m.vertices[1], [1.0, 0.0, 0.0]);
+    }
+
+    fn obj_error(text: &str) -> String {
+        Mesh::parse_obj(text).unwrap_err().to_string()
+    }
+
+    #[test]
+    fn malformed_obj_is_an_error_naming_the_line() {
+        assert!(obj_error("v 0 0\nf 1 1 1\n").contains("line 1"));
+        assert!(obj_error("v 0 0 x\n").contains("`x` is not a number"));
+        assert!(obj_error("v 0 0 nan\nv 0 0 0\nv 1 1 1\nf 1 2 3\n").contains("not finite"));
+        assert!(obj_error("v 0 0 inf\n").contains("not finite"));
+        assert!(obj_error("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 4\n").contains("line 4: face index 4 is out of range"));
+        assert!(obj_error("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 0 1 2\n").contains("index 0"));
+        assert!(obj_error("v 0 0 0\nv 1 0 0\nf 1 2\n").contains("at least 3"));
+        assert!(obj_error("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 a\n").contains("not an integer"));
+        assert!(obj_error("v 0 0 0\nv 1 0 0\nv 0 1 0\nf -4 -2 -1\n").contains("before the first vertex"));
+        assert!(obj_error("v 0 0 0\nv 1 0 0\nv 0 1 0\n").contains("no faces"));
+        assert!(obj_error("").contains("no faces"));
+    }
+
+    #[test]
+    fn read_obj_errors_name_the_file() {
+        let missing = Path::new("/nonexistent/nsdp/mesh.obj");
+        let e = Mesh::read_obj(missing).unwrap_err().to_string();
+        assert!(e.contains("/nonexistent/nsdp/mesh.obj"), "{e}");
+        let dir = std::env::temp_dir().join(format!("nsdp-geom-read-{}", std::process::id()));
+        fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("bad.obj");
+        fs::write(&path, "v 0 0 0\nf 1 2 3\n").unwrap();
+        let e = Mesh::read_obj(&path).unwrap_err().to_string();
+        assert!(e.starts_with(&path.display().to_string()) && e.contains("line 2"), "{e}");
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn face_areas_and_normals_of_a_right_triangle() {
+        let m = Mesh { vertices: vec![[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 3.0, 0.0], [1.0, 1.0, 1.0]], faces: vec![[0, 1, 2], [0, 2, 1], [3, 3, 3]] };
+        assert_eq!(m.face_areas(), vec![3.0, 3.0, 0.0]);
+        assert_eq!(m.face_normals(), vec![[0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [0.0, 0.0, 0.0]]);
+    }
+}
