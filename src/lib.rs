@@ -1,1 +1,2 @@
 //! nsdp library.
+pub mod handles;
