@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
 import torch
 from safetensors import safe_open
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file
 
 from .config import RELEASED, Config, DecoderConfig, EncoderConfig
 from .model import NSDP
@@ -19,6 +20,32 @@ NETWORKS = ("model_canonicalize", "model_deform")
 
 class ModelFileError(ValueError):
     """A checkpoint or model file that does not fit the expected layout; the message names the tensor."""
+
+
+_DTYPES = {torch.float32: "F32", torch.int64: "I64", torch.float16: "F16", torch.bfloat16: "BF16"}
+
+
+def write_safetensors(path: str | Path, tensors: dict[str, torch.Tensor], metadata: dict[str, str]) -> None:
+    """A safetensors file whose bytes depend only on the inputs (the library orders metadata by hash).
+
+    Tensors are stored in the given order, the header lists metadata keys sorted.
+    """
+    header: dict = {"__metadata__": dict(sorted(metadata.items()))}
+    chunks, offset = [], 0
+    for name, tensor in tensors.items():
+        data = tensor.detach().cpu().contiguous().view(torch.uint8).numpy().tobytes()
+        header[name] = {"dtype": _DTYPES[tensor.dtype], "shape": list(tensor.shape),
+                        "data_offsets": [offset, offset + len(data)]}
+        chunks.append(data)
+        offset += len(data)
+    head = json.dumps(header, separators=(",", ":")).encode("utf-8")
+    head += b" " * (-len(head) % 8)
+    with open(path, "wb") as f:
+        f.write(len(head).to_bytes(8, "little"))
+        f.write(head)
+        for data in chunks:
+            f.write(data)
+    Path(path).chmod(0o644)
 
 
 def strip_untracked(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
@@ -107,7 +134,7 @@ def save_model(path: str | Path, state: dict[str, torch.Tensor], config: Config,
         "nsdp.trained_on": trained_on,
         **(extra or {}),
     }
-    save_file(tensors, str(path), metadata=metadata)
+    write_safetensors(path, tensors, metadata)
 
 
 def read_model_file(path: str | Path) -> tuple[dict[str, torch.Tensor], Config, dict[str, str]]:
