@@ -14,8 +14,9 @@ use rayon::prelude::*;
 use crate::{squared_distance, Point3};
 
 /// Reference sets up to this size are scanned by brute force; larger ones get a kd-tree. Measured with
-/// `cargo run --release -p nsdp-geom --example knn_crossover` (k = 16 and k = 7, queries = reference set).
-pub const BRUTE_FORCE_MAX_REFERENCE: usize = 256;
+/// `cargo run --release -p nsdp-geom --example knn_crossover` (one thread, tree build included): the tree
+/// wins from about 128 points at k = 7 (the decoder) and 192–256 at k = 16 (the encoder).
+pub const BRUTE_FORCE_MAX_REFERENCE: usize = 128;
 /// Query sets at least this large are split over rayon's pool (results do not depend on the split).
 const PARALLEL_MIN_QUERIES: usize = 512;
 /// Queries per rayon task.
@@ -27,6 +28,20 @@ const CHUNK_QUERIES: usize = 64;
 /// `k > reference.len()` is a programming error (callers clamp k): it trips a debug assertion; release builds
 /// pad each row by repeating its farthest neighbour (an empty reference gives an empty result).
 pub fn knn(reference: &[Point3], queries: &[Point3], k: usize) -> Vec<u32> {
+    knn_with(reference, queries, k, KnnMethod::Auto)
+}
+
+/// How [`knn_with`] searches; every method returns the same indices.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum KnnMethod {
+    /// Brute force up to [`BRUTE_FORCE_MAX_REFERENCE`] reference points, kd-tree above.
+    Auto,
+    BruteForce,
+    KdTree,
+}
+
+/// [`knn`] with the search method forced (for tests and for measuring the crossover).
+pub fn knn_with(reference: &[Point3], queries: &[Point3], k: usize, method: KnnMethod) -> Vec<u32> {
     debug_assert!(k <= reference.len(), "knn: k = {k} > {} reference points", reference.len());
     let mut out = vec![0u32; queries.len() * k];
     if k == 0 || queries.is_empty() {
@@ -37,7 +52,12 @@ pub fn knn(reference: &[Point3], queries: &[Point3], k: usize) -> Vec<u32> {
     }
     let kk = k.min(reference.len());
     let finite = reference.iter().all(|p| p.iter().all(|c| c.is_finite()));
-    let tree = if reference.len() > BRUTE_FORCE_MAX_REFERENCE && finite {
+    let use_tree = match method {
+        KnnMethod::Auto => reference.len() > BRUTE_FORCE_MAX_REFERENCE,
+        KnnMethod::BruteForce => false,
+        KnnMethod::KdTree => true,
+    };
+    let tree = if use_tree && finite {
         ImmutableKdTree::<f32, 3>::new_from_slice(reference).ok()
     } else {
         None
@@ -48,11 +68,7 @@ pub fn knn(reference: &[Point3], queries: &[Point3], k: usize) -> Vec<u32> {
             best.clear();
             match &tree {
                 Some(tree) if q.iter().all(|c| c.is_finite()) => tree_query(tree, reference, *q, &mut best),
-                _ => {
-                    for (j, p) in reference.iter().enumerate() {
-                        best.offer(squared_distance(*q, *p), j as u32);
-                    }
-                }
+                _ => brute_force(reference, *q, &mut best),
             }
             best.write(row);
         }
@@ -65,6 +81,24 @@ pub fn knn(reference: &[Point3], queries: &[Point3], k: usize) -> Vec<u32> {
         solve_chunk(0, &mut out);
     }
     out
+}
+
+/// Scan every reference point: distances for a block go to a stack buffer (a vectorisable loop), then only
+/// those that beat the current k-th best are offered.
+fn brute_force(reference: &[Point3], q: Point3, best: &mut TopK) {
+    const BLOCK: usize = 64;
+    let mut d = [0.0f32; BLOCK];
+    for (b, block) in reference.chunks(BLOCK).enumerate() {
+        for (slot, p) in d.iter_mut().zip(block) {
+            *slot = squared_distance(q, *p);
+        }
+        for (j, &dj) in d[..block.len()].iter().enumerate() {
+            // Indices arrive in increasing order, so an equal distance never displaces the current k-th.
+            if !(dj >= best.worst()) {
+                best.offer(dj, (b * BLOCK + j) as u32);
+            }
+        }
+    }
 }
 
 fn tree_query(tree: &ImmutableKdTree<f32, 3>, reference: &[Point3], q: Point3, best: &mut TopK) {
@@ -85,7 +119,7 @@ fn tree_query(tree: &ImmutableKdTree<f32, 3>, reference: &[Point3], q: Point3, b
 }
 
 /// The k best (distance, index) pairs seen so far, kept sorted; ties resolved by index, so the result does
-/// not depend on the order candidates are offered in. Distances compare with `total_cmp` (NaN last).
+/// not depend on the order candidates are offered in.
 struct TopK {
     k: usize,
     items: Vec<(f32, u32)>,
@@ -96,13 +130,25 @@ impl TopK {
         TopK { k, items: Vec::with_capacity(k + 1) }
     }
 
+    /// The k-th best distance so far, +inf until k candidates are held.
+    #[inline]
+    fn worst(&self) -> f32 {
+        if self.items.len() == self.k {
+            self.items[self.k - 1].0
+        } else {
+            f32::INFINITY
+        }
+    }
+
     fn clear(&mut self) {
         self.items.clear();
     }
 
     #[inline]
     fn offer(&mut self, d: f32, index: u32) {
-        let less = |a: (f32, u32), b: (f32, u32)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)).is_lt();
+        // NaN (only from non-finite input) ranks as +inf, so the order stays total and deterministic.
+        let d = if d.is_nan() { f32::INFINITY } else { d };
+        let less = |a: (f32, u32), b: (f32, u32)| a.0 < b.0 || (a.0 == b.0 && a.1 < b.1);
         if self.items.len() == self.k && !less((d, index), self.items[self.k - 1]) {
             return;
         }
@@ -184,6 +230,10 @@ mod tests {
         }
         let small = shuffled_grid(5, 8); // 125 points: brute-force path
         assert_eq!(knn(&small, &q, 16), knn_reference(&small, &q, 16));
+        // And the kd-tree forced on tiny sets (a single leaf) and on a grid smaller than a bucket.
+        assert_eq!(knn_with(&small, &q, 16, KnnMethod::KdTree), knn_reference(&small, &q, 16));
+        let tiny = shuffled_grid(3, 9);
+        assert_eq!(knn_with(&tiny, &q, 27, KnnMethod::KdTree), knn_reference(&tiny, &q, 27));
     }
 
     #[test]
@@ -194,6 +244,10 @@ mod tests {
         let mut q2 = q.clone();
         q2.push([0.25, 0.25, 0.25]);
         assert_eq!(knn(&r, &q2, 16), knn_reference(&r, &q2, 16));
+        // Every point identical: the whole set ties, the answer is 0..k.
+        let same = vec![[0.5f32, -0.5, 0.5]; 1000];
+        let got = knn_with(&same, &q2, 16, KnnMethod::KdTree);
+        assert!(got.chunks(16).all(|row| row == (0..16).collect::<Vec<u32>>().as_slice()));
     }
 
     #[test]
