@@ -289,3 +289,10 @@ def test_reference_model_trains_a_step(tmp_path):
         terms = trainer.step()
         assert all(np.isfinite(v) for v in terms.values())
     assert trainer.state["stage"] == 2
+
+
+def test_fast_knn_matches_reference_knn_without_ties():
+    geometry = pytest.importorskip("nsdp_ref.geometry")
+    g = torch.Generator().manual_seed(7)
+    queries, points = torch.randn(2, 1500, 3, generator=g), torch.randn(2, 700, 3, generator=g)
+    assert torch.equal(train.fast_knn(queries, points, 10), geometry.knn(queries, points, 10))
