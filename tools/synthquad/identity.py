@@ -6,9 +6,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy import sparse
 
 from . import skeleton as sk
-from .rig import Rig
+from .rig import Rig, skinning_matrix
 from .skin import mesh_problems, polygonise, primitive_sdf, skin_weights
 from .space import model_scale
 
@@ -55,6 +56,13 @@ class Identity:
         if not hasattr(self, "_rig"):
             self._rig = Rig(self.skel)
         return self._rig
+
+    @property
+    def skinning(self) -> sparse.csr_matrix:
+        """Weights as a sparse [V, J] matrix, for rig.skin."""
+        if not hasattr(self, "_skinning"):
+            self._skinning = skinning_matrix(self.weight_idx, self.weights, len(self.skel.names))
+        return self._skinning
 
 
 def _tips_covered(skel: sk.Skeleton, verts: np.ndarray, h: float) -> list[str]:

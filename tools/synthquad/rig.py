@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import sparse
 
 from .skeleton import LEGS, Skeleton
 
@@ -54,13 +55,19 @@ def forward_kinematics(skel: Skeleton, pose: Pose) -> tuple[np.ndarray, np.ndarr
     return rot, pos
 
 
-def skin(rest_verts: np.ndarray, idx: np.ndarray, w: np.ndarray, rot: np.ndarray, pos: np.ndarray,
+def skinning_matrix(idx: np.ndarray, w: np.ndarray, n_joints: int) -> sparse.csr_matrix:
+    """The LBS weights as a sparse [V, J] matrix."""
+    rows = np.repeat(np.arange(len(idx)), idx.shape[1])
+    return sparse.csr_matrix((w.ravel().astype(np.float64), (rows, idx.ravel())), shape=(len(idx), n_joints))
+
+
+def skin(rest_verts: np.ndarray, weights: sparse.csr_matrix, rot: np.ndarray, pos: np.ndarray,
          rest_joints: np.ndarray) -> np.ndarray:
-    """LBS: v' = sum_k w_k (R_k (v - r_k) + x_k) over each vertex's influences."""
+    """LBS: v' = sum_j w_vj (R_j (v - r_j) + x_j), with the affine maps blended per vertex first."""
     offset = pos - np.einsum("jab,jb->ja", rot, rest_joints)          # x_j - R_j r_j
-    blend_r = np.einsum("vk,vkab->vab", w, rot[idx])
-    blend_t = np.einsum("vk,vka->va", w, offset[idx])
-    return np.einsum("vab,vb->va", blend_r, rest_verts) + blend_t
+    blended = weights @ np.concatenate([rot.reshape(-1, 9), offset], axis=1)   # [V, 12]
+    x, y, z = rest_verts[:, 0:1], rest_verts[:, 1:2], rest_verts[:, 2:3]
+    return blended[:, 0:9:3] * x + blended[:, 1:9:3] * y + blended[:, 2:9:3] * z + blended[:, 9:12]
 
 
 class Rig:

@@ -20,10 +20,20 @@ def surface_moments(verts: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, n
     return mu, second - np.outer(mu, mu)
 
 
+def face_areas(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    a = verts[faces[:, 0]]
+    e1, e2 = verts[faces[:, 1]] - a, verts[faces[:, 2]] - a
+    cx = e1[:, 1] * e2[:, 2] - e1[:, 2] * e2[:, 1]
+    cy = e1[:, 2] * e2[:, 0] - e1[:, 0] * e2[:, 2]
+    cz = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    return 0.5 * np.sqrt(cx * cx + cy * cy + cz * cz)
+
+
 def surface_centroid(verts: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    a, b, c = verts[faces[:, 0]], verts[faces[:, 1]], verts[faces[:, 2]]
-    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-    return (area[:, None] * (a + b + c)).sum(axis=0) / (3.0 * area.sum())
+    """Area-weighted centroid: each face's area shared out to its three vertices (same value as SPEC 4)."""
+    area = face_areas(verts, faces)
+    vertex_area = np.bincount(faces.ravel(), weights=np.repeat(area, 3), minlength=len(verts))
+    return vertex_area @ verts / (3.0 * area.sum())
 
 
 def model_scale(verts: np.ndarray, faces: np.ndarray) -> float:

@@ -1,0 +1,150 @@
+"""Splits and the training-facing API: `Dataset(split, root, seed).sample_pair(rng)`."""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse.csgraph import connected_components
+
+from . import motion as mo
+from .identity import GENERATOR_VERSION, Identity, build_identity, catalogue, is_held_out, load_identity, save_identity
+from .rig import forward_kinematics, skin
+from .skin import vertex_adjacency
+from .space import regions, to_model
+
+SPLITS = ("train", "s1", "s2")
+HELD_OUT_MOTIONS = ("trot", "sit", "scratch")   # S1: seen identities doing these families
+ALL_MOTIONS = tuple(mo.FAMILIES)
+
+
+def split_identities(split: str) -> list[str]:
+    """train and S1 share the seen identities; S2 holds out one identity per body type."""
+    _check_split(split)
+    return [s.name for s in catalogue() if is_held_out(s) == (split == "s2")]
+
+
+def split_motions(split: str) -> list[str]:
+    _check_split(split)
+    if split == "train":
+        return [m for m in ALL_MOTIONS if m not in HELD_OUT_MOTIONS]
+    return list(HELD_OUT_MOTIONS) if split == "s1" else list(ALL_MOTIONS)
+
+
+def _check_split(split: str) -> None:
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}, expected one of {SPLITS}")
+
+
+@dataclass
+class Sequence:
+    """One animation: an identity performing a motion family with sampled parameters."""
+    identity: Identity
+    params: dict
+
+    @property
+    def motion(self) -> str:
+        return self.params["family"]
+
+    def world(self, t: float) -> np.ndarray:
+        """Vertices at normalised time t in the world frame (metres, root motion included)."""
+        ident = self.identity
+        rot, pos = forward_kinematics(ident.skel, mo.pose_at(ident.rig, self.params, t))
+        return skin(ident.verts, ident.skinning, rot, pos, ident.skel.rest)
+
+    def model(self, t: float) -> np.ndarray:
+        """Vertices at time t in model space: this frame's centroid removed, the rest pose's scale."""
+        return to_model(self.world(t), self.identity.faces, self.identity.scale)
+
+
+@dataclass
+class Pair:
+    """A training triplet on one mesh: source and target frames of one sequence, and the canonical pose."""
+    faces: np.ndarray
+    source: np.ndarray
+    canonical: np.ndarray
+    target: np.ndarray
+    regions: dict
+    identity: str
+    body_type: str
+    motion: str
+    times: tuple
+    adjacency: sparse.csr_matrix = field(repr=False)
+
+    def random_patch(self, rng: np.random.Generator, radius: float) -> np.ndarray:
+        """Vertices within Euclidean `radius` (model units) of a random vertex of the source, restricted to
+        the part of that ball connected to it over mesh edges (so a patch does not jump across a gap)."""
+        centre = int(rng.integers(len(self.source)))
+        ball = np.linalg.norm(self.source - self.source[centre], axis=1) <= radius
+        idx = np.flatnonzero(ball)
+        sub = self.adjacency[idx][:, idx]
+        _, labels = connected_components(sub, directed=False)
+        mask = np.zeros(len(self.source), bool)
+        mask[idx[labels == labels[np.searchsorted(idx, centre)]]] = True
+        return mask
+
+
+class Dataset:
+    """Identities and motions of one split; identities are built once and cached under `root`."""
+
+    def __init__(self, split: str = "train", root: str | Path = "data/synthquad", seed: int = 0,
+                 lazy: bool = False, progress: bool = True):
+        self.split = split
+        self.identities = split_identities(split)
+        self.motions = split_motions(split)
+        self.seed = seed
+        self.cache = Path(root) / f"seed{seed}-v{GENERATOR_VERSION}"
+        self.progress = progress
+        self._specs = {s.name: s for s in catalogue()}
+        self._loaded: dict[str, Identity] = {}
+        self._derived: dict[str, tuple] = {}
+        if not lazy:
+            for k, name in enumerate(self.identities):
+                self.identity(name, note=f"[{k + 1}/{len(self.identities)}] ")
+
+    def identity(self, name: str, note: str = "") -> Identity:
+        """The identity `name`, from the cache or built (and cached) now."""
+        if name in self._loaded:
+            return self._loaded[name]
+        path = self.cache / f"{name}.npz"
+        if path.exists():
+            ident = load_identity(path)
+        else:
+            start = time.time()
+            ident = build_identity(self._specs[name], self.seed)
+            save_identity(ident, path)
+            if self.progress:
+                print(f"{note}built {name}: {len(ident.verts)} vertices in {time.time() - start:.1f} s",
+                      file=sys.stderr, flush=True)
+        self._loaded[name] = ident
+        return ident
+
+    def _identity_derived(self, ident: Identity):
+        if ident.name not in self._derived:
+            canonical = to_model(ident.verts, ident.faces, ident.scale)
+            self._derived[ident.name] = (canonical, vertex_adjacency(ident.faces, len(ident.verts)))
+        return self._derived[ident.name]
+
+    def canonical(self, name: str) -> np.ndarray:
+        """Rest (= canonical) pose of identity `name` in model space, float32 [V,3]."""
+        return self._identity_derived(self.identity(name))[0]
+
+    def sample_sequence(self, rng: np.random.Generator, identity: str | None = None,
+                        motion: str | None = None) -> Sequence:
+        """A random sequence of this split (or of the given identity / motion family)."""
+        name = identity if identity is not None else self.identities[int(rng.integers(len(self.identities)))]
+        family = motion if motion is not None else self.motions[int(rng.integers(len(self.motions)))]
+        ident = self.identity(name)
+        return Sequence(ident, mo.sample_params(family, ident.params, rng, ident.rig.n))
+
+    def sample_pair(self, rng: np.random.Generator) -> Pair:
+        """Random identity, motion sequence and two frames of it, in model space (SPEC 4)."""
+        seq = self.sample_sequence(rng)
+        t_src, t_tgt = (float(x) for x in rng.uniform(0.0, 1.0, size=2))
+        source = seq.model(t_src)
+        canonical, adjacency = self._identity_derived(seq.identity)
+        return Pair(seq.identity.faces, source, canonical, seq.model(t_tgt), regions(source),
+                    seq.identity.name, seq.identity.body_type, seq.motion, (t_src, t_tgt), adjacency)
