@@ -109,7 +109,12 @@ def make_examples(root: str | Path, out: str | Path, seed: int = 0) -> list[Path
     pose.local[ident.rig.neck] += mo.Z * (np.radians(40.0) / len(ident.rig.neck))
     rot, pos = forward_kinematics(ident.skel, pose)
     turned = skin(ident.verts, ident.skinning, rot, pos, ident.skel.rest) + ground
-    head = np.flatnonzero(reg["head"])
+    # The whole head (skull, snout, jaw, ears: vertices skinned mostly to them), not only the snout-tip slab.
+    head_bones = [j for j, n in enumerate(ident.skel.names) if n == "head" or n.startswith(("snout", "jaw", "ear"))]
+    head = np.flatnonzero(np.asarray(ident.skinning[:, head_bones].sum(axis=1)).ravel() >= 0.5)
+    others = reg["tail"] | reg["feet"]
+    if (others[head]).any():
+        raise RuntimeError("head handle overlaps a pinned region")
     files["turn_head.json"] = {"space": "mesh", "handles": [
         *[{"vertices": [int(i)], "target": [round(float(c), 6) for c in turned[i]]} for i in head],
         *pinned("front-left-foot", "front-right-foot", "back-left-foot", "back-right-foot", "tail")]}
