@@ -2,9 +2,10 @@
 
 use crate::{squared_distance, Point3};
 
-/// Points with `(x*x + y*y) + z*z <= 1e-3` are never chosen nor updated. The kernel compares its f32
-/// magnitude with the double literal `1e-3`, so the comparison is done in f64.
-const ORIGIN_EPS: f64 = 1e-3;
+/// Points with `(x*x + y*y) + z*z <= 1e-3` are never chosen nor updated. Compared in f32, as the Python
+/// reference (`tools/nsdp_ref/geometry.py`) does; the CUDA kernel compares against the double 1e-3, which
+/// differs for exactly one f32 magnitude (`1e-3f32` itself, eligible there, not here).
+const ORIGIN_EPS: f32 = 1e-3;
 /// Initial min-distance of every point, as in the kernel.
 const FAR: f32 = 1e10;
 /// Lanes of the max reduction; a multiple of common SIMD widths.
@@ -23,7 +24,7 @@ pub fn farthest_point_sampling(points: &[Point3], npoint: usize) -> Vec<u32> {
     let eligible: Vec<u32> = (0..points.len() as u32)
         .filter(|&i| {
             let p = points[i as usize];
-            f64::from((p[0] * p[0] + p[1] * p[1]) + p[2] * p[2]) > ORIGIN_EPS
+            (p[0] * p[0] + p[1] * p[1]) + p[2] * p[2] > ORIGIN_EPS
         })
         .collect();
     let xyz: Vec<Point3> = eligible.iter().map(|&i| points[i as usize]).collect();
@@ -88,7 +89,7 @@ mod tests {
             for k in 0..points.len() {
                 let p = points[k];
                 let mag = (p[0] * p[0] + p[1] * p[1]) + p[2] * p[2];
-                if (mag as f64) <= 1e-3 {
+                if mag <= 1e-3f32 {
                     continue;
                 }
                 let d2 = squared_distance(p, points[old]).min(temp[k]);
@@ -159,9 +160,16 @@ mod tests {
         assert_eq!(got, fps_reference(&p, 6));
         assert_eq!(&got[..3], &[0, 4, 1]);
         assert!(!got.contains(&2) && !got.contains(&3));
-        // The magnitude test is (x*x + y*y) + z*z <= 1e-3 in f64: 0.0316² = 0.00099856 (skipped),
-        // and index 0 is taken first even when it is at the origin.
+        // The magnitude test is (x*x + y*y) + z*z <= 1e-3: 0.0316² = 0.00099856 is skipped; a point whose
+        // magnitude is exactly 1e-3f32 is skipped too, the next f32 above is eligible.
         assert!(!got.contains(&5));
+        let at: Point3 = [0.031622618436813354, 9.999999747378752e-05, 0.0];
+        assert_eq!((at[0] * at[0] + at[1] * at[1]) + at[2] * at[2], 1e-3f32);
+        let mut r = vec![[1.0, 1.0, 1.0], at];
+        assert_eq!(farthest_point_sampling(&r, 2), vec![0, 0]);
+        r[1] = [0.0, 0.0, 0.0317];
+        assert_eq!(farthest_point_sampling(&r, 2), vec![0, 1]);
+        // Index 0 is taken first even when it is at the origin.
         let q = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0]];
         assert_eq!(farthest_point_sampling(&q, 3), vec![0, 2, 1]);
     }
