@@ -237,9 +237,27 @@ def forward_input(cloud_canonical, cloud_target, mask):
 # ----------------------------------------------------------------------------------------------------------
 # model and losses
 
+@torch.no_grad()
+def fast_knn(queries, points, k):
+    """kNN by torch.topk: the reference's neighbours except in the order of exactly tied distances.
+
+    The reference sorts every full distance row (stable, for bit-parity with Rust); training does not need
+    the tie rule and this is ~4x cheaper, a quarter of a training step.
+    """
+    from nsdp_ref.geometry import squared_distance
+    queries, points = queries.detach().float(), points.detach().float()
+    chunks = []
+    for start in range(0, queries.shape[1], 1024):
+        d = squared_distance(queries[:, start:start + 1024], points)
+        chunks.append(torch.topk(d, k, dim=-1, largest=False, sorted=True).indices)
+    return torch.cat(chunks, dim=1)
+
+
 def build_model(cfg):
-    """The reference end-to-end model (tools/nsdp_ref) in the configuration of `cfg`."""
+    """The reference end-to-end model (tools/nsdp_ref) in the configuration of `cfg`, with fast_knn."""
+    import nsdp_ref.model
     from nsdp_ref import NSDP, Config
+    nsdp_ref.model.knn = fast_knn  # the module-level name the encoder and decoder call
     return NSDP(Config.from_dict(net_config(cfg)))
 
 

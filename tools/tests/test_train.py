@@ -296,3 +296,18 @@ def test_fast_knn_matches_reference_knn_without_ties():
     g = torch.Generator().manual_seed(7)
     queries, points = torch.randn(2, 1500, 3, generator=g), torch.randn(2, 700, 3, generator=g)
     assert torch.equal(train.fast_knn(queries, points, 10), geometry.knn(queries, points, 10))
+
+
+def test_export_writes_a_model_file_naming_data_recipe_and_steps(tmp_path):
+    modelfile = pytest.importorskip("nsdp_ref.modelfile")
+    cfg = tiny_config(stage1_steps=1)
+    trainer = train.Trainer(cfg, tmp_path / "run", fake_datasets(), log=lambda *_: None)
+    trainer.run(max_steps=2)
+    out = tmp_path / "m.safetensors"
+    train.export(tmp_path / "run", out)
+    model, meta = modelfile.load_model(str(out))
+    assert "synthquad" in meta["nsdp.trained_on"] and "stage 2 (end to end) 1 steps" in meta["nsdp.trained_on"]
+    state = trainer.model.state_dict()
+    for name, tensor in model.state_dict().items():
+        if not name.endswith("num_batches_tracked"):
+            assert torch.equal(tensor, state[name]), name
