@@ -163,7 +163,7 @@ mod tests {
         // The magnitude test is (x*x + y*y) + z*z <= 1e-3: 0.0316² = 0.00099856 is skipped; a point whose
         // magnitude is exactly 1e-3f32 is skipped too, the next f32 above is eligible.
         assert!(!got.contains(&5));
-        let at: Point3 = [0.031622618436813354, 9.999999747378752e-05, 0.0];
+        let at: Point3 = [f32::from_bits(0x3d01_86b8), f32::from_bits(0x38d1_b717), 0.0];
         assert_eq!((at[0] * at[0] + at[1] * at[1]) + at[2] * at[2], 1e-3f32);
         let mut r = vec![[1.0, 1.0, 1.0], at];
         assert_eq!(farthest_point_sampling(&r, 2), vec![0, 0]);

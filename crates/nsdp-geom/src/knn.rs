@@ -94,7 +94,8 @@ fn brute_force(reference: &[Point3], q: Point3, best: &mut TopK) {
         }
         for (j, &dj) in d[..block.len()].iter().enumerate() {
             // Indices arrive in increasing order, so an equal distance never displaces the current k-th.
-            if !(dj >= best.worst()) {
+            // `dj < worst`, or NaN (offered, and ranked as +inf there).
+            if dj < best.worst() || dj.is_nan() {
                 best.offer(dj, (b * BLOCK + j) as u32);
             }
         }

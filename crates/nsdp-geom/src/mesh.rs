@@ -13,7 +13,9 @@ use crate::{GeomError, Point3};
 /// A triangle mesh: vertices in file order, faces as 0-based vertex indices in file order.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct Mesh {
+    /// Vertex positions, in file order.
     pub vertices: Vec<Point3>,
+    /// Triangles as 0-based indices into `vertices`, in file order (polygons fan-triangulated).
     pub faces: Vec<[u32; 3]>,
 }
 

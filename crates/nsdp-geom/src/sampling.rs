@@ -7,7 +7,9 @@ use crate::{Mesh, Point3, Rng};
 /// A point on a mesh surface: the face it lies on and its barycentric weights (summing to 1).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SurfaceSample {
+    /// Index of the face the sample lies on.
     pub face: u32,
+    /// Barycentric weights of the face's three vertices.
     pub bary: [f32; 3],
 }
 
@@ -27,7 +29,7 @@ pub fn sample_surface(mesh: &Mesh, n: usize, seed: u64) -> Vec<SurfaceSample> {
         total += if area.is_finite() { area } else { 0.0 };
         cumulative.push(total);
     }
-    let uniform_faces = !(total > 0.0);
+    let uniform_faces = total <= 0.0 || total.is_nan();
     let mut rng = Rng::new(seed);
     (0..n)
         .map(|_| {
