@@ -13,7 +13,7 @@ from .rig import Rig, skinning_matrix
 from .skin import mesh_problems, polygonise, primitive_sdf, skin_weights
 from .space import model_scale
 
-GENERATOR_VERSION = 1          # bump when a change alters generated identities (invalidates caches)
+GENERATOR_VERSION = 2          # bump when a change alters generated identities (invalidates caches)
 PER_TYPE = 6                   # identities per body type
 HELD_OUT_PER_TYPE = 1          # of which S2 holds out the last one(s)
 VERTEX_RANGE = (3000, 8000)

@@ -199,7 +199,8 @@ def build_skeleton(p: dict[str, float], min_radius: float = 0.0) -> Skeleton:
     head = b.pos("head")
     hdir = _dir(-p["head_pitch"], forward=True)
     hl, hr = p["head_len"] * L, p["head_r"] * L
-    b.ellipsoid("head", head + hdir * 0.35 * hl + [0, 0, 0.15 * hr], [0.9 * hr, 0.6 * hl, hr], 0.3 * nr)
+    # Skull along the head's own direction (an axis-aligned ellipsoid would stay level when the head dips).
+    b.capsule("head", head + hdir * 0.1 * hl + [0, 0, 0.1 * hr], head + hdir * 0.55 * hl, hr, 0.85 * hr, 0.3 * nr)
     sr = rmin(p["snout_r"] * L)
     snout_base = head + hdir * 0.55 * hl
     if p["trunk"] > 0:  # elephant: a hanging trunk chain instead of a snout
