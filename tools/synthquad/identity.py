@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -105,7 +106,7 @@ def build_identity(spec: IdentitySpec, seed: int) -> Identity:
 
 def save_identity(ident: Identity, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".tmp.npz")
+    tmp = path.with_name(f"{path.stem}.{os.getpid()}.tmp.npz")   # concurrent builders never share a temp file
     np.savez(tmp, verts=ident.verts, faces=ident.faces, weight_idx=ident.weight_idx, weights=ident.weights,
              joint_rest=ident.skel.rest, joint_parents=ident.skel.parents,
              meta=np.array(json.dumps({"name": ident.name, "body_type": ident.body_type, "params": ident.params,
