@@ -1,4 +1,4 @@
-"""Command line: build the identity cache, export a split as OBJ sequences, write examples/."""
+"""Command line: build the identity cache, export a split as OBJ sequences, write examples/, preview."""
 from __future__ import annotations
 
 import argparse
@@ -63,6 +63,12 @@ def cmd_examples(args) -> None:
         print(f"wrote {path}")
 
 
+def cmd_preview(args) -> None:
+    from .preview import contact_sheet
+    ds = Dataset(args.split, root=args.root, seed=args.catalogue_seed, lazy=True)
+    print(f"wrote {contact_sheet(ds, args.identity, args.out, t=args.time, seed=args.seed)}")
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(prog="python -m synthquad", description=__doc__)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -88,6 +94,15 @@ def main(argv=None) -> None:
     x.add_argument("--root", default="data/synthquad")
     x.add_argument("--seed", type=int, default=0)
     x.set_defaults(func=cmd_examples)
+    v = sub.add_parser("preview", help="PNG contact sheet: one identity in every motion family of a split")
+    v.add_argument("--identity", required=True, help="e.g. fox_05")
+    v.add_argument("--split", default="s2", choices=SPLITS, help="whose motion families to show (default s2)")
+    v.add_argument("--out", required=True, help="output .png")
+    v.add_argument("--time", type=float, default=0.6, help="normalised time of the frames (default 0.6)")
+    v.add_argument("--seed", type=int, default=0)
+    v.add_argument("--catalogue-seed", type=int, default=0)
+    v.add_argument("--root", default="data/synthquad")
+    v.set_defaults(func=cmd_preview)
     args = ap.parse_args(argv)
     args.func(args)
 
