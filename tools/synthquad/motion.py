@@ -108,8 +108,9 @@ def jump(b, t):
 def lie_down(b, t):
     p, rig = b.p, b.rig
     s = p["amp"] * _envelope(t, p["t_in"], p["t_hold"], p["t_out"])
-    for leg in ("fl", "fr"):
-        b.leg(leg, swing=-55 * DEG * s, flex=-20 * DEG * s)
+    for leg in ("fl", "fr"):          # forelegs stretched forward, paws back to flat
+        b.leg(leg, swing=-55 * DEG * s)
+        b.rot(rig.legs[leg][3], X, 45 * DEG * s)
     for leg in ("hl", "hr"):
         b.leg(leg, swing=-45 * DEG * s, flex=110 * DEG * s, abduct=8 * DEG * s)
     b.spread(rig.neck, X, -15 * DEG * s)
