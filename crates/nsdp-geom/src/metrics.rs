@@ -39,7 +39,7 @@ pub fn metrics(pred: &Mesh, gt: &Mesh, seed: u64) -> Result<Metrics, GeomError> 
         return Err(GeomError::NoFaces { path: None });
     }
     let sim = model_space(gt, UpAxis::Z);
-    let map = |m: &Mesh| Mesh { vertices: m.vertices.iter().map(|&p| sim.apply(p)).collect(), faces: m.faces.clone() };
+    let map = |m: &Mesh| Mesh { vertices: sim.apply_all(&m.vertices), faces: m.faces.clone() };
     let (p, g) = (map(pred), map(gt));
 
     let l2 = p.vertices.iter().zip(&g.vertices).map(|(a, b)| squared_distance_f64(*a, *b)).sum::<f64>() / p.vertices.len() as f64;

@@ -71,6 +71,16 @@ impl Similarity {
         [0, 1, 2].map(|k| (d[k] + self.center[k]) as f32)
     }
 
+    /// [`apply`](Self::apply) to every point.
+    pub fn apply_all(&self, points: &[Point3]) -> Vec<Point3> {
+        points.iter().map(|&p| self.apply(p)).collect()
+    }
+
+    /// [`inverse`](Self::inverse) of every point.
+    pub fn inverse_all(&self, points: &[Point3]) -> Vec<Point3> {
+        points.iter().map(|&p| self.inverse(p)).collect()
+    }
+
     /// The uniform scale factor (model units per input unit).
     pub fn scale(&self) -> f32 {
         self.scale as f32
@@ -228,7 +238,7 @@ mod tests {
         let mesh = test_mesh();
         for up in [UpAxis::Z, UpAxis::Y] {
             let sim = model_space(&mesh, up);
-            let mapped = Mesh { vertices: mesh.vertices.iter().map(|&p| sim.apply(p)).collect(), faces: mesh.faces.clone() };
+            let mapped = Mesh { vertices: sim.apply_all(&mesh.vertices), faces: mesh.faces.clone() };
             let (mu, cov) = surface_moments(&mapped);
             assert!(mu.iter().all(|c| c.abs() < 1e-6), "{mu:?}");
             let l = largest_eigenvalue(&cov).sqrt();
@@ -241,8 +251,7 @@ mod tests {
         let mesh = test_mesh();
         for up in [UpAxis::Z, UpAxis::Y] {
             let sim = model_space(&mesh, up);
-            for &p in &mesh.vertices {
-                let back = sim.inverse(sim.apply(p));
+            for (&p, &back) in mesh.vertices.iter().zip(&sim.inverse_all(&sim.apply_all(&mesh.vertices))) {
                 for k in 0..3 {
                     assert!((back[k] - p[k]).abs() <= 2.0 * f32::EPSILON * p[k].abs().max(1.0), "{p:?} -> {back:?}");
                 }
