@@ -227,3 +227,18 @@ def test_tdnet_encoding_shapes_and_channel_check():
     assert net.decode(enc, torch.randn(1, 9, 3)).shape == (1, 9, 3)
     with pytest.raises(ValueError):
         net.encode(torch.randn(1, 300, 3))
+
+
+def test_equal_widths_have_no_fc1_and_still_run():
+    from nsdp_ref import Config, DecoderConfig, EncoderConfig
+    config = Config(EncoderConfig((200, 50, 12), 8, 6, 1, 16, 16, False), DecoderConfig(16, 12, 4, 8, 2, 3))
+    model = NSDP(config).eval()
+    assert not hasattr(model.model_deform.encoder, "fc1")
+    assert not any(".fc1." in k for k in model.state_dict())
+    cloud, target, mask, queries = small_inputs(1, seed=2)
+    trace = {}
+    with torch.no_grad():
+        out = model(cloud[:, :200], target[:, :200], mask[:, :200], queries, trace)
+    assert out.shape == (1, 50, 3) and "backward.stage.fc1" not in trace
+    assert trace["forward.knn.final_transformers.0"].shape == (1, 12, 12)
+    assert trace["backward.knn.transition_downs.1"].shape == (1, 12, 8)
