@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Write the golden files of tests/golden/ that the Rust tests compare against (see tests/golden/README.md).
 
-  make_golden.py [--out tests/golden] [--seed 5] [--only small,released,mesh]
+  make_golden.py [--out tests/golden] [--seed 5] [--only small,released]
 
 Inputs are realistic: a closed quadruped surface (smooth union of ellipsoids, marching cubes) normalised to
 model space (SPEC section 4), point clouds sampled on it, handles on the regions of SPEC section 5. Every
