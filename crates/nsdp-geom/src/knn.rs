@@ -28,10 +28,10 @@ const CHUNK_QUERIES: usize = 64;
 /// `k > reference.len()` is a programming error (callers clamp k): it trips a debug assertion; release builds
 /// pad each row by repeating its farthest neighbour (an empty reference gives an empty result).
 pub fn knn(reference: &[Point3], queries: &[Point3], k: usize) -> Vec<u32> {
-    knn_with(reference, queries, k, KnnMethod::Auto)
+    KnnIndex::new(reference).query(queries, k)
 }
 
-/// How [`knn_with`] searches; every method returns the same indices.
+/// How a [`KnnIndex`] searches; every method returns the same indices.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum KnnMethod {
     /// Brute force up to [`BRUTE_FORCE_MAX_REFERENCE`] reference points, kd-tree above.
@@ -42,45 +42,79 @@ pub enum KnnMethod {
 
 /// [`knn`] with the search method forced (for tests and for measuring the crossover).
 pub fn knn_with(reference: &[Point3], queries: &[Point3], k: usize, method: KnnMethod) -> Vec<u32> {
-    debug_assert!(k <= reference.len(), "knn: k = {k} > {} reference points", reference.len());
-    let mut out = vec![0u32; queries.len() * k];
-    if k == 0 || queries.is_empty() {
-        return out;
+    KnnIndex::with_method(reference, method).query(queries, k)
+}
+
+/// A reference set prepared for repeated kNN queries (the kd-tree is built once), same rules as [`knn`].
+pub struct KnnIndex<'a> {
+    reference: &'a [Point3],
+    /// None: brute force (small or non-finite reference sets).
+    tree: Option<ImmutableKdTree<f32, 3>>,
+}
+
+impl<'a> KnnIndex<'a> {
+    /// Index `reference`, choosing brute force or a kd-tree by its size.
+    pub fn new(reference: &'a [Point3]) -> Self {
+        KnnIndex::with_method(reference, KnnMethod::Auto)
     }
-    if reference.is_empty() {
-        return Vec::new();
+
+    /// Index `reference` with the search method forced.
+    pub fn with_method(reference: &'a [Point3], method: KnnMethod) -> Self {
+        let use_tree = match method {
+            KnnMethod::Auto => reference.len() > BRUTE_FORCE_MAX_REFERENCE,
+            KnnMethod::BruteForce => false,
+            KnnMethod::KdTree => !reference.is_empty(),
+        };
+        // kiddo needs finite coordinates; a non-finite reference set is scanned instead.
+        let finite = reference.iter().all(|p| p.iter().all(|c| c.is_finite()));
+        let tree = if use_tree && finite { ImmutableKdTree::<f32, 3>::new_from_slice(reference).ok() } else { None };
+        KnnIndex { reference, tree }
     }
-    let kk = k.min(reference.len());
-    let finite = reference.iter().all(|p| p.iter().all(|c| c.is_finite()));
-    let use_tree = match method {
-        KnnMethod::Auto => reference.len() > BRUTE_FORCE_MAX_REFERENCE,
-        KnnMethod::BruteForce => false,
-        KnnMethod::KdTree => true,
-    };
-    let tree = if use_tree && finite {
-        ImmutableKdTree::<f32, 3>::new_from_slice(reference).ok()
-    } else {
-        None
-    };
-    let solve_chunk = |first_query: usize, rows: &mut [u32]| {
-        let mut best = TopK::new(kk);
-        for (row, q) in rows.chunks_exact_mut(k).zip(&queries[first_query..]) {
+
+    /// Number of reference points.
+    pub fn len(&self) -> usize {
+        self.reference.len()
+    }
+
+    /// Whether the reference set is empty.
+    pub fn is_empty(&self) -> bool {
+        self.reference.is_empty()
+    }
+
+    /// [`knn`] against this index: `[queries.len() × k]`, split over rayon's pool for large query sets.
+    pub fn query(&self, queries: &[Point3], k: usize) -> Vec<u32> {
+        if self.reference.is_empty() && k > 0 {
+            debug_assert!(false, "knn: k = {k} > 0 reference points");
+            return Vec::new();
+        }
+        let mut out = vec![0u32; queries.len() * k];
+        if queries.len() >= PARALLEL_MIN_QUERIES && k > 0 {
+            out.par_chunks_mut(CHUNK_QUERIES * k)
+                .enumerate()
+                .for_each(|(c, rows)| self.query_into(&queries[c * CHUNK_QUERIES..], k, rows));
+        } else {
+            self.query_into(queries, k, &mut out);
+        }
+        out
+    }
+
+    /// Single-threaded form for callers that split work themselves: fills `out` (`rows × k`, rows ≤
+    /// `queries.len()`) for the first `out.len() / k` queries, with no allocation on the brute-force path.
+    pub fn query_into(&self, queries: &[Point3], k: usize, out: &mut [u32]) {
+        debug_assert!(k <= self.reference.len(), "knn: k = {k} > {} reference points", self.reference.len());
+        if k == 0 || self.reference.is_empty() {
+            return;
+        }
+        let mut best = TopK::new(k.min(self.reference.len()));
+        for (row, q) in out.chunks_exact_mut(k).zip(queries) {
             best.clear();
-            match &tree {
-                Some(tree) if q.iter().all(|c| c.is_finite()) => tree_query(tree, reference, *q, &mut best),
-                _ => brute_force(reference, *q, &mut best),
+            match &self.tree {
+                Some(tree) if q.iter().all(|c| c.is_finite()) => tree_query(tree, self.reference, *q, &mut best),
+                _ => brute_force(self.reference, *q, &mut best),
             }
             best.write(row);
         }
-    };
-    if queries.len() >= PARALLEL_MIN_QUERIES {
-        out.par_chunks_mut(CHUNK_QUERIES * k)
-            .enumerate()
-            .for_each(|(c, rows)| solve_chunk(c * CHUNK_QUERIES, rows));
-    } else {
-        solve_chunk(0, &mut out);
     }
-    out
 }
 
 /// Scan every reference point: distances for a block go to a stack buffer (a vectorisable loop), then only
@@ -259,6 +293,21 @@ mod tests {
         let two = rayon::ThreadPoolBuilder::new().num_threads(2).build().unwrap().install(|| knn(&r, &q, 16));
         assert_eq!(one, two);
         assert_eq!(one, knn_reference(&r, &q, 16));
+    }
+
+    #[test]
+    fn knn_index_is_reusable_and_query_into_matches() {
+        let r = random_points(2000, 15);
+        let q = random_points(300, 16);
+        let index = KnnIndex::new(&r);
+        let want = knn_reference(&r, &q, 16);
+        assert_eq!(index.query(&q, 16), want);
+        let mut out = vec![0u32; 100 * 16];
+        index.query_into(&q[200..], 16, &mut out);
+        assert_eq!(out, &want[200 * 16..]);
+        let small = KnnIndex::new(&r[..50]);
+        assert_eq!(small.query(&q, 7), knn_reference(&r[..50], &q, 7));
+        assert_eq!(index.len(), 2000);
     }
 
     #[test]
