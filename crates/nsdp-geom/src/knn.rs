@@ -126,11 +126,13 @@ fn brute_force(reference: &[Point3], q: Point3, best: &mut TopK) {
         for (slot, p) in d.iter_mut().zip(block) {
             *slot = squared_distance(q, *p);
         }
+        let mut worst = best.worst();
         for (j, &dj) in d[..block.len()].iter().enumerate() {
             // Indices arrive in increasing order, so an equal distance never displaces the current k-th.
             // `dj < worst`, or NaN (offered, and ranked as +inf there).
-            if dj < best.worst() || dj.is_nan() {
+            if dj < worst || dj.is_nan() {
                 best.offer(dj, (b * BLOCK + j) as u32);
+                worst = best.worst();
             }
         }
     }
