@@ -1,0 +1,139 @@
+//! Linear layers, eval-mode BatchNorm as a per-channel affine map, and `Sequential(Linear, ReLU, Linear)`.
+
+use ndarray::{Array1, Array2, ArrayView2, ArrayViewMut2, Axis};
+
+use crate::ops::{gemm, relu_inplace};
+use crate::store::{LoadError, Params};
+
+/// `y = x Wᵀ + b` over rows of `x`; weights `[out, in]` as in PyTorch (Conv1d `[out, in, 1]` too).
+#[derive(Debug, Clone)]
+pub struct Linear {
+    w: Array2<f32>,
+    b: Option<Array1<f32>>,
+}
+
+impl Linear {
+    /// Loads `weight` (and `bias` when `bias`) of the module `p`.
+    pub fn load(p: &Params, in_dim: usize, out_dim: usize, bias: bool) -> Result<Self, LoadError> {
+        let w = Array2::from_shape_vec((out_dim, in_dim), p.tensor("weight", &[out_dim, in_dim])?)
+            .expect("shape checked");
+        let b = if bias { Some(Array1::from(p.tensor("bias", &[out_dim])?)) } else { None };
+        Ok(Linear { w, b })
+    }
+
+    /// Stacks linears with the same input into one whose output is their outputs side by side.
+    pub fn concat(parts: &[&Linear]) -> Linear {
+        let views: Vec<_> = parts.iter().map(|l| l.w.view()).collect();
+        let w = ndarray::concatenate(Axis(0), &views).expect("same input width");
+        let b = parts
+            .iter()
+            .map(|l| l.b.clone().unwrap_or_else(|| Array1::zeros(l.out_dim())))
+            .reduce(|a, b| ndarray::concatenate(Axis(0), &[a.view(), b.view()]).expect("1-D"));
+        Linear { w, b }
+    }
+
+    /// Input width.
+    pub fn in_dim(&self) -> usize {
+        self.w.ncols()
+    }
+
+    /// Output width.
+    pub fn out_dim(&self) -> usize {
+        self.w.nrows()
+    }
+
+    /// Folds a following affine map: `a(x Wᵀ + b)` becomes one linear.
+    pub fn then_affine(mut self, a: &Affine) -> Linear {
+        for (mut row, &s) in self.w.rows_mut().into_iter().zip(a.scale.iter()) {
+            row *= s;
+        }
+        let b = self.b.take().unwrap_or_else(|| Array1::zeros(self.out_dim()));
+        self.b = Some(&b * &a.scale + &a.shift);
+        self
+    }
+
+    /// `out = x Wᵀ + b`.
+    pub fn forward_into(&self, x: ArrayView2<f32>, mut out: ArrayViewMut2<f32>) {
+        match &self.b {
+            Some(b) => {
+                let dim = out.raw_dim();
+                out.assign(&b.broadcast(dim).expect("bias width"));
+                gemm(x, self.w.t(), 1.0, out);
+            }
+            None => gemm(x, self.w.t(), 0.0, out),
+        }
+    }
+
+    /// `x Wᵀ + b`, freshly allocated (load-time and per-encoding use).
+    pub fn forward(&self, x: ArrayView2<f32>) -> Array2<f32> {
+        let mut out = Array2::zeros((x.nrows(), self.out_dim()));
+        self.forward_into(x, out.view_mut());
+        out
+    }
+
+    /// `W v + b` for a single vector.
+    pub fn forward_vec(&self, v: &[f32]) -> Vec<f32> {
+        let x = ArrayView2::from_shape((1, v.len()), v).expect("vector");
+        self.forward(x).into_raw_vec_and_offset().0
+    }
+}
+
+/// Eval-mode BatchNorm, `y = (x - mean) / sqrt(var + 1e-5) * weight + bias`, kept as `y = x * scale + shift`.
+#[derive(Debug, Clone)]
+pub struct Affine {
+    scale: Array1<f32>,
+    shift: Array1<f32>,
+}
+
+impl Affine {
+    /// Loads a `BatchNorm1d(dim)` and folds its statistics (PyTorch's CPU inference path does the same).
+    pub fn load_batchnorm(p: &Params, dim: usize) -> Result<Self, LoadError> {
+        let weight = p.tensor("weight", &[dim])?;
+        let bias = p.tensor("bias", &[dim])?;
+        let mean = p.tensor("running_mean", &[dim])?;
+        let var = p.tensor("running_var", &[dim])?;
+        let scale: Array1<f32> = (0..dim).map(|c| weight[c] / (var[c] + 1e-5).sqrt()).collect();
+        let shift: Array1<f32> = (0..dim).map(|c| bias[c] - mean[c] * scale[c]).collect();
+        Ok(Affine { scale, shift })
+    }
+
+    /// Applies the map to every row.
+    pub fn apply_inplace(&self, mut x: ArrayViewMut2<f32>) {
+        for mut row in x.rows_mut() {
+            for ((v, &s), &t) in row.iter_mut().zip(self.scale.iter()).zip(self.shift.iter()) {
+                *v = *v * s + t;
+            }
+        }
+    }
+}
+
+/// `Sequential(Linear, ReLU, Linear)`: `mlp2(x) = L2(relu(L1(x)))` (modules `.0` and `.2`).
+#[derive(Debug, Clone)]
+pub struct Mlp2 {
+    /// First linear (`.0`).
+    pub l1: Linear,
+    /// Second linear (`.2`).
+    pub l2: Linear,
+}
+
+impl Mlp2 {
+    /// Loads `p.0` (`in → mid`) and `p.2` (`mid → out`), both with biases.
+    pub fn load(p: &Params, in_dim: usize, mid: usize, out_dim: usize) -> Result<Self, LoadError> {
+        Ok(Mlp2 { l1: Linear::load(&p.pp(0), in_dim, mid, true)?, l2: Linear::load(&p.pp(2), mid, out_dim, true)? })
+    }
+
+    /// `out = L2(relu(L1(x)))`, with `hidden` as scratch of `[rows, mid]`.
+    pub fn forward_into(&self, x: ArrayView2<f32>, mut hidden: ArrayViewMut2<f32>, out: ArrayViewMut2<f32>) {
+        self.l1.forward_into(x, hidden.view_mut());
+        relu_inplace(hidden.view_mut());
+        self.l2.forward_into(hidden.view(), out);
+    }
+
+    /// `L2(relu(L1(x)))`, freshly allocated.
+    pub fn forward(&self, x: ArrayView2<f32>) -> Array2<f32> {
+        let mut hidden = Array2::zeros((x.nrows(), self.l1.out_dim()));
+        let mut out = Array2::zeros((x.nrows(), self.l2.out_dim()));
+        self.forward_into(x, hidden.view_mut(), out.view_mut());
+        out
+    }
+}
