@@ -92,12 +92,18 @@ def build_identity(spec: IdentitySpec, seed: int) -> Identity:
         verts, faces = polygonise(skel, h)
         if VERTEX_RANGE[0] + 300 <= len(verts) <= VERTEX_RANGE[1] - 300:
             break
-    problems = mesh_problems(verts, faces)
-    if not VERTEX_RANGE[0] <= len(verts) <= VERTEX_RANGE[1]:
-        problems.append(f"{len(verts)} vertices, outside {VERTEX_RANGE}")
-    missing = _tips_covered(skel, verts, h)
-    if missing:
-        problems.append(f"parts lost in polygonisation: {missing}")
+    for attempt in range(5):
+        # A grid corner almost on the surface gives marching cubes a zero-area triangle: shift the grid.
+        if attempt:
+            verts, faces = polygonise(skel, h, shift=(0.37 * attempt) % 1.0)
+        problems = mesh_problems(verts, faces)
+        if not VERTEX_RANGE[0] <= len(verts) <= VERTEX_RANGE[1]:
+            problems.append(f"{len(verts)} vertices, outside {VERTEX_RANGE}")
+        missing = _tips_covered(skel, verts, h)
+        if missing:
+            problems.append(f"parts lost in polygonisation: {missing}")
+        if not problems:
+            break
     if problems:
         raise RuntimeError(f"identity {spec.name}: " + "; ".join(problems))
     idx, w = skin_weights(skel, verts, faces, tau=0.3 * params["leg_r"] * params["L"])

@@ -42,12 +42,13 @@ def skin_field(skel: Skeleton, pts: np.ndarray) -> np.ndarray:
     return field
 
 
-def polygonise(skel: Skeleton, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """Marching cubes of the skin field at voxel size h; returns the largest component, outward oriented."""
+def polygonise(skel: Skeleton, h: float, shift: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Marching cubes of the skin field at voxel size h (grid moved by shift * h along every axis);
+    returns the largest component, outward oriented."""
     lo = np.min([np.minimum(p.a, p.b if p.b is not None else p.a) for p in skel.primitives], axis=0)
     hi = np.max([np.maximum(p.a, p.b if p.b is not None else p.a) for p in skel.primitives], axis=0)
     reach = max(max(p.ra, p.rb) if p.kind == "capsule" else float(p.r.max()) for p in skel.primitives)
-    lo, hi = lo - reach - 3 * h, hi + reach + 3 * h
+    lo, hi = lo - reach - (3 + shift) * h, hi + reach + 3 * h
     axes = [lo[i] + h * np.arange(int(np.ceil((hi[i] - lo[i]) / h)) + 1) for i in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
     field = skin_field(skel, grid.reshape(-1, 3)).reshape(grid.shape[:3])
