@@ -1,0 +1,203 @@
+//! The deformation pipeline (SPEC 1): normalise → sample the encoder cloud → backward encoding →
+//! canonicalise samples and vertices → transfer handles → forward encoding → decode vertices → de-normalise.
+//!
+//! [`Deformer::canonicalize`] does everything that depends only on the source mesh, so one [`Canonical`] can be
+//! deformed many times with different handles without running the backward network again.
+
+use ndarray::Array2;
+use nsdp_geom::{interpolate, model_space, sample_surface, Mesh, Point3, Similarity, SurfaceSample, UpAxis};
+use nsdp_nn::{Model, TdNet};
+
+use crate::error::Error;
+use crate::handles::{transfer_to_samples, vertex_cloud, EncoderCloud, HandleFile};
+
+/// What the encoders see of the source mesh.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CloudSource {
+    /// This many area-weighted surface samples (plus the handle vertices, SPEC 5).
+    Samples(usize),
+    /// Exactly the mesh vertices (as the release does for user handles).
+    Vertices,
+}
+
+/// How the source mesh is brought into model space (SPEC 4).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Normalize {
+    /// Centroid and scale from the mesh's surface moments, with the given axis convention.
+    Auto(UpAxis),
+    /// The mesh is already in model space.
+    None,
+}
+
+/// Options of a deformation.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Options {
+    /// The encoder cloud; `None` = `Samples(npoints_per_layer[0])` of the model.
+    pub points: Option<CloudSource>,
+    /// Model-space mapping.
+    pub normalize: Normalize,
+    /// Seed of the surface sampling.
+    pub seed: u64,
+}
+
+impl Options {
+    /// The source mesh's model-space transform under these options.
+    pub fn to_model(&self, mesh: &Mesh) -> Similarity {
+        match self.normalize {
+            Normalize::Auto(up) => model_space(mesh, up),
+            Normalize::None => Similarity::identity(),
+        }
+    }
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options { points: None, normalize: Normalize::Auto(UpAxis::Z), seed: 0 }
+    }
+}
+
+/// A source mesh after the backward network: everything a deformation needs that does not depend on handles.
+pub struct Canonical {
+    source: Mesh,
+    to_model: Similarity,
+    model_vertices: Vec<Point3>,
+    /// `None` when the cloud is the vertices.
+    samples: Option<Vec<SurfaceSample>>,
+    canonical_samples: Vec<Point3>,
+    canonical_vertices: Vec<Point3>,
+}
+
+impl Canonical {
+    /// The source mesh, in its own units.
+    pub fn source(&self) -> &Mesh {
+        &self.source
+    }
+
+    /// The source's model-space transform.
+    pub fn to_model(&self) -> &Similarity {
+        &self.to_model
+    }
+
+    /// Ω_b of every source vertex, in model space.
+    pub fn canonical_vertices(&self) -> &[Point3] {
+        &self.canonical_vertices
+    }
+
+    /// Number of points in the backward encoder's cloud.
+    pub fn cloud_len(&self) -> usize {
+        self.samples.as_ref().map_or(self.model_vertices.len(), Vec::len)
+    }
+}
+
+/// The forward network's input for one set of handles: points in model space, canonical positions, handles.
+pub struct ForwardInput {
+    /// The encoder cloud with mask and masked targets, in the source's model space.
+    pub cloud: EncoderCloud,
+    /// Ω_b of every cloud point.
+    pub canonical: Vec<Point3>,
+}
+
+/// A model ready to deform meshes.
+pub struct Deformer {
+    model: Model,
+}
+
+impl Deformer {
+    /// Wraps a loaded model.
+    pub fn new(model: Model) -> Self {
+        Deformer { model }
+    }
+
+    /// The model.
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// Normalises the source, samples the encoder cloud, runs the backward encoder and canonicalises the cloud
+    /// and every vertex.
+    pub fn canonicalize(&self, mesh: &Mesh, options: &Options) -> Result<Canonical, Error> {
+        check_finite(mesh)?;
+        let to_model = options.to_model(mesh);
+        let model_vertices = to_model.apply_all(&mesh.vertices);
+        let config = &self.model.config;
+        let source = options.points.unwrap_or(CloudSource::Samples(config.encoder.npoints_per_layer[0]));
+        let (samples, cloud) = match source {
+            CloudSource::Samples(n) => {
+                let model_mesh = Mesh { vertices: model_vertices.clone(), faces: mesh.faces.clone() };
+                let samples = sample_surface(&model_mesh, n, options.seed);
+                let points = interpolate(&model_vertices, &mesh.faces, &samples);
+                (Some(samples), points)
+            }
+            CloudSource::Vertices => (None, model_vertices.clone()),
+        };
+        let needed = config.min_cloud_points();
+        if cloud.len() < needed {
+            return Err(Error::Input(format!(
+                "the encoder cloud has {} points, this model needs at least {needed} (--points)",
+                cloud.len()
+            )));
+        }
+        let backward = self.model.backward.encode(points_matrix(&cloud).view(), None);
+        let canonical_vertices = self.model.backward.decode(&backward, &model_vertices);
+        let canonical_samples = match samples {
+            Some(_) => self.model.backward.decode(&backward, &cloud),
+            None => Vec::new(),
+        };
+        Ok(Canonical { source: mesh.clone(), to_model, model_vertices, samples, canonical_samples, canonical_vertices })
+    }
+
+    /// The forward network's input for `handles` on a canonicalised source (SPEC 5 transfer).
+    pub fn forward_input(&self, canonical: &Canonical, handles: &HandleFile) -> Result<ForwardInput, Error> {
+        let vertex_handles = handles.resolve(&canonical.source, &canonical.to_model)?;
+        let c = canonical;
+        Ok(match &c.samples {
+            Some(samples) => {
+                let cloud = transfer_to_samples(&c.model_vertices, &c.source.faces, samples, &vertex_handles);
+                // The cloud is the samples, then the handle vertices in index order (see transfer_to_samples).
+                let handle_vertices = vertex_handles.targets.iter().enumerate().filter(|(_, t)| t.is_some());
+                let canonical: Vec<Point3> = c
+                    .canonical_samples
+                    .iter()
+                    .copied()
+                    .chain(handle_vertices.map(|(i, _)| c.canonical_vertices[i]))
+                    .collect();
+                ForwardInput { cloud, canonical }
+            }
+            None => ForwardInput {
+                cloud: vertex_cloud(&c.model_vertices, &vertex_handles),
+                canonical: c.canonical_vertices.clone(),
+            },
+        })
+    }
+
+    /// Deforms a canonicalised source with `handles`: the output mesh, in the source's units.
+    pub fn deform(&self, canonical: &Canonical, handles: &HandleFile) -> Result<Mesh, Error> {
+        let input = self.forward_input(canonical, handles)?;
+        let model_space = self.deform_model_space(&input, &canonical.canonical_vertices);
+        Ok(Mesh { vertices: canonical.to_model.inverse_all(&model_space), faces: canonical.source.faces.clone() })
+    }
+
+    /// Ω_f of `queries` (canonical positions) conditioned on `input`, in model space.
+    pub fn deform_model_space(&self, input: &ForwardInput, queries: &[Point3]) -> Vec<Point3> {
+        let forward: &TdNet = &self.model.forward;
+        let cloud = &input.cloud;
+        let x = Array2::from_shape_fn((input.canonical.len(), 7), |(i, c)| match c {
+            0..=2 => input.canonical[i][c],
+            3..=5 => cloud.targets[i][c - 3] * cloud.mask[i],
+            _ => cloud.mask[i],
+        });
+        let encoded = forward.encode(x.view(), None);
+        forward.decode(&encoded, queries)
+    }
+}
+
+fn points_matrix(points: &[Point3]) -> Array2<f32> {
+    Array2::from_shape_fn((points.len(), 3), |(i, c)| points[i][c])
+}
+
+fn check_finite(mesh: &Mesh) -> Result<(), Error> {
+    match mesh.vertices.iter().position(|v| v.iter().any(|c| !c.is_finite())) {
+        Some(i) => Err(Error::Input(format!("mesh vertex {i} has a non-finite coordinate"))),
+        None => Ok(()),
+    }
+}

@@ -1,0 +1,201 @@
+//! The `nsdp` binary end to end: a deform run against the PyTorch reference, determinism, and every bad
+//! input of SPEC sections 3, 5 and 6 (exit 2, one line on stderr, no output file).
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use common::{golden_path, max_abs_error, Golden};
+
+fn nsdp(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_nsdp")).args(args).output().expect("run nsdp")
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("nsdp-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// Writes the golden mesh case as an OBJ and a handle file; returns their paths.
+fn mesh_case(dir: &Path) -> (PathBuf, PathBuf, Golden) {
+    let golden = Golden::load("mesh-small.safetensors");
+    let mut obj = String::new();
+    for v in golden.points("mesh.vertices") {
+        obj.push_str(&format!("v {} {} {}\n", v[0], v[1], v[2]));
+    }
+    let faces = golden.idx("mesh.faces");
+    for f in faces.chunks_exact(3) {
+        obj.push_str(&format!("f {} {} {}\n", f[0] + 1, f[1] + 1, f[2] + 1));
+    }
+    let (mesh, handles) = (dir.join("mesh.obj"), dir.join("handles.json"));
+    std::fs::write(&mesh, obj).unwrap();
+    std::fs::write(&handles, &golden.metadata["handles_json"]).unwrap();
+    (mesh, handles, golden)
+}
+
+fn read_vertices(path: &Path) -> Vec<f32> {
+    nsdp_geom::Mesh::read_obj(path).expect("output OBJ").vertices.into_iter().flatten().collect()
+}
+
+fn model() -> String {
+    golden_path("small.model.safetensors").display().to_string()
+}
+
+#[test]
+fn deform_matches_the_pytorch_reference_end_to_end() {
+    let dir = temp_dir("e2e");
+    let (mesh, handles, golden) = mesh_case(&dir);
+    let out = dir.join("out.obj");
+    let run = nsdp(&[
+        "deform", "--mesh", mesh.to_str().unwrap(), "--handles", handles.to_str().unwrap(), "-o",
+        out.to_str().unwrap(), "--model", &model(), "--points", "vertices", "--normalize", "none",
+    ]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let e = max_abs_error(&read_vertices(&out), golden.f("mesh.output"));
+    println!("deform vs reference: max abs error {e:.2e}");
+    assert!(e <= 1e-4, "max abs error {e:e}");
+}
+
+#[test]
+fn deform_is_byte_identical_across_runs_and_thread_counts() {
+    let dir = temp_dir("determinism");
+    let (mesh, handles, _) = mesh_case(&dir);
+    let mut outputs = Vec::new();
+    for (i, threads) in ["1", "2", "2"].iter().enumerate() {
+        let out = dir.join(format!("out{i}.obj"));
+        let run = nsdp(&[
+            "deform", "--mesh", mesh.to_str().unwrap(), "--handles", handles.to_str().unwrap(), "-o",
+            out.to_str().unwrap(), "--model", &model(), "--points", "600", "--seed", "3", "--threads", threads, "-q",
+        ]);
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        assert!(run.stderr.is_empty(), "--quiet printed {}", String::from_utf8_lossy(&run.stderr));
+        outputs.push(std::fs::read(&out).unwrap());
+    }
+    assert_eq!(outputs[0], outputs[1], "1 vs 2 threads");
+    assert_eq!(outputs[1], outputs[2], "two runs with 2 threads");
+}
+
+/// Runs a command that must fail with exit 2, one line on stderr and no output file.
+fn assert_bad_input(args: &[&str], out: &Path, expect: &str) {
+    let run = nsdp(args);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(2), "{args:?}: stderr {stderr}");
+    assert_eq!(stderr.trim_end().lines().count(), 1, "{args:?}: not one line: {stderr}");
+    assert!(stderr.contains(expect), "{args:?}: `{stderr}` lacks `{expect}`");
+    assert!(!out.exists(), "{args:?}: wrote an output file");
+    let leftovers: Vec<_> = std::fs::read_dir(out.parent().unwrap())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with(".out"))
+        .collect();
+    assert!(leftovers.is_empty(), "{args:?}: left a temporary file");
+}
+
+#[test]
+fn bad_inputs_exit_2_with_one_line_and_no_output() {
+    let dir = temp_dir("bad");
+    let (mesh, handles, _) = mesh_case(&dir);
+    let out = dir.join("out.obj");
+    let (m, h, o) = (mesh.to_str().unwrap(), handles.to_str().unwrap(), out.to_str().unwrap());
+    let model = model();
+    let write = |name: &str, text: &[u8]| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p.to_str().unwrap().to_string()
+    };
+    let base = |mesh: &str, handles: &str, model: &str| -> Vec<String> {
+        ["deform", "--mesh", mesh, "--handles", handles, "-o", o, "--model", model, "--points", "vertices"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect()
+    };
+    let run = |args: Vec<String>, expect: &str| {
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        assert_bad_input(&refs, &out, expect);
+    };
+
+    // SPEC 6: usage.
+    assert_bad_input(&["deform", "--mesh", m], &out, "required");
+    assert_bad_input(&["frobnicate"], &out, "unrecognized subcommand");
+    let mut args = base(m, h, &model);
+    args[10] = "many".into();
+    run(args, "many");
+    let mut args = base(m, h, &model);
+    args.extend(["--threads".into(), "0".into()]);
+    run(args, "--threads");
+    run(base(m, h, "/nonexistent/model.safetensors"), "/nonexistent/model.safetensors");
+    let mut args = base(m, h, &model);
+    args[6] = dir.join("no/such/dir/out.obj").display().to_string();
+    run(args, "does not exist");
+
+    // Meshes.
+    run(base("/nonexistent.obj", h, &model), "/nonexistent.obj");
+    run(base(&write("garbage.obj", b"v 1 2\nf 1 2 3\n"), h, &model), "garbage.obj");
+    run(base(&write("nofaces.obj", b"v 0 0 0\nv 1 0 0\n"), h, &model), "no faces");
+    run(base(&write("badidx.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 9\n"), h, &model), "badidx.obj");
+
+    // SPEC 3: model files.
+    run(base(m, h, &write("notst.safetensors", b"hello, I am not a model")), "notst.safetensors");
+    let bytes = std::fs::read(golden_path("small.model.safetensors")).unwrap();
+    run(base(m, h, &write("truncated.safetensors", &bytes[..bytes.len() / 2])), "truncated.safetensors");
+    let wrong = nsdp_nn::portable_model_file(&small_config_with(|c| c.decoder.hidden_dim = 16), 1);
+    let mislabelled = relabel(&wrong);
+    run(base(m, h, &write("shape.safetensors", &mislabelled)), "expected shape");
+
+    // SPEC 5: handle files.
+    let bad_handles: [(&str, &str); 6] = [
+        (r#"{"handles": [{"region": "head", "ofset": [0, 0, 1]}]}"#, "ofset"),
+        (r#"{"handles": [{"vertices": [99999], "offset": [0, 0, 1]}]}"#, "out of range"),
+        (r#"{"handles": [{"sphere": {"center": [9, 9, 9], "radius": 0.01}}]}"#, "selects no vertex"),
+        (r#"{"handles": [{"vertices": [1, 2], "target": [0, 0, 1]}]}"#, "target"),
+        (r#"{"handles": [{"vertices": [1], "offset": [0, 1e999, 0]}]}"#, "number out of range"),
+        (r#"{"handles": [{"vertices": [1], "offset": [0, 0, 1]}, {"vertices": [1]}]}"#, "different motions"),
+    ];
+    for (i, (json, expect)) in bad_handles.iter().enumerate() {
+        run(base(m, &write(&format!("h{i}.json"), json.as_bytes()), &model), expect);
+    }
+    run(base(m, &write("notjson.json", b"{nope"), &model), "notjson.json");
+}
+
+fn small_config_with(change: impl Fn(&mut nsdp_nn::Config)) -> nsdp_nn::Config {
+    let golden = Golden::load("small.safetensors");
+    let mut config = nsdp_nn::Config::from_json(&golden.metadata["config"]).unwrap();
+    change(&mut config);
+    config
+}
+
+/// A model file whose tensors are `bytes`' but whose `nsdp.config` claims the small golden config.
+fn relabel(bytes: &[u8]) -> Vec<u8> {
+    let golden = Golden::load("small.safetensors");
+    let file = safetensors::SafeTensors::deserialize(bytes).unwrap();
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes).unwrap();
+    let mut metadata = header.metadata().clone().unwrap();
+    metadata.insert("nsdp.config".into(), golden.metadata["config"].clone());
+    let tensors: Vec<(String, safetensors::tensor::TensorView)> =
+        file.iter().map(|(n, v)| (n.to_string(), v)).collect();
+    safetensors::tensor::serialize(tensors, Some(metadata)).unwrap()
+}
+
+#[test]
+fn info_shows_config_and_metadata() {
+    let run = nsdp(&["info", "--model", &model()]);
+    assert!(run.status.success());
+    let text = String::from_utf8_lossy(&run.stdout);
+    assert!(text.contains("npoints [512, 128, 32]"), "{text}");
+    assert!(text.contains("nsdp.trained_on"), "{text}");
+}
+
+#[test]
+fn eval_reports_zero_error_for_identical_meshes() {
+    let dir = temp_dir("eval");
+    let (mesh, _, _) = mesh_case(&dir);
+    let run = nsdp(&["eval", "--pred", mesh.to_str().unwrap(), "--gt", mesh.to_str().unwrap(), "--json"]);
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    assert_eq!(v["l2"], 0.0);
+    assert_eq!(v["cd"], 0.0);
+    assert!((v["fnc"].as_f64().unwrap() - 1.0).abs() < 1e-12);
+}
