@@ -29,6 +29,10 @@ import tempfile
 import time
 from pathlib import Path
 
+# On a shared 2-core machine at nice 19, spinning OpenMP workers burn our small share waiting for a
+# descheduled peer: passive waiting measured 3.7 s/step against 6.2 s/step (docs/MODEL.md).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 import numpy as np
 import torch
 import yaml
@@ -312,9 +316,20 @@ def stage2_losses(model, batch, tcfg):
 # ----------------------------------------------------------------------------------------------------------
 # data
 
-def open_dataset(split, tcfg):
+def open_dataset(split, tcfg, log=print):
+    """The synthquad split, built/cached on first use; an identity the generator refuses to build is left
+    out with a warning (and named in the log) rather than stopping the run."""
     from synthquad import Dataset
-    return Dataset(split=split, root=str(REPO / tcfg["data_root"]), seed=tcfg["data_seed"])
+    ds = Dataset(split=split, root=str(REPO / tcfg["data_root"]), seed=tcfg["data_seed"], lazy=True)
+    kept = []
+    for name in ds.identities:
+        try:
+            ds.identity(name)
+            kept.append(name)
+        except RuntimeError as err:
+            log(f"warning: {split}: leaving out {name}: {err}")
+    ds.identities = kept
+    return ds
 
 
 def validation_sets(tcfg, n_cloud, datasets):
