@@ -26,7 +26,12 @@ def cmd_build(args) -> None:
 
 def cmd_export(args) -> None:
     """One folder per sequence (frame_000.obj ... with identical connectivity) plus manifest.json."""
-    ds = Dataset(args.split, root=args.root, seed=args.catalogue_seed)
+    ds = Dataset(args.split, root=args.root, seed=args.catalogue_seed, lazy=True)
+    if args.identities:
+        unknown = set(args.identities) - set(ds.identities)
+        if unknown:
+            sys.exit(f"synthquad export: {sorted(unknown)} not in split {args.split}")
+        ds.identities = list(args.identities)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     sequences = []
@@ -37,7 +42,10 @@ def cmd_export(args) -> None:
         ident = seq.identity
         folder = f"{i:04d}_{ident.name}_{motion}"
         (out / folder).mkdir(exist_ok=True)
-        times = np.linspace(0.0, 1.0, args.frames)
+        if args.times == "random":   # independent uniform times, as sample_pair draws them
+            times = rng.uniform(0.0, 1.0, size=args.frames)
+        else:
+            times = np.linspace(0.0, 1.0, args.frames)
         for f, t in enumerate(times):
             verts = seq.world(t) if args.space == "mesh" else seq.model(t)
             write_obj(out / folder / f"frame_{f:03d}.obj", verts, ident.faces)
@@ -86,6 +94,10 @@ def main(argv=None) -> None:
     e.add_argument("--seed", type=int, default=0, help="seed of the sequences (default 0)")
     e.add_argument("--catalogue-seed", type=int, default=0, help="seed of the identities (default 0, as training)")
     e.add_argument("--root", default="data/synthquad", help="identity cache folder")
+    e.add_argument("--times", choices=["even", "random"], default="even",
+                   help="even: frames at linspace(0, 1, F) (default); random: F independent uniform times, "
+                        "in drawing order (with --frames 2: source/target pairs as sample_pair draws them)")
+    e.add_argument("--identities", nargs="+", help="restrict to these identities of the split")
     e.add_argument("--space", choices=["model", "mesh"], default="model",
                    help="model: SPEC 4 model space as in training (default); mesh: world metres with root motion")
     e.set_defaults(func=cmd_export)

@@ -181,3 +181,17 @@ def test_examples_are_valid_handle_files_on_disjoint_regions():
         pinned = [m for m, h in zip(masks, doc["handles"]) if not ("offset" in h or "target" in h)]
         assert all(m.any() for m in masks) and len(pinned) >= 4
         assert not (np.logical_or.reduce(moved) & np.logical_or.reduce(pinned)).any(), name
+
+
+def test_export_writes_sequences_with_shared_connectivity_and_manifest(pig_dataset, pig, tmp_path):
+    from synthquad.__main__ import main
+    out = tmp_path / "export"
+    main(["export", "--split", "train", "--identities", pig.name, "--root", str(pig_dataset.cache.parent),
+          "--out", str(out), "--sequences", "2", "--frames", "2", "--seed", "4", "--times", "random"])
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert [s["motion"] for s in manifest["sequences"]] == split_motions("train")[:2]
+    for seq in manifest["sequences"]:
+        assert seq["identity"] == pig.name and seq["frames"] == 2 and len(set(seq["times"])) == 2
+        frames = [read_obj(out / seq["folder"] / f"frame_{k:03d}.obj") for k in range(2)]
+        assert all(np.array_equal(f, pig.faces) for _, f in frames)
+        assert np.abs(surface_centroid(frames[0][0], pig.faces)).max() < 1e-4   # model space
