@@ -14,7 +14,7 @@ from . import motion as mo
 from .identity import GENERATOR_VERSION, Identity, build_identity, catalogue, is_held_out, load_identity, save_identity
 from .rig import forward_kinematics, skin
 from .skin import vertex_adjacency
-from .space import regions, to_model
+from .space import regions, to_model, model_scale
 
 SPLITS = ("train", "s1", "s2")
 HELD_OUT_MOTIONS = ("trot", "sit", "scratch")   # S1: seen identities doing these families
@@ -144,7 +144,12 @@ class Dataset:
         """Random identity, motion sequence and two frames of it, in model space (SPEC 4)."""
         seq = self.sample_sequence(rng)
         t_src, t_tgt = (float(x) for x in rng.uniform(0.0, 1.0, size=2))
-        source = seq.model(t_src)
+        faces = seq.identity.faces
+        src_world, tgt_world = seq.world(t_src), seq.world(t_tgt)
+        # Both frames take the SOURCE's own scale, as `nsdp deform` normalises a source by its own sigma_1
+        # (SPEC 4) and maps handle targets with the same transform; centroids stay per frame.
+        scale = model_scale(src_world, faces)
+        source = to_model(src_world, faces, scale)
         canonical, adjacency = self._identity_derived(seq.identity)
-        return Pair(seq.identity.faces, source, canonical, seq.model(t_tgt), regions(source),
+        return Pair(faces, source, canonical, to_model(tgt_world, faces, scale), regions(source),
                     seq.identity.name, seq.identity.body_type, seq.motion, (t_src, t_tgt), adjacency)
