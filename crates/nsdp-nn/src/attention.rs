@@ -5,7 +5,7 @@ use ndarray::{Array2, ArrayView2, ArrayViewMut2, Axis, Zip};
 use nsdp_geom::Point3;
 
 use crate::linear::{Affine, Linear, Mlp2};
-use crate::ops::{relu_inplace, softmax_weighted_sum};
+use crate::ops::softmax_weighted_sum;
 use crate::scratch::{par_row_chunks, Buf};
 use crate::store::{LoadError, Params};
 
@@ -213,8 +213,7 @@ impl TransformerSetAbstraction {
 
             // r1 = bnorm0(r1 + conv2(relu(bn1(conv1(r1))))).
             let mut h = s.conv_hidden.matrix(m, d);
-            self.conv1_bn1.forward_into(r1.view(), h.view_mut());
-            relu_inplace(h.view_mut());
+            self.conv1_bn1.forward_relu_into(r1.view(), h.view_mut());
             let mut t = s.second.matrix(m, d);
             self.conv2.forward_into(h.view(), t.view_mut());
             r1 += &t;

@@ -176,8 +176,7 @@ impl ResnetBlockFc {
         t.assign(&x);
         relu_inplace(t.view_mut());
         let mut u = b.matrix(n, w);
-        self.fc_0.forward_into(t.view(), u.view_mut());
-        relu_inplace(u.view_mut());
+        self.fc_0.forward_relu_into(t.view(), u.view_mut());
         self.fc_1.forward_into(u.view(), t.view_mut());
         x += &t;
     }

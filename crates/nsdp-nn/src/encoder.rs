@@ -8,7 +8,6 @@ use nsdp_geom::{farthest_point_sampling, knn, Point3};
 use crate::attention::{Neighbours, TransformerBlock, TransformerSetAbstraction};
 use crate::config::EncoderConfig;
 use crate::linear::{Affine, Linear, Mlp2};
-use crate::ops::relu_inplace;
 use crate::scratch::{par_row_chunks, Buf};
 use crate::store::{LoadError, Params};
 
@@ -72,11 +71,9 @@ impl ElementwiseMlp {
             let rows = out.nrows();
             let xs = x.slice(ndarray::s![first..first + rows, ..]);
             let mut a = h1.matrix(rows, dim);
-            self.conv1_bn1.forward_into(xs, a.view_mut());
-            relu_inplace(a.view_mut());
+            self.conv1_bn1.forward_relu_into(xs, a.view_mut());
             let mut b = h2.matrix(rows, dim);
-            self.conv2_bn2.forward_into(a.view(), b.view_mut());
-            relu_inplace(b.view_mut());
+            self.conv2_bn2.forward_relu_into(a.view(), b.view_mut());
             out.assign(&xs);
             out += &b;
             self.bn3.apply_inplace(out);

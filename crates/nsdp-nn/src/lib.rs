@@ -5,6 +5,7 @@ pub mod attention;
 pub mod config;
 pub mod decoder;
 pub mod encoder;
+pub mod gemm;
 pub mod linear;
 pub mod model;
 pub mod ops;

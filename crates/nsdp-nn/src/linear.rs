@@ -2,14 +2,14 @@
 
 use ndarray::{Array1, Array2, ArrayView2, ArrayViewMut2, Axis};
 
-use crate::ops::{gemm, relu_inplace};
+use crate::gemm::PackedLinear;
 use crate::store::{LoadError, Params};
 
 /// `y = x Wᵀ + b` over rows of `x`; weights `[out, in]` as in PyTorch (Conv1d `[out, in, 1]` too).
+/// A layer without bias has a zero one (adding 0.0 changes no value).
 #[derive(Debug, Clone)]
 pub struct Linear {
-    w: Array2<f32>,
-    b: Option<Array1<f32>>,
+    packed: PackedLinear,
 }
 
 impl Linear {
@@ -17,51 +17,46 @@ impl Linear {
     pub fn load(p: &Params, in_dim: usize, out_dim: usize, bias: bool) -> Result<Self, LoadError> {
         let w = Array2::from_shape_vec((out_dim, in_dim), p.tensor("weight", &[out_dim, in_dim])?)
             .expect("shape checked");
-        let b = if bias { Some(Array1::from(p.tensor("bias", &[out_dim])?)) } else { None };
-        Ok(Linear { w, b })
+        let b = if bias { p.tensor("bias", &[out_dim])? } else { vec![0.0; out_dim] };
+        Ok(Linear { packed: PackedLinear::new(w, b) })
     }
 
     /// Stacks linears with the same input into one whose output is their outputs side by side.
     pub fn concat(parts: &[&Linear]) -> Linear {
-        let views: Vec<_> = parts.iter().map(|l| l.w.view()).collect();
+        let views: Vec<_> = parts.iter().map(|l| l.packed.weights().view()).collect();
         let w = ndarray::concatenate(Axis(0), &views).expect("same input width");
-        let b = parts
-            .iter()
-            .map(|l| l.b.clone().unwrap_or_else(|| Array1::zeros(l.out_dim())))
-            .reduce(|a, b| ndarray::concatenate(Axis(0), &[a.view(), b.view()]).expect("1-D"));
-        Linear { w, b }
+        let b = parts.iter().flat_map(|l| l.packed.bias().iter().copied()).collect();
+        Linear { packed: PackedLinear::new(w, b) }
     }
 
     /// Input width.
     pub fn in_dim(&self) -> usize {
-        self.w.ncols()
+        self.packed.weights().ncols()
     }
 
     /// Output width.
     pub fn out_dim(&self) -> usize {
-        self.w.nrows()
+        self.packed.weights().nrows()
     }
 
     /// Folds a following affine map: `a(x Wᵀ + b)` becomes one linear.
-    pub fn then_affine(mut self, a: &Affine) -> Linear {
-        for (mut row, &s) in self.w.rows_mut().into_iter().zip(a.scale.iter()) {
+    pub fn then_affine(self, a: &Affine) -> Linear {
+        let mut w = self.packed.weights().clone();
+        for (mut row, &s) in w.rows_mut().into_iter().zip(a.scale.iter()) {
             row *= s;
         }
-        let b = self.b.take().unwrap_or_else(|| Array1::zeros(self.out_dim()));
-        self.b = Some(&b * &a.scale + &a.shift);
-        self
+        let b = self.packed.bias().iter().zip(a.scale.iter().zip(a.shift.iter())).map(|(b, (s, t))| b * s + t).collect();
+        Linear { packed: PackedLinear::new(w, b) }
     }
 
     /// `out = x Wᵀ + b`.
-    pub fn forward_into(&self, x: ArrayView2<f32>, mut out: ArrayViewMut2<f32>) {
-        match &self.b {
-            Some(b) => {
-                let dim = out.raw_dim();
-                out.assign(&b.broadcast(dim).expect("bias width"));
-                gemm(x, self.w.t(), 1.0, out);
-            }
-            None => gemm(x, self.w.t(), 0.0, out),
-        }
+    pub fn forward_into(&self, x: ArrayView2<f32>, out: ArrayViewMut2<f32>) {
+        self.packed.apply(x, out, false);
+    }
+
+    /// `out = relu(x Wᵀ + b)`, fused.
+    pub fn forward_relu_into(&self, x: ArrayView2<f32>, out: ArrayViewMut2<f32>) {
+        self.packed.apply(x, out, true);
     }
 
     /// `x Wᵀ + b`, freshly allocated (load-time and per-encoding use).
@@ -124,8 +119,7 @@ impl Mlp2 {
 
     /// `out = L2(relu(L1(x)))`, with `hidden` as scratch of `[rows, mid]`.
     pub fn forward_into(&self, x: ArrayView2<f32>, mut hidden: ArrayViewMut2<f32>, out: ArrayViewMut2<f32>) {
-        self.l1.forward_into(x, hidden.view_mut());
-        relu_inplace(hidden.view_mut());
+        self.l1.forward_relu_into(x, hidden.view_mut());
         self.l2.forward_into(hidden.view(), out);
     }
 

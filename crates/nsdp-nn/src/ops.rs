@@ -1,13 +1,6 @@
 //! The few numeric kernels every layer is built from.
 
-use ndarray::linalg::general_mat_mul;
 use ndarray::{ArrayView2, ArrayViewMut2};
-
-/// `c = a b + beta c`, single-threaded (parallelism lives one level up, over row chunks, so results do not
-/// depend on the thread count).
-pub fn gemm(a: ArrayView2<f32>, b: ArrayView2<f32>, beta: f32, mut c: ArrayViewMut2<f32>) {
-    general_mat_mul(1.0, &a, &b, beta, &mut c);
-}
 
 /// `x = max(x, 0)`.
 pub fn relu_inplace(mut x: ArrayViewMut2<f32>) {
@@ -18,6 +11,25 @@ pub fn relu_inplace(mut x: ArrayViewMut2<f32>) {
 /// `out_i = Σ_j softmax_j(logits_ij) ⊙ values_ij`, softmax over tokens separately per channel.
 /// `extra` adds one more token with the same logits and values for every centre (the decoder's global token).
 pub fn softmax_weighted_sum(
+    logits: ArrayView2<f32>,
+    values: ArrayView2<f32>,
+    k: usize,
+    extra: Option<(&[f32], &[f32])>,
+    out: ArrayViewMut2<f32>,
+    scratch: &mut Vec<f32>,
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") && out.is_standard_layout() {
+            // SAFETY: feature detected; `softmax_avx512` checks its slices' lengths.
+            unsafe { avx512::softmax_weighted_sum(logits, values, k, extra, out) };
+            return;
+        }
+    }
+    softmax_weighted_sum_scalar(logits, values, k, extra, out, scratch)
+}
+
+fn softmax_weighted_sum_scalar(
     logits: ArrayView2<f32>,
     values: ArrayView2<f32>,
     k: usize,
@@ -61,6 +73,74 @@ pub fn softmax_weighted_sum(
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    use ndarray::{ArrayView2, ArrayViewMut2};
+
+    /// `e^x` for `x <= 0` (softmax arguments after the max is subtracted), within ~2 ulp: Cody–Waite
+    /// reduction `x = n ln2 + r`, a degree-6 polynomial for `e^r`, then scaling by `2^n`.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    pub unsafe fn exp(x: __m512) -> __m512 {
+        let x = _mm512_max_ps(x, _mm512_set1_ps(-104.0));
+        let n = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
+            _mm512_mul_ps(x, _mm512_set1_ps(std::f32::consts::LOG2_E)),
+        );
+        let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693_145_75), x);
+        let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(1.428_606_8e-6), r);
+        let mut p = _mm512_set1_ps(1.0 / 720.0);
+        for c in [1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+            p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(c));
+        }
+        _mm512_scalef_ps(p, n)
+    }
+
+    /// # Safety
+    /// AVX-512F must be available. `logits`/`values` are `[out.nrows() * k, d]`, `out` is `[n, d]`.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn softmax_weighted_sum(
+        logits: ArrayView2<f32>,
+        values: ArrayView2<f32>,
+        k: usize,
+        extra: Option<(&[f32], &[f32])>,
+        mut out: ArrayViewMut2<f32>,
+    ) {
+        let d = logits.ncols();
+        let (l, v) = (logits.as_slice().expect("contiguous"), values.as_slice().expect("contiguous"));
+        assert!(l.len() >= out.nrows() * k * d && v.len() >= out.nrows() * k * d);
+        let o = out.as_slice_mut().expect("contiguous output");
+        for i in 0..o.len() / d {
+            for c in (0..d).step_by(16) {
+                let mask: __mmask16 = if d - c >= 16 { 0xffff } else { ((1u32 << (d - c)) - 1) as u16 };
+                let at = |s: &[f32], j: usize| _mm512_maskz_loadu_ps(mask, s.as_ptr().add(j * d + c));
+                let rows = i * k..(i + 1) * k;
+                let mut m = match extra {
+                    Some((el, _)) => _mm512_maskz_loadu_ps(mask, el.as_ptr().add(c)),
+                    None => at(l, rows.start),
+                };
+                for j in rows.clone() {
+                    m = _mm512_max_ps(m, at(l, j));
+                }
+                let (mut den, mut acc) = (_mm512_setzero_ps(), _mm512_setzero_ps());
+                for j in rows {
+                    let e = exp(_mm512_sub_ps(at(l, j), m));
+                    den = _mm512_add_ps(den, e);
+                    acc = _mm512_fmadd_ps(e, at(v, j), acc);
+                }
+                if let Some((el, ev)) = extra {
+                    let e = exp(_mm512_sub_ps(_mm512_maskz_loadu_ps(mask, el.as_ptr().add(c)), m));
+                    den = _mm512_add_ps(den, e);
+                    acc = _mm512_fmadd_ps(e, _mm512_maskz_loadu_ps(mask, ev.as_ptr().add(c)), acc);
+                }
+                let res = _mm512_div_ps(acc, _mm512_mask_blend_ps(mask, _mm512_set1_ps(1.0), den));
+                _mm512_mask_storeu_ps(o.as_mut_ptr().add(i * d + c), mask, res);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -76,6 +156,50 @@ mod tests {
         let w0 = 1.0 / (1.0 + 1f32.exp());
         assert!((out[[0, 0]] - (w0 * 1.0 + (1.0 - w0) * 3.0)).abs() < 1e-6);
         assert!((out[[0, 1]] - 3.0).abs() < 1e-6);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn vector_exp_is_accurate_on_softmax_arguments() {
+        if !std::arch::is_x86_feature_detected!("avx512f") {
+            return;
+        }
+        let mut worst = 0.0f64;
+        for i in 0..200_000 {
+            let x = -(i as f32) * 5e-4; // [-100, 0]
+            let mut out = [0.0f32; 16];
+            // SAFETY: feature detected above.
+            unsafe {
+                use std::arch::x86_64::*;
+                _mm512_storeu_ps(out.as_mut_ptr(), super::avx512::exp(_mm512_set1_ps(x)));
+            }
+            let want = (x as f64).exp();
+            if want > 1e-37 {
+                worst = worst.max(((out[0] as f64 - want) / want).abs());
+            }
+        }
+        assert!(worst < 3e-7, "worst relative error {worst:e}");
+    }
+
+    #[test]
+    fn vector_and_scalar_paths_agree() {
+        let (n, k, d) = (5, 7, 37);
+        let mut seed = 9u64;
+        let mut next = || {
+            seed = nsdp_geom::splitmix64(seed);
+            ((seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 40.0
+        };
+        let logits = Array2::from_shape_fn((n * k, d), |_| next());
+        let values = Array2::from_shape_fn((n * k, d), |_| next());
+        let (el, ev): (Vec<f32>, Vec<f32>) = (0..d).map(|_| (next(), next())).unzip();
+        for extra in [None, Some((el.as_slice(), ev.as_slice()))] {
+            let mut fast = Array2::zeros((n, d));
+            let mut slow = Array2::zeros((n, d));
+            softmax_weighted_sum(logits.view(), values.view(), k, extra, fast.view_mut(), &mut Vec::new());
+            softmax_weighted_sum_scalar(logits.view(), values.view(), k, extra, slow.view_mut(), &mut Vec::new());
+            let err = (&fast - &slow).iter().fold(0.0f32, |e, v| e.max(v.abs()));
+            assert!(err < 1e-5 * 20.0, "max abs error {err}");
+        }
     }
 
     #[test]

@@ -1,0 +1,235 @@
+//! The matrix product every layer runs on: `C = A Wᵀ + b` (optionally ReLU'd), with `W` packed once at load.
+//!
+//! On x86-64 with AVX-512 an in-house kernel computes 12 rows × 32 columns per step from panels of `W`
+//! packed as `[panel][k][32]` (zero-padded), with the bias and ReLU fused in. Elsewhere, or for strided
+//! inputs, `ndarray`'s `general_mat_mul` does the same product. Each output element is one sequential sum over
+//! `k`, independent of how rows are chunked, so results never depend on the thread count.
+
+use ndarray::linalg::general_mat_mul;
+use ndarray::{Array2, ArrayView2, ArrayViewMut2};
+
+/// Output columns per packed panel (two 16-float vectors).
+const NR: usize = 32;
+/// Rows per kernel step.
+const MR: usize = 12;
+
+/// The weights `[out, in]` and bias of a linear layer, plus the panel packing of the fast kernel.
+#[derive(Debug, Clone)]
+pub struct PackedLinear {
+    w: Array2<f32>,
+    bias: Vec<f32>,
+    /// `[ceil(out / NR)][in][NR]`, zero-padded past `out`.
+    panels: Vec<f32>,
+    /// `bias` zero-padded to a multiple of NR.
+    padded_bias: Vec<f32>,
+}
+
+impl PackedLinear {
+    /// Packs `w` (`[out, in]`) and `bias` (`out` values).
+    pub fn new(w: Array2<f32>, bias: Vec<f32>) -> Self {
+        let (n, k) = w.dim();
+        let np = n.div_ceil(NR);
+        let mut panels = vec![0.0; np * k * NR];
+        for j in 0..n {
+            let (p, c) = (j / NR, j % NR);
+            for q in 0..k {
+                panels[(p * k + q) * NR + c] = w[[j, q]];
+            }
+        }
+        let mut padded_bias = bias.clone();
+        padded_bias.resize(np * NR, 0.0);
+        PackedLinear { w, bias, panels, padded_bias }
+    }
+
+    /// The weights, `[out, in]`.
+    pub fn weights(&self) -> &Array2<f32> {
+        &self.w
+    }
+
+    /// The bias.
+    pub fn bias(&self) -> &[f32] {
+        &self.bias
+    }
+
+    /// `out = a Wᵀ + b`, then `max(·, 0)` when `relu`.
+    pub fn apply(&self, a: ArrayView2<f32>, mut out: ArrayViewMut2<f32>, relu: bool) {
+        debug_assert_eq!(a.ncols(), self.w.ncols());
+        debug_assert_eq!(out.dim(), (a.nrows(), self.w.nrows()));
+        #[cfg(target_arch = "x86_64")]
+        {
+            let unit = a.strides()[1] == 1 && out.strides()[1] == 1 && a.strides()[0] >= 0 && out.strides()[0] >= 0;
+            if unit && std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the feature was detected; shapes are checked by the callers' loaders and the
+                // debug assertions above; strides are non-negative with unit column stride.
+                unsafe { avx512::linear(self, a, out, relu) };
+                return;
+            }
+        }
+        let dim = out.raw_dim();
+        let bias = ArrayView2::from_shape((1, self.bias.len()), &self.bias).expect("bias row");
+        out.assign(&bias.broadcast(dim).expect("bias width"));
+        general_mat_mul(1.0, &a, &self.w.t(), 1.0, &mut out);
+        if relu {
+            out.mapv_inplace(|v| v.max(0.0));
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    use ndarray::{ArrayView2, ArrayViewMut2};
+
+    use super::{PackedLinear, MR, NR};
+
+    /// # Safety
+    /// AVX-512F must be available; `a` and `out` have unit column stride and matching shapes.
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn linear(pl: &PackedLinear, a: ArrayView2<f32>, mut out: ArrayViewMut2<f32>, relu: bool) {
+        let (m, k) = a.dim();
+        let n = pl.w.nrows();
+        let (lda, ldc) = (a.strides()[0] as usize, out.strides()[0] as usize);
+        let (ap, cp) = (a.as_ptr(), out.as_mut_ptr());
+        let np = n.div_ceil(NR);
+        let mut row = 0;
+        while row < m {
+            let rows = MR.min(m - row);
+            for p in 0..np {
+                let cols = NR.min(n - p * NR);
+                let args = Tile {
+                    k,
+                    a: ap.add(row * lda),
+                    lda,
+                    b: pl.panels.as_ptr().add(p * k * NR),
+                    bias: pl.padded_bias.as_ptr().add(p * NR),
+                    c: cp.add(row * ldc + p * NR),
+                    ldc,
+                    cols,
+                    relu,
+                };
+                match rows {
+                    12 => tile::<12>(&args),
+                    11 => tile::<11>(&args),
+                    10 => tile::<10>(&args),
+                    9 => tile::<9>(&args),
+                    8 => tile::<8>(&args),
+                    7 => tile::<7>(&args),
+                    6 => tile::<6>(&args),
+                    5 => tile::<5>(&args),
+                    4 => tile::<4>(&args),
+                    3 => tile::<3>(&args),
+                    2 => tile::<2>(&args),
+                    _ => tile::<1>(&args),
+                }
+            }
+            row += rows;
+        }
+    }
+
+    struct Tile {
+        k: usize,
+        a: *const f32,
+        lda: usize,
+        b: *const f32,
+        bias: *const f32,
+        c: *mut f32,
+        ldc: usize,
+        cols: usize,
+        relu: bool,
+    }
+
+    /// `R` rows × 32 columns: accumulators start at the bias, one FMA per row and vector per `k`.
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn tile<const R: usize>(t: &Tile) {
+        let b0 = _mm512_loadu_ps(t.bias);
+        let b1 = _mm512_loadu_ps(t.bias.add(16));
+        let mut lo = [b0; R];
+        let mut hi = [b1; R];
+        for q in 0..t.k {
+            let w0 = _mm512_loadu_ps(t.b.add(q * NR));
+            let w1 = _mm512_loadu_ps(t.b.add(q * NR + 16));
+            for i in 0..R {
+                let x = _mm512_set1_ps(*t.a.add(i * t.lda + q));
+                lo[i] = _mm512_fmadd_ps(x, w0, lo[i]);
+                hi[i] = _mm512_fmadd_ps(x, w1, hi[i]);
+            }
+        }
+        if t.relu {
+            let z = _mm512_setzero_ps();
+            for i in 0..R {
+                lo[i] = _mm512_max_ps(lo[i], z);
+                hi[i] = _mm512_max_ps(hi[i], z);
+            }
+        }
+        if t.cols == NR {
+            for i in 0..R {
+                let c = t.c.add(i * t.ldc);
+                _mm512_storeu_ps(c, lo[i]);
+                _mm512_storeu_ps(c.add(16), hi[i]);
+            }
+        } else {
+            let m0: __mmask16 = if t.cols >= 16 { 0xffff } else { (1u32 << t.cols) as u16 - 1 };
+            let m1: __mmask16 = if t.cols <= 16 { 0 } else { ((1u32 << (t.cols - 16)) - 1) as u16 };
+            for i in 0..R {
+                let c = t.c.add(i * t.ldc);
+                _mm512_mask_storeu_ps(c, m0, lo[i]);
+                _mm512_mask_storeu_ps(c.add(16), m1, hi[i]);
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::Array2;
+
+    fn reference(a: &Array2<f32>, w: &Array2<f32>, b: &[f32], relu: bool) -> Array2<f32> {
+        let mut out = a.dot(&w.t());
+        for mut r in out.rows_mut() {
+            for (v, bb) in r.iter_mut().zip(b) {
+                *v += bb;
+                if relu {
+                    *v = v.max(0.0);
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn packed_product_matches_naive_for_ragged_shapes() {
+        let mut seed = 1u64;
+        let mut next = || {
+            seed = nsdp_geom::splitmix64(seed);
+            (seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+        };
+        for &(m, k, n) in &[(1, 3, 5), (13, 7, 33), (25, 200, 200), (12, 256, 768), (7, 120, 3), (40, 4, 120)] {
+            let a = Array2::from_shape_fn((m, k), |_| next());
+            let w = Array2::from_shape_fn((n, k), |_| next());
+            let b: Vec<f32> = (0..n).map(|_| next()).collect();
+            let pl = PackedLinear::new(w.clone(), b.clone());
+            for relu in [false, true] {
+                let mut out = Array2::from_elem((m, n), f32::NAN);
+                pl.apply(a.view(), out.view_mut(), relu);
+                let want = reference(&a, &w, &b, relu);
+                let err = (&out - &want).iter().fold(0.0f32, |e, v| e.max(v.abs()));
+                assert!(err < 1e-4, "{m}x{k}x{n} relu={relu}: {err}");
+            }
+        }
+    }
+
+    #[test]
+    fn strided_output_columns_outside_the_view_are_untouched() {
+        let a = Array2::from_elem((3, 4), 1.0f32);
+        let w = Array2::from_elem((5, 4), 1.0f32);
+        let pl = PackedLinear::new(w, vec![0.0; 5]);
+        let mut big = Array2::from_elem((3, 9), -7.0f32);
+        pl.apply(a.view(), big.slice_mut(ndarray::s![.., 2..7]), false);
+        for r in big.rows() {
+            assert_eq!(r.to_vec(), vec![-7.0, -7.0, 4.0, 4.0, 4.0, 4.0, 4.0, -7.0, -7.0]);
+        }
+    }
+}
