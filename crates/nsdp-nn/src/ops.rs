@@ -79,8 +79,9 @@ mod avx512 {
 
     use ndarray::{ArrayView2, ArrayViewMut2};
 
-    /// `e^x` for `x <= 0` (softmax arguments after the max is subtracted), within ~2 ulp: Cody–Waite
-    /// reduction `x = n ln2 + r`, a degree-6 polynomial for `e^r`, then scaling by `2^n`.
+    /// `e^x` for `x <= 0` (softmax arguments after the max is subtracted), within about 1 ulp: Cody–Waite
+    /// reduction `x = n ln2 + r`, `e^r = 1 + r + r² P(r)` with the Cephes `expf` minimax polynomial, then
+    /// scaling by `2^n`.
     #[target_feature(enable = "avx512f")]
     #[inline]
     pub unsafe fn exp(x: __m512) -> __m512 {
@@ -88,13 +89,14 @@ mod avx512 {
         let n = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
             _mm512_mul_ps(x, _mm512_set1_ps(std::f32::consts::LOG2_E)),
         );
-        let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693_145_75), x);
-        let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(1.428_606_8e-6), r);
-        let mut p = _mm512_set1_ps(1.0 / 720.0);
-        for c in [1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693_359_4), x);
+        let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.121_944_4e-4), r);
+        let mut p = _mm512_set1_ps(1.987_569_1e-4);
+        for c in [1.398_199_9e-3, 8.333_452e-3, 4.166_579_6e-2, 1.666_666_5e-1, 5.000_000_1e-1] {
             p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(c));
         }
-        _mm512_scalef_ps(p, n)
+        let y = _mm512_fmadd_ps(_mm512_mul_ps(p, r), r, _mm512_add_ps(r, _mm512_set1_ps(1.0)));
+        _mm512_scalef_ps(y, n)
     }
 
     /// # Safety
@@ -178,7 +180,7 @@ mod tests {
                 worst = worst.max(((out[0] as f64 - want) / want).abs());
             }
         }
-        assert!(worst < 3e-7, "worst relative error {worst:e}");
+        assert!(worst < 1.5e-7, "worst relative error {worst:e}");
     }
 
     #[test]
