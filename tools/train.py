@@ -571,6 +571,32 @@ def export(run_dir, out_path):
     print(f"exported step {blob['state']['step']} of {run_dir} to {out_path}")
 
 
+def summary(run_dir, every=1000):
+    """Markdown: training state, the mean train loss near every `every` steps, and each validation's l2."""
+    blob = load_checkpoint(Path(run_dir) / "last.pt")
+    records = [json.loads(l) for l in (Path(run_dir) / "log.jsonl").read_text().splitlines() if l.strip()]
+    records = [r for r in records if r["step"] <= blob["state"]["step"]]  # drop steps redone after a resume
+    state = blob["state"]
+    lines = [f"checkpoint `{Path(run_dir) / 'last.pt'}`: step {state['step']}, stage {state['stage']}, "
+             f"{state['elapsed_s'] / 3600:.2f} h of training steps", ""]
+    val_keys = ["s1_l2", "s2_l2", "s2_free_l2", "s1_canonical_l2", "s2_canonical_l2"]
+    lines += ["| step | stage | train loss (mean of last 100 steps) | " + " | ".join(val_keys) + " |",
+              "| --- " * (3 + len(val_keys)) + "|"]
+    vals = {r["step"]: r for r in records if r["kind"] == "val"}
+    trains = [r for r in records if r["kind"] == "train"]
+    marks = sorted({s for s in vals if s % every == 0} | {max(vals)} if vals else set())
+    for step in marks:
+        near = [r["loss"] for r in trains if step - 100 < r["step"] <= step]
+        loss = f"{np.mean(near):.5f}" if near else "-"
+        lines.append(f"| {step} | {vals[step]['stage']} | {loss} | "
+                     + " | ".join(f"{vals[step][k]:.5f}" for k in val_keys) + " |")
+    if vals:
+        v = vals[max(vals)]
+        lines += ["", "no deformation (output = source) on the same pairs: "
+                  + ", ".join(f"{k} {v[k.replace('_l2', '_identity_l2')]:.5f}" for k in val_keys[:3])]
+    return "\n".join(lines)
+
+
 # ----------------------------------------------------------------------------------------------------------
 
 def parse_args(argv=None):
@@ -583,11 +609,15 @@ def parse_args(argv=None):
                    help="auto: stage 1 for train.stage1_steps steps, then stage 2; 1/2: force a stage")
     p.add_argument("--bench", type=int, metavar="STEPS", help="time STEPS steps of --config and exit")
     p.add_argument("--export", metavar="OUT", help="export --run-dir's last.pt to an nsdp model file and exit")
+    p.add_argument("--summary", action="store_true", help="print --run-dir's progress as Markdown and exit")
     return p.parse_args(argv)
 
 
 def main(argv=None):
     args = parse_args(argv)
+    if args.summary:
+        print(summary(args.run_dir))
+        return
     if args.export:
         if not args.run_dir:
             raise SystemExit("--export needs --run-dir")

@@ -245,6 +245,8 @@ def test_checkpoint_holds_model_optimizer_step_rng_and_config(tmp_path):
     vals = [json.loads(l) for l in (tmp_path / "r" / "log.jsonl").read_text().splitlines()]
     val = [v for v in vals if v["kind"] == "val"]
     assert val and {"s1_l2", "s2_l2", "s2_free_l2"} <= set(val[0])
+    text = train.summary(tmp_path / "r")
+    assert "step 2, stage 1" in text and "| 2 | 1 |" in text and "no deformation" in text
 
 
 def test_stage_schedule_and_forced_stage():
