@@ -310,6 +310,10 @@ def test_export_writes_a_model_file_naming_data_recipe_and_steps(tmp_path):
     model, meta = modelfile.load_model(str(out))
     assert "synthquad" in meta["nsdp.trained_on"] and "stage 2 (end to end) 1 steps" in meta["nsdp.trained_on"]
     state = trainer.model.state_dict()
+    resumed = train.Trainer(cfg, tmp_path / "run", fake_datasets(), log=lambda *_: None)
+    assert resumed.state["step"] == 2 and resumed.state["stage"] == 2
+    for name, tensor in resumed.model.state_dict().items():
+        assert torch.equal(tensor, state[name]), name
     for name, tensor in model.state_dict().items():
         if not name.endswith("num_batches_tracked"):
             assert torch.equal(tensor, state[name]), name
