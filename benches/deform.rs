@@ -1,0 +1,38 @@
+//! One whole deformation of the workload (canonicalise + deform: backward encoding, canonicalisation of cloud
+//! and vertices, forward encoding, decoding of all 5,000 vertices), and a re-deformation with new handles on a
+//! cached `Canonical` (issue 5 item 5: no backward network), for both encoder clouds, at 1 and 2 threads.
+//! File I/O and model loading are not included.
+
+mod common;
+
+use std::hint::black_box;
+
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
+use common::{modes, options, pool, Workload, THREADS};
+
+fn deform(c: &mut Criterion) {
+    let w = Workload::load();
+    let mut group = c.benchmark_group("deform");
+    for threads in THREADS {
+        let pool = pool(threads);
+        for (mode, points) in modes() {
+            let opts = options(points);
+            group.bench_function(BenchmarkId::new(format!("whole_{mode}"), format!("threads{threads}")), |b| {
+                pool.install(|| {
+                    b.iter(|| {
+                        let canonical = w.deformer.canonicalize(black_box(&w.mesh), &opts).expect("canonicalize");
+                        w.deformer.deform(&canonical, black_box(&w.handles)).expect("deform")
+                    })
+                })
+            });
+            let canonical = pool.install(|| w.deformer.canonicalize(&w.mesh, &opts).expect("canonicalize"));
+            group.bench_function(BenchmarkId::new(format!("redeform_{mode}"), format!("threads{threads}")), |b| {
+                pool.install(|| b.iter(|| w.deformer.deform(black_box(&canonical), black_box(&w.handles_b)).expect("deform")))
+            });
+        }
+    }
+    group.finish();
+}
+
+criterion_group! { name = benches; config = common::criterion(); targets = deform }
+criterion_main!(benches);
