@@ -6,7 +6,7 @@ use nsdp_geom::Point3;
 
 use crate::linear::{Affine, Linear, Mlp2};
 use crate::ops::softmax_weighted_sum;
-use crate::scratch::{par_row_chunks, Buf};
+use crate::scratch::{par_row_chunks, with_scratch, Buf};
 use crate::store::{LoadError, Params};
 
 /// Neighbour lists: row `i` holds the `k` token indices of centre `i`.
@@ -111,7 +111,7 @@ impl TransformerBlock {
         };
         let (d, k) = (self.dim, nb.k);
         let mut out = Array2::zeros((x.len(), d));
-        par_row_chunks(&mut out, k, AttnScratch::default, |s, first, mut out| {
+        par_row_chunks(&mut out, k, |first, mut out| with_scratch(|s: &mut AttnScratch| {
             let rows = out.nrows() * k;
             let mut rel = s.rel.matrix(rows, 3);
             relative_positions(rel.view_mut(), first, nb, |i| x[i], false, x);
@@ -134,7 +134,7 @@ impl TransformerBlock {
                 }
             }
             self.bn.apply_inplace(out);
-        });
+        }));
         out
     }
 }
@@ -193,7 +193,7 @@ impl TransformerSetAbstraction {
         let (k1, v1) = (self.w_ks.forward(f), self.w_vs.forward(f));
         let (k2, v2) = (self.w_ks2.forward(f), self.w_vs2.forward(f));
         let mut out = Array2::zeros((centres.len(), d));
-        par_row_chunks(&mut out, k, AttnScratch::default, |s, first, mut out| {
+        par_row_chunks(&mut out, k, |first, mut out| with_scratch(|s: &mut AttnScratch| {
             let m = out.nrows();
             let rows = m * k;
             let mut rel = s.rel.matrix(rows, 3);
@@ -232,7 +232,7 @@ impl TransformerSetAbstraction {
             self.bnorm1.apply_inplace(out.view_mut());
             out += &fc.slice(ndarray::s![first..first + m, ..]);
             self.bnorm2.apply_inplace(out);
-        });
+        }));
         out
     }
 }

@@ -8,7 +8,7 @@ use nsdp_geom::{farthest_point_sampling, knn, Point3};
 use crate::attention::{Neighbours, TransformerBlock, TransformerSetAbstraction};
 use crate::config::EncoderConfig;
 use crate::linear::{Affine, Linear, Mlp2};
-use crate::scratch::{par_row_chunks, Buf};
+use crate::scratch::{par_row_chunks, with_scratch, Buf};
 use crate::store::{LoadError, Params};
 
 /// What an encoder produces: anchors `c`, their local codes `z` and the global code `z_glo`.
@@ -67,7 +67,7 @@ impl ElementwiseMlp {
     pub fn forward(&self, x: ArrayView2<f32>) -> Array2<f32> {
         let dim = x.ncols();
         let mut out = Array2::zeros(x.raw_dim());
-        par_row_chunks(&mut out, 1, || (Buf::default(), Buf::default()), |(h1, h2), first, mut out| {
+        par_row_chunks(&mut out, 1, |first, mut out| with_scratch(|(h1, h2): &mut (Buf, Buf)| {
             let rows = out.nrows();
             let xs = x.slice(ndarray::s![first..first + rows, ..]);
             let mut a = h1.matrix(rows, dim);
@@ -77,7 +77,7 @@ impl ElementwiseMlp {
             out.assign(&xs);
             out += &b;
             self.bn3.apply_inplace(out);
-        });
+        }));
         out
     }
 }

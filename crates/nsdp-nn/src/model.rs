@@ -10,6 +10,7 @@ use nsdp_geom::Point3;
 use crate::config::Config;
 use crate::decoder::{CrossTransformerDecoder, DecoderContext, DecoderScratch};
 use crate::encoder::{Encoding, PointTransformerEncoder, Trace};
+use crate::scratch::with_scratch;
 use crate::store::{LoadError, Params, TensorStore};
 
 /// Queries decoded per parallel work item; fixed so results do not depend on the thread count.
@@ -52,9 +53,7 @@ impl TdNet {
         out.axis_chunks_iter_mut(Axis(0), QUERIES_PER_CHUNK)
             .into_par_iter()
             .zip(queries.par_chunks(QUERIES_PER_CHUNK))
-            .for_each_init(DecoderScratch::default, |s, (out, q)| {
-                self.decoder.decode_chunk(&encoded.context, q, s, out);
-            });
+            .for_each(|(out, q)| with_scratch(|s: &mut DecoderScratch| self.decoder.decode_chunk(&encoded.context, q, s, out)));
         out.rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect()
     }
 

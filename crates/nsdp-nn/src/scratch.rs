@@ -21,18 +21,31 @@ impl Buf {
 /// Rows of work per chunk: large enough for efficient matrix products, small enough to stay in cache.
 pub const ROWS_PER_CHUNK: usize = 512;
 
-/// Fills `out` chunk by chunk in parallel. `f(scratch, first_row, chunk)` writes rows
-/// `first_row .. first_row + chunk.nrows()`. Chunk boundaries depend only on `rows_per_item`, never on the
-/// thread count, so results are identical for any number of threads.
-pub fn par_row_chunks<S, I, F>(out: &mut Array2<f32>, rows_per_item: usize, init: I, f: F)
+/// Fills `out` chunk by chunk in parallel. `f(first_row, chunk)` writes rows `first_row .. first_row +
+/// chunk.nrows()`. Chunk boundaries depend only on `rows_per_item`, never on the thread count, so results are
+/// identical for any number of threads. Each item of work produces `rows_per_item` rows of matrix products.
+pub fn par_row_chunks<F>(out: &mut Array2<f32>, rows_per_item: usize, f: F)
 where
-    S: Send,
-    I: Fn() -> S + Sync + Send,
-    F: Fn(&mut S, usize, ArrayViewMut2<f32>) + Sync + Send,
+    F: Fn(usize, ArrayViewMut2<f32>) + Sync + Send,
 {
     let items = (ROWS_PER_CHUNK / rows_per_item.max(1)).max(1);
-    out.axis_chunks_iter_mut(Axis(0), items)
-        .into_par_iter()
-        .enumerate()
-        .for_each_init(init, |s, (c, chunk)| f(s, c * items, chunk));
+    out.axis_chunks_iter_mut(Axis(0), items).into_par_iter().enumerate().for_each(|(c, chunk)| f(c * items, chunk));
+}
+
+/// Per-thread scratch of type `T`, kept for the life of the thread so that buffers are allocated (and
+/// page-faulted) once, not per chunk. `f` must not re-enter `with_scratch` for the same `T`.
+pub fn with_scratch<T: Default + 'static, R>(f: impl FnOnce(&mut T) -> R) -> R {
+    use std::any::{Any, TypeId};
+    use std::cell::RefCell;
+    use std::collections::HashMap;
+    thread_local! {
+        static SCRATCH: RefCell<HashMap<TypeId, Box<dyn Any>>> = RefCell::new(HashMap::new());
+    }
+    // Take the value out while `f` runs, so nested use of another type's scratch is fine.
+    let mut value: Box<T> = SCRATCH.with_borrow_mut(|m| {
+        m.remove(&TypeId::of::<T>()).map(|b| b.downcast::<T>().expect("keyed by type")).unwrap_or_default()
+    });
+    let result = f(&mut value);
+    SCRATCH.with_borrow_mut(|m| m.insert(TypeId::of::<T>(), value));
+    result
 }

@@ -55,6 +55,8 @@ pub struct TensorStore {
     tensors: RefCell<HashMap<String, (Vec<usize>, Vec<f32>)>>,
     metadata: HashMap<String, String>,
     used: RefCell<BTreeSet<String>>,
+    /// Scalars in the file (or invented so far).
+    parameters: usize,
     /// Set for a store that invents every requested tensor from `(name, seed)` (see [`crate::portable`]).
     portable_seed: Option<u64>,
 }
@@ -71,7 +73,14 @@ impl TensorStore {
             let data = widen(name, view.dtype(), view.data())?;
             tensors.insert(name.to_string(), (view.shape().to_vec(), data));
         }
-        Ok(TensorStore { tensors: RefCell::new(tensors), metadata, used: RefCell::new(BTreeSet::new()), portable_seed: None })
+        let parameters = tensors.values().map(|(_, d): &(Vec<usize>, Vec<f32>)| d.len()).sum();
+        Ok(TensorStore {
+            tensors: RefCell::new(tensors),
+            metadata,
+            used: RefCell::new(BTreeSet::new()),
+            parameters,
+            portable_seed: None,
+        })
     }
 
     /// A store that fills every tensor it is asked for with portable random weights of `seed`.
@@ -80,6 +89,7 @@ impl TensorStore {
             tensors: RefCell::new(HashMap::new()),
             metadata: HashMap::new(),
             used: RefCell::new(BTreeSet::new()),
+            parameters: 0,
             portable_seed: Some(seed),
         }
     }
@@ -104,7 +114,7 @@ impl TensorStore {
 
     /// Total number of scalars stored.
     pub fn parameter_count(&self) -> usize {
-        self.tensors.borrow().values().map(|(_, d)| d.len()).sum()
+        self.parameters
     }
 
     /// Fails if some tensor was never read: the file and its configuration disagree.
@@ -124,15 +134,16 @@ impl TensorStore {
         if let Some(seed) = self.portable_seed {
             self.invent(name, shape, seed);
         }
-        let tensors = self.tensors.borrow();
-        let (found, data) = tensors.get(name).ok_or_else(|| LoadError::Missing(name.to_string()))?;
+        let mut tensors = self.tensors.borrow_mut();
+        let (found, _) = tensors.get(name).ok_or_else(|| LoadError::Missing(name.to_string()))?;
         // Conv1d weights `[out, in, 1]` are linears `[out, in]` (SPEC 2).
         let same = found == shape || (found.len() == 3 && found[2] == 1 && found[..2] == *shape);
         if !same {
             return Err(LoadError::Shape { name: name.to_string(), expected: shape.to_vec(), found: found.clone() });
         }
         self.used.borrow_mut().insert(name.to_string());
-        Ok(data.clone())
+        // A file's tensors are moved out (each is read once); invented ones stay for `tensors()`.
+        Ok(if self.portable_seed.is_some() { tensors[name].1.clone() } else { tensors.remove(name).expect("present").1 })
     }
 
     /// Portable weights for `name`. A bias belongs to a BatchNorm when its module's weight (always requested
@@ -170,11 +181,6 @@ impl<'a> Params<'a> {
     /// The tensor `name` of this module, which must have `shape`.
     pub fn tensor(&self, name: &str, shape: &[usize]) -> Result<Vec<f32>, LoadError> {
         self.store.take(&self.pp(name).prefix, shape)
-    }
-
-    /// Whether this module has a tensor `name`.
-    pub fn contains(&self, name: &str) -> bool {
-        self.store.tensors.borrow().contains_key(&self.pp(name).prefix)
     }
 }
 
