@@ -3,6 +3,7 @@
 use ndarray::{Array1, Array2, ArrayView2, ArrayViewMut2, Axis};
 
 use crate::gemm::PackedLinear;
+use crate::scratch::par_row_chunks;
 use crate::store::{LoadError, Params};
 
 /// `y = x Wᵀ + b` over rows of `x`; weights `[out, in]` as in PyTorch (Conv1d `[out, in, 1]` too).
@@ -59,10 +60,13 @@ impl Linear {
         self.packed.apply(x, out, true);
     }
 
-    /// `x Wᵀ + b`, freshly allocated (load-time and per-encoding use).
+    /// `x Wᵀ + b`, freshly allocated, rows split over threads (per-encoding projections of whole clouds).
     pub fn forward(&self, x: ArrayView2<f32>) -> Array2<f32> {
         let mut out = Array2::zeros((x.nrows(), self.out_dim()));
-        self.forward_into(x, out.view_mut());
+        par_row_chunks(&mut out, 1, |first, chunk| {
+            let rows = chunk.nrows();
+            self.forward_into(x.slice(ndarray::s![first..first + rows, ..]), chunk);
+        });
         out
     }
 
