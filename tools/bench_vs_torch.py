@@ -361,6 +361,7 @@ def measure(args, workload: Path) -> dict:
                                f"deformation_flops(as_reference=True) {reference_form[mode]['total']}")
     results = {"flops": flops, "flops_as_reference": reference_form, "torch_flop_counter": counted,
                "vertices": n_vertices, "handle_vertices": int(mask_np.sum()), "runs": {}}
+    outputs = {}  # (program, threads) -> first vertices-mode output, to compare across thread counts
     with tempfile.TemporaryDirectory(prefix="nsdp-bench-") as tmp:
         out_obj = Path(tmp) / "out.obj"
         for threads in args.threads:
@@ -381,6 +382,8 @@ def measure(args, workload: Path) -> dict:
                     if mode == "vertices":
                         got, _ = read_obj(out_obj)
                         errors.append(np.abs(got - out[0].numpy()).max(axis=1))
+                        outputs.setdefault(("torch", threads), out[0].numpy())
+                        outputs.setdefault(("nsdp", threads), got)
                     print(f"T={threads} {mode} #{r}: torch {t:.3f} s, nsdp engine {run['engine']:.2f} s, "
                           f"wall {run['wall']:.3f} s", file=sys.stderr)
                 entry = {
@@ -397,6 +400,11 @@ def measure(args, workload: Path) -> dict:
                     entry["max_abs_error"] = float(worst.max())
                     entry["fraction_within_1e-4"] = float((worst <= AGREEMENT).mean())
                 results["runs"][threads][mode] = entry
+    first = args.threads[0]
+    results["across_threads"] = {
+        f"{who} T={t} vs T={first}": float(np.abs(outputs[(who, t)] - outputs[(who, first)]).max())
+        for who in ("torch", "nsdp") for t in args.threads[1:] if (who, t) in outputs
+    }
     return results
 
 
@@ -433,6 +441,8 @@ def report(results: dict, args) -> str:
             if "max_abs_error" in e:
                 lines.append(f"T={threads} {mode}: nsdp vs torch max abs error {e['max_abs_error']:.3g}, "
                              f"{100 * e['fraction_within_1e-4']:.2f}% of {results['vertices']} vertices within 1e-4")
+    for name, err in results.get("across_threads", {}).items():
+        lines.append(f"vertices: {name}: max abs difference {err:.3g}")
     if len(args.threads) > 1:
         a, b = args.threads[0], args.threads[-1]
         for mode in args.modes:
