@@ -138,7 +138,10 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
     let options = Options {
         points: args.points,
         normalize: match (args.normalize, args.up) {
-            (NormalizeArg::None, _) => Normalize::None,
+            (NormalizeArg::None, UpArg::Y) => {
+                return Err(Error::Input("--up y maps axes during normalisation; it cannot go with --normalize none".into()))
+            }
+            (NormalizeArg::None, UpArg::Z) => Normalize::None,
             (NormalizeArg::Auto, UpArg::Z) => Normalize::Auto(UpAxis::Z),
             (NormalizeArg::Auto, UpArg::Y) => Normalize::Auto(UpAxis::Y),
         },
