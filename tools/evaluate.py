@@ -337,6 +337,8 @@ def report(rows, failures, args, context):
     text = verdict(rows)
     if text:
         lines += [text, ""]
+    if args.note:
+        lines += [args.note, ""]
     if failures:
         lines += [f"Failed runs ({len(failures)}), first: `{failures[0]}`", ""]
     lines += ["Reproduce:", "", "```", context["command"], "```"]
@@ -376,6 +378,7 @@ def parse_args(argv=None):
     p.add_argument("--patch-radius", type=float, nargs=2, default=[0.05, 0.1], metavar=("MIN", "MAX"),
                    help="free handles: patch radius range in model units (default 0.05 0.1)")
     p.add_argument("--arap-iterations", type=int, default=50, help="ARAP local/global iterations (default 50)")
+    p.add_argument("--note", help="a closing paragraph for the report (e.g. what the numbers mean, next lever)")
     p.add_argument("--update-doc", nargs="?", const=str(REPO / "docs" / "MODEL.md"), metavar="MD",
                    help="replace the evaluation section of this markdown file (default docs/MODEL.md)")
     args = p.parse_args(argv)
@@ -410,6 +413,19 @@ def git_commit():
         return "unknown"
 
 
+def reproduce_command(argv):
+    """The command line that remakes the table (the free-text --note left out)."""
+    kept, skip = [], False
+    for a in argv:
+        if skip:
+            skip = False
+        elif a == "--note":
+            skip = True
+        elif not a.startswith("--note="):
+            kept.append(shlex.quote(a))
+    return " ".join(["nice -n 10 python tools/evaluate.py"] + kept)
+
+
 def main(argv=None):
     args = parse_args(argv)
     out = Path(args.out)
@@ -425,8 +441,7 @@ def main(argv=None):
 
     context = {"date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
                "nsdp_version": version, "commit": git_commit(), "identities": {}, "model": None,
-               "command": " ".join(["python", "tools/evaluate.py"] + [shlex.quote(a) for a in
-                                                                    (argv if argv is not None else sys.argv[1:])])}
+               "command": reproduce_command(argv if argv is not None else sys.argv[1:])}
     try:
         from importlib.metadata import version as pkg_version
         context["igl"] = pkg_version("libigl")

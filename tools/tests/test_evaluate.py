@@ -39,7 +39,8 @@ def run(tmp_path_factory):
     doc = tmp / "MODEL.md"
     doc.write_text("# Model\n\nwritten by someone else\n")
     out = tmp / "eval"
-    code = evaluate.main(["--pairs", str(PAIRS), "--model", str(model), "--out", str(out), "--update-doc", str(doc)])
+    code = evaluate.main(["--pairs", str(PAIRS), "--model", str(model), "--out", str(out), "--update-doc", str(doc),
+                          "--note", "a closing note"])
     table = json.loads((out / "table.json").read_text())
     return {"code": code, "out": out, "rows": table["rows"], "doc": doc, "model": model,
             "cache": next(out.glob("pairs-*"))}
@@ -55,7 +56,7 @@ def test_table_has_every_split_handle_set_and_method(run):
     assert all(r["pairs"] == PAIRS and r["failed"] == 0 for r in run["rows"])
     text = (run["out"] / "table.md").read_text()
     assert text.count("| S1 |") == 6 and text.count("| S2 |") == 6
-    assert "python tools/evaluate.py --pairs 2" in text
+    assert "python tools/evaluate.py --pairs 2" in text and "--note" not in text and "a closing note" in text
 
 
 def test_no_deformation_row_is_the_source_target_distance(run):
