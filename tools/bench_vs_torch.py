@@ -221,11 +221,25 @@ def torch_samples_mode(model, cloud, vertices, mask, target, handles) -> torch.T
     return forward.decode(conditioned, canonical_vertices)
 
 
-def time_torch(fn) -> tuple[float, torch.Tensor]:
+def forward_anchor_gaps(model, vertices, mask, target) -> np.ndarray:
+    """Per vertex, the squared-distance gap between its nneigh-th and next-nearest forward anchor (reference):
+    near zero, rounding can swap the anchor set the decoder attends to."""
+    backward, forward = model.model_canonicalize, model.model_deform
     with torch.inference_mode():
-        start = time.perf_counter()
+        canonical = backward.decode(backward.encode(vertices), vertices)
+        m = mask[..., None]
+        anchors = forward.encode(torch.cat([canonical, target * m, m], dim=-1)).anchors
+        d = torch.sort(((canonical[0, :, None, :] - anchors[0, None]) ** 2).sum(-1), dim=1).values
+    k = model.config.decoder.nneigh
+    return (d[:, k] - d[:, k - 1]).numpy()
+
+
+def time_torch(fn) -> tuple[float, float, torch.Tensor]:
+    """(wall s, CPU s of this process, output)."""
+    with torch.inference_mode():
+        cpu, start = time.process_time(), time.perf_counter()
         out = fn()
-        return time.perf_counter() - start, out
+        return time.perf_counter() - start, time.process_time() - cpu, out
 
 
 STDERR_TIMES = {
@@ -238,16 +252,19 @@ def run_nsdp(binary: Path, workload: Path, out: Path, threads: int, points: str)
     cmd = [str(binary), "deform", "--mesh", str(workload / "source.obj"), "--handles", str(workload / "handles.json"),
            "-o", str(out), "--model", str(workload / "model.safetensors"), "--points", points,
            "--normalize", "none", "--threads", str(threads)]
+    before = os.times()
     start = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - start
+    after = os.times()
+    cpu = (after.children_user - before.children_user) + (after.children_system - before.children_system)
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()}")
     canon = STDERR_TIMES["canonicalise"].search(proc.stderr)
     deform = STDERR_TIMES["deform"].search(proc.stderr)
     if not canon or not deform:
         raise RuntimeError(f"nsdp printed no timings:\n{proc.stderr}")
-    return {"wall": wall, "canonicalise": float(canon.group(2)), "deform": float(deform.group(1)),
+    return {"wall": wall, "cpu": cpu, "canonicalise": float(canon.group(2)), "deform": float(deform.group(1)),
             "engine": float(canon.group(2)) + float(deform.group(1)), "cloud": int(canon.group(1)),
             "command": " ".join(cmd)}
 
@@ -361,7 +378,7 @@ def measure(args, workload: Path) -> dict:
                                f"deformation_flops(as_reference=True) {reference_form[mode]['total']}")
     results = {"flops": flops, "flops_as_reference": reference_form, "torch_flop_counter": counted,
                "vertices": n_vertices, "handle_vertices": int(mask_np.sum()), "runs": {}}
-    outputs = {}  # (program, threads) -> first vertices-mode output, to compare across thread counts
+    outputs = {}  # program -> every vertices-mode output, to compare runs and thread counts
     with tempfile.TemporaryDirectory(prefix="nsdp-bench-") as tmp:
         out_obj = Path(tmp) / "out.obj"
         for threads in args.threads:
@@ -372,22 +389,25 @@ def measure(args, workload: Path) -> dict:
             for mode in args.modes:
                 torch.set_num_threads(threads)
                 time_torch(torch_fn[mode])  # warm-up (allocator, thread pool)
-                torch_times, nsdp_runs, errors = [], [], []
+                torch_times, torch_cpu, nsdp_runs, errors = [], [], [], []
                 for r in range(args.repeats):
                     torch.set_num_threads(threads)
-                    t, out = time_torch(torch_fn[mode])
+                    t, cpu, out = time_torch(torch_fn[mode])
                     torch_times.append(t)
+                    torch_cpu.append(cpu)
                     run = run_nsdp(args.nsdp, workload, out_obj, threads, points_arg[mode])
                     nsdp_runs.append(run)
                     if mode == "vertices":
                         got, _ = read_obj(out_obj)
                         errors.append(np.abs(got - out[0].numpy()).max(axis=1))
-                        outputs.setdefault(("torch", threads), out[0].numpy())
-                        outputs.setdefault(("nsdp", threads), got)
+                        outputs.setdefault("torch", []).append(out[0].numpy())
+                        outputs.setdefault("nsdp", []).append(got)
                     print(f"T={threads} {mode} #{r}: torch {t:.3f} s, nsdp engine {run['engine']:.2f} s, "
                           f"wall {run['wall']:.3f} s", file=sys.stderr)
                 entry = {
                     "torch_s": torch_times,
+                    "torch_cpu_s": torch_cpu,
+                    "nsdp_cpu_s": [r["cpu"] for r in nsdp_runs],
                     "nsdp_engine_s": [r["engine"] for r in nsdp_runs],
                     "nsdp_canonicalise_s": [r["canonicalise"] for r in nsdp_runs],
                     "nsdp_deform_s": [r["deform"] for r in nsdp_runs],
@@ -397,13 +417,20 @@ def measure(args, workload: Path) -> dict:
                 }
                 if errors:
                     worst = np.max(errors, axis=0)
+                    gaps = forward_anchor_gaps(model, vertices, mask, target)
+                    entry["over_1e-4"] = int((worst > AGREEMENT).sum())
+                    entry["over_1e-3"] = [{"vertex": int(i), "error": float(worst[i]), "anchor_gap": float(gaps[i])}
+                                          for i in np.flatnonzero(worst > 1e-3)]
+                    entry["error_quantiles_50_99_99.9"] = [float(q) for q in np.quantile(worst, [0.5, 0.99, 0.999])]
+                    entry["max_abs_error_per_run"] = [float(e.max()) for e in errors]
+                    entry["fraction_within_1e-4_per_run"] = [float((e <= AGREEMENT).mean()) for e in errors]
+                    worst = np.max(errors, axis=0)
                     entry["max_abs_error"] = float(worst.max())
                     entry["fraction_within_1e-4"] = float((worst <= AGREEMENT).mean())
                 results["runs"][threads][mode] = entry
-    first = args.threads[0]
-    results["across_threads"] = {
-        f"{who} T={t} vs T={first}": float(np.abs(outputs[(who, t)] - outputs[(who, first)]).max())
-        for who in ("torch", "nsdp") for t in args.threads[1:] if (who, t) in outputs
+    # Each program against its own first vertices-mode run (every run, every T): its run-to-run spread.
+    results["self_spread"] = {
+        who: float(max(np.abs(o - outs[0]).max() for o in outs)) for who, outs in outputs.items()
     }
     return results
 
@@ -438,11 +465,22 @@ def report(results: dict, args) -> str:
             lines.append(f"T={threads} {mode}: nsdp canonicalise {median(e['nsdp_canonicalise_s']):.2f} s + deform "
                          f"{median(e['nsdp_deform_s']):.2f} s (cloud {e['nsdp_cloud']} points); torch min "
                          f"{min(e['torch_s']):.3f} s, nsdp engine min {min(e['nsdp_engine_s']):.2f} s")
+            lines.append(f"T={threads} {mode}: CPU s / wall s: torch {median(e['torch_cpu_s']) / median(e['torch_s']):.2f}, "
+                         f"nsdp {median(e['nsdp_cpu_s']) / median(e['nsdp_wall_s']):.2f} (whole process)")
             if "max_abs_error" in e:
+                per_run = ", ".join(f"{m:.2g}/{100 * f:.2f}%" for m, f in
+                                    zip(e["max_abs_error_per_run"], e["fraction_within_1e-4_per_run"]))
                 lines.append(f"T={threads} {mode}: nsdp vs torch max abs error {e['max_abs_error']:.3g}, "
-                             f"{100 * e['fraction_within_1e-4']:.2f}% of {results['vertices']} vertices within 1e-4")
-    for name, err in results.get("across_threads", {}).items():
-        lines.append(f"vertices: {name}: max abs difference {err:.3g}")
+                             f"{100 * e['fraction_within_1e-4']:.2f}% of {results['vertices']} vertices within 1e-4 "
+                             f"in every run (per run max/within: {per_run})")
+                q = e["error_quantiles_50_99_99.9"]
+                lines.append(f"T={threads} {mode}: error median {q[0]:.2g}, 99% {q[1]:.2g}, 99.9% {q[2]:.2g}; "
+                             f"{e['over_1e-4']} vertices over 1e-4; over 1e-3: "
+                             + (", ".join(f"vertex {o['vertex']} ({o['error']:.3g}; its 7th/8th forward anchors "
+                                          f"differ by {o['anchor_gap']:.2g} in squared distance)"
+                                          for o in e["over_1e-3"]) or "none"))
+    for who, err in results.get("self_spread", {}).items():
+        lines.append(f"vertices: {who} against its own first run (all runs, all T): max abs difference {err:.3g}")
     if len(args.threads) > 1:
         a, b = args.threads[0], args.threads[-1]
         for mode in args.modes:
