@@ -11,7 +11,7 @@ use nsdp::pipeline::CloudSource;
 
 fn decoder(c: &mut Criterion) {
     let w = Workload::load();
-    let canonical = w.deformer.canonicalize(&w.mesh, &options(CloudSource::Vertices)).expect("canonicalize");
+    let canonical = w.deformer.canonicalize(w.mesh.clone(), &options(CloudSource::Vertices)).expect("canonicalize");
     let input = w.deformer.forward_input(&canonical, &w.handles).expect("handles");
     let forward = &w.model().forward;
     let encoded = forward.encode(forward_matrix(&input).view(), None);

@@ -13,7 +13,7 @@ use nsdp::pipeline::CloudSource;
 fn encoders(c: &mut Criterion) {
     let w = Workload::load();
     let backward_input = points_matrix(&w.mesh.vertices);
-    let canonical = w.deformer.canonicalize(&w.mesh, &options(CloudSource::Vertices)).expect("canonicalize");
+    let canonical = w.deformer.canonicalize(w.mesh.clone(), &options(CloudSource::Vertices)).expect("canonicalize");
     let forward_input = forward_matrix(&w.deformer.forward_input(&canonical, &w.handles).expect("handles"));
     let model = w.model();
 

@@ -157,12 +157,13 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
         args.model.as_deref().map_or("embedded".to_string(), |p| p.display().to_string())
     ));
     let t = Instant::now();
-    let canonical = deformer.canonicalize(&mesh, &options)?;
+    let canonical = deformer.canonicalize(mesh, &options)?;
     say(format!("canonicalised with a {}-point cloud in {:.2} s", canonical.cloud_len(), t.elapsed().as_secs_f64()));
     let t = Instant::now();
-    let out = deformer.deform(&canonical, &handles)?;
+    let vertices = deformer.deform_vertices(&canonical, &handles)?;
     say(format!("deformed in {:.2} s", t.elapsed().as_secs_f64()));
-    out.write_obj(&args.output).map_err(|e| Error::Output(e.to_string()))?;
+    nsdp_geom::write_obj(&args.output, &vertices, &canonical.source().faces)
+        .map_err(|e| Error::Output(e.to_string()))?;
     say(format!("wrote {} ({:.2} s in all)", args.output.display(), start.elapsed().as_secs_f64()));
     Ok(())
 }

@@ -5,7 +5,7 @@
 //! use nsdp::{handles::HandleFile, pipeline::{Deformer, Options}, Mesh};
 //! let deformer = Deformer::new(nsdp::load_model(None)?);
 //! let mesh = Mesh::read_obj("fox.obj".as_ref())?;
-//! let canonical = deformer.canonicalize(&mesh, &Options::default())?;   // backward network, once
+//! let canonical = deformer.canonicalize(mesh, &Options::default())?;    // backward network, once
 //! let handles = HandleFile::read("lift.json".as_ref())?;
 //! let out = deformer.deform(&canonical, &handles)?;                     // forward network, per edit
 //! out.write_obj("out.obj".as_ref())?;

@@ -114,10 +114,10 @@ impl Deformer {
     }
 
     /// Normalises the source, samples the encoder cloud, runs the backward encoder and canonicalises the cloud
-    /// and every vertex.
-    pub fn canonicalize(&self, mesh: &Mesh, options: &Options) -> Result<Canonical, Error> {
-        check_finite(mesh)?;
-        let to_model = options.to_model(mesh);
+    /// and every vertex. The mesh is kept in the result ([`Canonical::source`]).
+    pub fn canonicalize(&self, mesh: Mesh, options: &Options) -> Result<Canonical, Error> {
+        check_finite(&mesh)?;
+        let to_model = options.to_model(&mesh);
         let model_vertices = to_model.apply_all(&mesh.vertices);
         let config = &self.model.config;
         let source = options.points.unwrap_or(CloudSource::Samples(config.encoder.npoints_per_layer[0]));
@@ -143,7 +143,7 @@ impl Deformer {
             Some(_) => self.model.backward.decode(&backward, &cloud),
             None => Vec::new(),
         };
-        Ok(Canonical { source: mesh.clone(), to_model, model_vertices, samples, canonical_samples, canonical_vertices })
+        Ok(Canonical { source: mesh, to_model, model_vertices, samples, canonical_samples, canonical_vertices })
     }
 
     /// The forward network's input for `handles` on a canonicalised source (SPEC 5 transfer).
@@ -172,9 +172,17 @@ impl Deformer {
 
     /// Deforms a canonicalised source with `handles`: the output mesh, in the source's units.
     pub fn deform(&self, canonical: &Canonical, handles: &HandleFile) -> Result<Mesh, Error> {
+        Ok(Mesh { vertices: self.deform_vertices(canonical, handles)?, faces: canonical.source.faces.clone() })
+    }
+
+    /// The deformed vertex positions, in the source's units (the faces are the source's).
+    pub fn deform_vertices(&self, canonical: &Canonical, handles: &HandleFile) -> Result<Vec<Point3>, Error> {
         let input = self.forward_input(canonical, handles)?;
-        let model_space = self.deform_model_space(&input, &canonical.canonical_vertices);
-        Ok(Mesh { vertices: canonical.to_model.inverse_all(&model_space), faces: canonical.source.faces.clone() })
+        let mut vertices = self.deform_model_space(&input, &canonical.canonical_vertices);
+        for v in &mut vertices {
+            *v = canonical.to_model.inverse(*v);
+        }
+        Ok(vertices)
     }
 
     /// Ω_f of `queries` (canonical positions) conditioned on `input`, in model space.

@@ -15,7 +15,7 @@ mod sampling;
 pub use error::GeomError;
 pub use fps::farthest_point_sampling;
 pub use knn::{knn, knn_with, KnnIndex, KnnMethod, BRUTE_FORCE_MAX_REFERENCE};
-pub use mesh::Mesh;
+pub use mesh::{write_obj, Mesh};
 pub use metrics::{metrics, Metrics, CD_SAMPLES};
 pub use normalize::{model_space, surface_moments, Similarity, UpAxis, MODEL_SPACE_EXTENT};
 pub use rng::{splitmix64, Rng};

@@ -5,10 +5,95 @@
 //! output line `v` N is the input's vertex N (SPEC 1: T' = (V + D(V), F)).
 
 use std::fs;
-use std::io::{BufWriter, Write};
+use std::io::{BufRead, BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use crate::{GeomError, Point3};
+
+/// Line-by-line OBJ parser behind [`Mesh::parse_obj`] and [`Mesh::read_obj`].
+#[derive(Default)]
+struct ObjParser {
+    vertices: Vec<Point3>,
+    faces: Vec<[u32; 3]>,
+    line_no: usize,
+    polygon: Vec<i64>,
+    /// Positive indices may point forward; those past the vertices seen so far are checked at the end.
+    forward: Vec<(usize, u64)>,
+}
+
+impl ObjParser {
+    fn line(&mut self, raw: &str) -> Result<(), GeomError> {
+        self.line_no += 1;
+        let line_no = self.line_no;
+        let err = |message: String| GeomError::Obj { path: None, line: line_no, message };
+        let content = raw.split('#').next().unwrap_or("").trim();
+        let mut tokens = content.split_whitespace();
+        match tokens.next() {
+            Some("v") => {
+                let mut p = [0.0f32; 3];
+                for (axis, slot) in p.iter_mut().enumerate() {
+                    let token = tokens.next().ok_or_else(|| err(format!("vertex has {axis} coordinates, 3 needed")))?;
+                    let value: f32 = token.parse().map_err(|_| err(format!("vertex coordinate `{token}` is not a number")))?;
+                    if !value.is_finite() {
+                        return Err(err(format!("vertex coordinate `{token}` is not finite")));
+                    }
+                    *slot = value;
+                }
+                self.vertices.push(p);
+            }
+            Some("f") => {
+                self.polygon.clear();
+                for token in tokens {
+                    let first = token.split('/').next().unwrap_or("");
+                    let index: i64 = first.parse().map_err(|_| err(format!("face index `{token}` is not an integer")))?;
+                    let absolute = match index {
+                        0 => return Err(err("face index 0 (OBJ indices start at 1)".to_string())),
+                        i if i < 0 => {
+                            let a = self.vertices.len() as i64 + i;
+                            if a < 0 {
+                                return Err(err(format!(
+                                    "relative face index {i} points before the first vertex ({} defined so far)",
+                                    self.vertices.len()
+                                )));
+                            }
+                            a
+                        }
+                        i => i - 1,
+                    };
+                    if absolute >= self.vertices.len() as i64 {
+                        self.forward.push((line_no, absolute as u64));
+                    }
+                    self.polygon.push(absolute);
+                }
+                if self.polygon.len() < 3 {
+                    return Err(err(format!("face has {} vertices, at least 3 needed", self.polygon.len())));
+                }
+                for i in 1..self.polygon.len() - 1 {
+                    // Range is checked in `finish`; clamp keeps the cast lossless meanwhile.
+                    let idx = |j: usize| self.polygon[j].min(u32::MAX as i64) as u32;
+                    self.faces.push([idx(0), idx(i), idx(i + 1)]);
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn finish(self) -> Result<Mesh, GeomError> {
+        if self.faces.is_empty() {
+            return Err(GeomError::NoFaces { path: None });
+        }
+        let n = self.vertices.len() as u64;
+        if let Some(&(line, bad)) = self.forward.iter().find(|&&(_, i)| i >= n || i > u32::MAX as u64) {
+            return Err(GeomError::Obj {
+                path: None,
+                line,
+                message: format!("face index {} is out of range (the file has {} vertices)", bad + 1, n),
+            });
+        }
+        Ok(Mesh { vertices: self.vertices, faces: self.faces })
+    }
+}
 
 /// A triangle mesh: vertices in file order, faces as 0-based vertex indices in file order.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -20,12 +105,23 @@ pub struct Mesh {
 }
 
 impl Mesh {
-    /// Read an OBJ file; see [`Mesh::parse_obj`] for what is accepted. Errors name the file and line.
+    /// Read an OBJ file; see [`Mesh::parse_obj`] for what is accepted. Errors name the file and line. The file is
+    /// parsed as it streams in, so memory holds the mesh, not its text.
     pub fn read_obj(path: &Path) -> Result<Mesh, GeomError> {
-        let bytes = fs::read(path).map_err(|source| GeomError::Io { path: path.to_path_buf(), source })?;
-        // Names and comments may be in any 8-bit encoding; numbers are ASCII either way.
-        let text = String::from_utf8_lossy(&bytes);
-        Mesh::parse_obj(&text).map_err(|e| e.with_path(path.to_path_buf()))
+        let io_err = |source| GeomError::Io { path: path.to_path_buf(), source };
+        let mut reader = BufReader::with_capacity(1 << 16, fs::File::open(path).map_err(io_err)?);
+        let mut parser = ObjParser::default();
+        let mut raw = Vec::new();
+        loop {
+            raw.clear();
+            if reader.read_until(b'\n', &mut raw).map_err(io_err)? == 0 {
+                break;
+            }
+            // Names and comments may be in any 8-bit encoding; numbers are ASCII either way.
+            let line = String::from_utf8_lossy(&raw);
+            parser.line(line.trim_end_matches(['\n', '\r'])).map_err(|e| e.with_path(path.to_path_buf()))?;
+        }
+        parser.finish().map_err(|e| e.with_path(path.to_path_buf()))
     }
 
     /// Parse OBJ text. `v` lines give vertices (extra values such as `w` or colours are ignored), `f` lines give
@@ -33,76 +129,11 @@ impl Mesh {
     /// statements (vt, vn, o, g, s, usemtl, mtllib, l, p, ...) are ignored. Errors: a malformed or non-finite
     /// number, a face index of 0 or out of range, a face with fewer than 3 vertices, no face at all.
     pub fn parse_obj(text: &str) -> Result<Mesh, GeomError> {
-        let mut vertices: Vec<Point3> = Vec::new();
-        let mut faces: Vec<[u32; 3]> = Vec::new();
-        // Positive indices may point forward; they are range-checked once all vertices are known.
-        let mut face_lines: Vec<usize> = Vec::new();
-        let mut polygon: Vec<i64> = Vec::new();
-        for (line_index, raw) in text.lines().enumerate() {
-            let line_no = line_index + 1;
-            let err = |message: String| GeomError::Obj { path: None, line: line_no, message };
-            let content = raw.split('#').next().unwrap_or("").trim();
-            let mut tokens = content.split_whitespace();
-            match tokens.next() {
-                Some("v") => {
-                    let mut p = [0.0f32; 3];
-                    for (axis, slot) in p.iter_mut().enumerate() {
-                        let token = tokens.next().ok_or_else(|| err(format!("vertex has {axis} coordinates, 3 needed")))?;
-                        let value: f32 = token.parse().map_err(|_| err(format!("vertex coordinate `{token}` is not a number")))?;
-                        if !value.is_finite() {
-                            return Err(err(format!("vertex coordinate `{token}` is not finite")));
-                        }
-                        *slot = value;
-                    }
-                    vertices.push(p);
-                }
-                Some("f") => {
-                    polygon.clear();
-                    for token in tokens {
-                        let first = token.split('/').next().unwrap_or("");
-                        let index: i64 = first.parse().map_err(|_| err(format!("face index `{token}` is not an integer")))?;
-                        let absolute = match index {
-                            0 => return Err(err("face index 0 (OBJ indices start at 1)".to_string())),
-                            i if i < 0 => {
-                                let a = vertices.len() as i64 + i;
-                                if a < 0 {
-                                    return Err(err(format!(
-                                        "relative face index {i} points before the first vertex ({} defined so far)",
-                                        vertices.len()
-                                    )));
-                                }
-                                a
-                            }
-                            i => i - 1,
-                        };
-                        polygon.push(absolute);
-                    }
-                    if polygon.len() < 3 {
-                        return Err(err(format!("face has {} vertices, at least 3 needed", polygon.len())));
-                    }
-                    for i in 1..polygon.len() - 1 {
-                        // Range is checked below; clamp keeps the cast lossless meanwhile.
-                        let idx = |j: usize| polygon[j].min(u32::MAX as i64) as u32;
-                        faces.push([idx(0), idx(i), idx(i + 1)]);
-                        face_lines.push(line_no);
-                    }
-                }
-                _ => {}
-            }
+        let mut parser = ObjParser::default();
+        for raw in text.lines() {
+            parser.line(raw)?;
         }
-        if faces.is_empty() {
-            return Err(GeomError::NoFaces { path: None });
-        }
-        for (face, &line) in faces.iter().zip(&face_lines) {
-            if let Some(&bad) = face.iter().find(|&&i| i as usize >= vertices.len()) {
-                return Err(GeomError::Obj {
-                    path: None,
-                    line,
-                    message: format!("face index {} is out of range (the file has {} vertices)", bad as u64 + 1, vertices.len()),
-                });
-            }
-        }
-        Ok(Mesh { vertices, faces })
+        parser.finish()
     }
 
     /// Serialise as OBJ text: `v x y z` lines (Rust's shortest round-trip float formatting, so reading the
@@ -122,20 +153,7 @@ impl Mesh {
     /// Write an OBJ file atomically: the text goes to a temporary file in the same directory, which is then
     /// renamed over `path`, so a reader never sees a partial file and a failure leaves no output.
     pub fn write_obj(&self, path: &Path) -> Result<(), GeomError> {
-        let io_err = |source| GeomError::Io { path: path.to_path_buf(), source };
-        let temp = temp_path(path);
-        let result = (|| {
-            let file = fs::File::create(&temp)?;
-            let mut writer = BufWriter::new(file);
-            writer.write_all(self.to_obj_string().as_bytes())?;
-            let file = writer.into_inner().map_err(|e| e.into_error())?;
-            file.sync_all()?;
-            fs::rename(&temp, path)
-        })();
-        if result.is_err() {
-            let _ = fs::remove_file(&temp);
-        }
-        result.map_err(io_err)
+        write_obj(path, &self.vertices, &self.faces)
     }
 
     /// Area of each face (half the cross-product norm), in mesh units squared.
@@ -290,4 +308,27 @@ mod tests {
         assert_eq!(m.face_areas(), vec![3.0, 3.0, 0.0]);
         assert_eq!(m.face_normals(), vec![[0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [0.0, 0.0, 0.0]]);
     }
+}
+
+/// Writes `vertices` and `faces` as an OBJ file, atomically (see [`Mesh::write_obj`]), streaming the text: the
+/// same bytes as [`Mesh::to_obj_string`].
+pub fn write_obj(path: &Path, vertices: &[Point3], faces: &[[u32; 3]]) -> Result<(), GeomError> {
+    let io_err = |source| GeomError::Io { path: path.to_path_buf(), source };
+    let temp = temp_path(path);
+    let result = (|| {
+        let mut writer = BufWriter::with_capacity(1 << 16, fs::File::create(&temp)?);
+        for v in vertices {
+            writeln!(writer, "v {} {} {}", v[0], v[1], v[2])?;
+        }
+        for f in faces {
+            writeln!(writer, "f {} {} {}", f[0] as u64 + 1, f[1] as u64 + 1, f[2] as u64 + 1)?;
+        }
+        let file = writer.into_inner().map_err(|e| e.into_error())?;
+        file.sync_all()?;
+        fs::rename(&temp, path)
+    })();
+    if result.is_err() {
+        let _ = fs::remove_file(&temp);
+    }
+    result.map_err(io_err)
 }

@@ -2,9 +2,8 @@
 
 use std::collections::HashMap;
 
-use ndarray::{Array2, ArrayView2, Axis};
-use ndarray::parallel::prelude::*;
-use rayon::slice::ParallelSlice;
+use ndarray::{ArrayView2, ArrayViewMut2};
+use rayon::prelude::*;
 use nsdp_geom::Point3;
 
 use crate::config::Config;
@@ -49,12 +48,12 @@ impl TdNet {
 
     /// Decodes `queries` against `encoded` in parallel chunks: the predicted positions, `[Q, 3]`.
     pub fn decode(&self, encoded: &Encoded, queries: &[Point3]) -> Vec<Point3> {
-        let mut out = Array2::zeros((queries.len(), 3));
-        out.axis_chunks_iter_mut(Axis(0), QUERIES_PER_CHUNK)
-            .into_par_iter()
-            .zip(queries.par_chunks(QUERIES_PER_CHUNK))
-            .for_each(|(out, q)| with_scratch(|s: &mut DecoderScratch| self.decoder.decode_chunk(&encoded.context, q, s, out)));
-        out.rows().into_iter().map(|r| [r[0], r[1], r[2]]).collect()
+        let mut out = vec![[0.0f32; 3]; queries.len()];
+        out.par_chunks_mut(QUERIES_PER_CHUNK).zip(queries.par_chunks(QUERIES_PER_CHUNK)).for_each(|(out, q)| {
+            let out = ArrayViewMut2::from_shape((out.len(), 3), out.as_flattened_mut()).expect("[Q, 3]");
+            with_scratch(|s: &mut DecoderScratch| self.decoder.decode_chunk(&encoded.context, q, s, out));
+        });
+        out
     }
 
     /// The anchors each query attends to (for tests), `[Q × nneigh]`.
