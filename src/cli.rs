@@ -200,19 +200,19 @@ fn eval(args: EvalArgs) -> Result<(), Error> {
 fn info(args: InfoArgs) -> Result<(), Error> {
     let model = nsdp::load_model(args.model.as_deref())?;
     let source = args.model.as_deref().map_or("embedded model".to_string(), |p| p.display().to_string());
-    println!("model       {source}");
-    println!("parameters  {}", model.parameters);
+    println!("model           {source}");
+    println!("parameters      {}", model.parameters);
     let e = &model.config.encoder;
     let d = &model.config.decoder;
     println!(
-        "encoder     npoints {:?}, k {}/{}, d {}/{}, {} final transformers, full_SA {}",
+        "encoder         npoints {:?}, k {}/{}, d {}/{}, {} final transformers, full_SA {}",
         e.npoints_per_layer, e.nneighbor, e.nneighbor_reduced, e.d_reduced, e.d_transformer, e.nfinal_transformers, e.full_sa
     );
-    println!("decoder     dim {}, nneigh {}, hidden {}, {} blocks", d.dim, d.nneigh, d.hidden_dim, d.n_blocks);
+    println!("decoder         dim {}, nneigh {}, hidden {}, {} blocks", d.dim, d.nneigh, d.hidden_dim, d.n_blocks);
     let mut keys: Vec<_> = model.metadata.iter().filter(|(k, _)| k.as_str() != "nsdp.config").collect();
     keys.sort();
     for (k, v) in keys {
-        println!("{k:<12}{v}");
+        println!("{k:<16}{v}");
     }
     Ok(())
 }
