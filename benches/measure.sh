@@ -18,7 +18,7 @@ trap resume EXIT
 trap 'resume; exit 130' INT TERM
 [ -n "$pids" ] && kill -STOP $pids
 # Instantaneous CPU use (top's second frame), not ps's lifetime averages.
-snapshot() { date -u; top -bn2 -d1 -o %CPU | awk '/^top -/{n++} n==2' | head -14; }
+snapshot() { date -u; top -bn2 -d1 -o %CPU | awk '/^top -/{n++} n==2 && c++<14'; }
 { echo "HEAD $head ($(git log -1 --format=%cd --date=iso)); uncommitted in crates/ src/:"; git status --short crates src; lscpu | grep -E 'Model name|^CPU\(s\)|Thread|Core'; snapshot; } \
     > "$out/machine.txt"
 cargo bench --bench decoder --bench encoder --bench deform 2>&1 | tee "$out/criterion.txt"
