@@ -158,10 +158,10 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
     ));
     let t = Instant::now();
     let canonical = deformer.canonicalize(mesh, &options)?;
-    say(format!("canonicalised with a {}-point cloud in {:.2} s", canonical.cloud_len(), t.elapsed().as_secs_f64()));
+    say(format!("canonicalised with a {}-point cloud in {:.3} s", canonical.cloud_len(), t.elapsed().as_secs_f64()));
     let t = Instant::now();
     let vertices = deformer.deform_vertices(&canonical, &handles)?;
-    say(format!("deformed in {:.2} s", t.elapsed().as_secs_f64()));
+    say(format!("deformed in {:.3} s", t.elapsed().as_secs_f64()));
     nsdp_geom::write_obj(&args.output, &vertices, &canonical.source().faces)
         .map_err(|e| Error::Output(e.to_string()))?;
     say(format!("wrote {} ({:.2} s in all)", args.output.display(), start.elapsed().as_secs_f64()));

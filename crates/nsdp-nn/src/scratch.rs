@@ -19,7 +19,7 @@ impl Buf {
 }
 
 /// Rows of work per chunk: large enough for efficient matrix products, small enough to stay in cache.
-pub const ROWS_PER_CHUNK: usize = 512;
+pub const ROWS_PER_CHUNK: usize = 256;
 
 /// Fills `out` chunk by chunk in parallel. `f(first_row, chunk)` writes rows `first_row .. first_row +
 /// chunk.nrows()`. Chunk boundaries depend only on `rows_per_item`, never on the thread count, so results are
