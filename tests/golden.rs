@@ -169,10 +169,9 @@ fn release_small_reproduces_the_releases_own_outputs() {
     let golden = Golden::load("release-small.io.safetensors");
     let model = load_model(&golden, Some("release-small.model.safetensors"));
     let mut report = Report(Vec::new());
-    for (name, encoded) in [("backward", model.backward.encode(matrix(&golden, "input.cloud").view(), None))] {
-        report.check_rel(&format!("{name}.local"), encoded.encoding.local.as_slice().unwrap(), golden.f(&format!("{name}.local")));
-        report.check_rel(&format!("{name}.global"), encoded.encoding.global.as_slice().unwrap(), golden.f(&format!("{name}.global")));
-    }
+    let backward = model.backward.encode(matrix(&golden, "input.cloud").view(), None);
+    report.check_rel("backward.local", backward.encoding.local.as_slice().unwrap(), golden.f("backward.local"));
+    report.check_rel("backward.global", backward.encoding.global.as_slice().unwrap(), golden.f("backward.global"));
     end_to_end(&model, &golden, &mut report, ForwardInput::Ours);
     report.print("release-small");
 }

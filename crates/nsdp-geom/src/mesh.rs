@@ -205,6 +205,29 @@ fn temp_path(path: &Path) -> PathBuf {
     path.with_file_name(format!(".{name}.{}.{n}.tmp", std::process::id()))
 }
 
+/// Writes `vertices` and `faces` as an OBJ file, atomically (see [`Mesh::write_obj`]), streaming the text: the
+/// same bytes as [`Mesh::to_obj_string`].
+pub fn write_obj(path: &Path, vertices: &[Point3], faces: &[[u32; 3]]) -> Result<(), GeomError> {
+    let io_err = |source| GeomError::Io { path: path.to_path_buf(), source };
+    let temp = temp_path(path);
+    let result = (|| {
+        let mut writer = BufWriter::with_capacity(1 << 16, fs::File::create(&temp)?);
+        for v in vertices {
+            writeln!(writer, "v {} {} {}", v[0], v[1], v[2])?;
+        }
+        for f in faces {
+            writeln!(writer, "f {} {} {}", f[0] as u64 + 1, f[1] as u64 + 1, f[2] as u64 + 1)?;
+        }
+        let file = writer.into_inner().map_err(|e| e.into_error())?;
+        file.sync_all()?;
+        fs::rename(&temp, path)
+    })();
+    if result.is_err() {
+        let _ = fs::remove_file(&temp);
+    }
+    result.map_err(io_err)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -308,27 +331,4 @@ mod tests {
         assert_eq!(m.face_areas(), vec![3.0, 3.0, 0.0]);
         assert_eq!(m.face_normals(), vec![[0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [0.0, 0.0, 0.0]]);
     }
-}
-
-/// Writes `vertices` and `faces` as an OBJ file, atomically (see [`Mesh::write_obj`]), streaming the text: the
-/// same bytes as [`Mesh::to_obj_string`].
-pub fn write_obj(path: &Path, vertices: &[Point3], faces: &[[u32; 3]]) -> Result<(), GeomError> {
-    let io_err = |source| GeomError::Io { path: path.to_path_buf(), source };
-    let temp = temp_path(path);
-    let result = (|| {
-        let mut writer = BufWriter::with_capacity(1 << 16, fs::File::create(&temp)?);
-        for v in vertices {
-            writeln!(writer, "v {} {} {}", v[0], v[1], v[2])?;
-        }
-        for f in faces {
-            writeln!(writer, "f {} {} {}", f[0] as u64 + 1, f[1] as u64 + 1, f[2] as u64 + 1)?;
-        }
-        let file = writer.into_inner().map_err(|e| e.into_error())?;
-        file.sync_all()?;
-        fs::rename(&temp, path)
-    })();
-    if result.is_err() {
-        let _ = fs::remove_file(&temp);
-    }
-    result.map_err(io_err)
 }

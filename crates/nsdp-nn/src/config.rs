@@ -114,7 +114,7 @@ impl Config {
         if e.npoints_per_layer.len() < 2 {
             return bad("encoder.npoints_per_layer needs at least two entries (input size, then one stage)");
         }
-        if e.npoints_per_layer.iter().any(|&n| n == 0) {
+        if e.npoints_per_layer.contains(&0) {
             return bad("encoder.npoints_per_layer entries must be positive");
         }
         if e.nneighbor == 0 || e.nneighbor_reduced == 0 || e.d_transformer == 0 || e.d_reduced == 0 {

@@ -50,9 +50,12 @@ impl fmt::Display for LoadError {
 
 impl std::error::Error for LoadError {}
 
+/// A tensor's shape and float32 values.
+type Tensor = (Vec<usize>, Vec<f32>);
+
 /// The tensors of one safetensors file, widened to float32, with a record of which were read.
 pub struct TensorStore {
-    tensors: RefCell<HashMap<String, (Vec<usize>, Vec<f32>)>>,
+    tensors: RefCell<HashMap<String, Tensor>>,
     metadata: HashMap<String, String>,
     used: RefCell<BTreeSet<String>>,
     /// Scalars in the file (or invented so far).
