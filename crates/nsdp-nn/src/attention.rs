@@ -1,11 +1,11 @@
 //! Vector self-attention blocks of the encoder: PTB (`TransformerBlock`) and PAB
 //! (`TransformerSetAbstraction`), SPEC section 2.
 
-use ndarray::{Array2, ArrayView2, ArrayViewMut2, Axis, Zip};
+use ndarray::{Array2, ArrayView2, ArrayViewMut2, Axis};
 use nsdp_geom::Point3;
 
 use crate::linear::{Affine, Linear, Mlp2};
-use crate::ops::softmax_weighted_sum;
+use crate::ops::{gather_add, gather_query_minus_key, softmax_weighted_sum};
 use crate::scratch::{par_row_chunks, with_scratch, Buf};
 use crate::store::{LoadError, Params};
 
@@ -56,26 +56,14 @@ fn relative_positions(
     }
 }
 
-/// `dst[r] = query[i] - key[j] + delta[r]` (the argument of `fc_gamma`), or `value[j] + delta[r]`.
-fn gather_combine(
-    mut dst: ArrayViewMut2<f32>,
-    first: usize,
-    nb: &Neighbours,
-    centre_term: Option<ArrayView2<f32>>,
-    token: ArrayView2<f32>,
-    token_sign: f32,
-    delta: ArrayView2<f32>,
-) {
-    for (r, (mut out, dl)) in dst.rows_mut().into_iter().zip(delta.rows()).enumerate() {
-        let t = token.row(nb.idx[first * nb.k + r] as usize);
-        match centre_term {
-            Some(q) => {
-                let q = q.row(r / nb.k);
-                Zip::from(&mut out).and(&q).and(&t).and(&dl).for_each(|o, &q, &t, &d| *o = (q - t) + d);
-            }
-            None => Zip::from(&mut out).and(&t).and(&dl).for_each(|o, &t, &d| *o = token_sign * t + d),
-        }
-    }
+/// The neighbour indices of centres `first ..` covering `rows` token rows.
+fn token_indices(nb: &Neighbours, first: usize, rows: usize) -> &[u32] {
+    &nb.idx[first * nb.k..first * nb.k + rows]
+}
+
+/// Contiguous data of a standard-layout matrix view.
+fn flat<'a>(m: &'a ArrayView2<f32>) -> &'a [f32] {
+    m.as_slice().expect("standard layout")
 }
 
 /// `TransformerBlock(d, k, pos_only, group_all)`: point-transformer vector self-attention (PTB).
@@ -121,10 +109,12 @@ impl TransformerBlock {
             let mut logits = s.logits.matrix(rows, d);
             match &projections {
                 Some((q, kf, v)) => {
+                    let idx = token_indices(nb, first, rows);
                     let q = q.slice(ndarray::s![first..first + out.nrows(), ..]);
-                    gather_combine(tokens.view_mut(), first, nb, Some(q), kf.view(), -1.0, delta.view());
+                    let dl = delta.as_slice().expect("scratch");
+                    gather_query_minus_key(tokens.as_slice_mut().expect("scratch"), idx, k, flat(&q), flat(&kf.view()), dl, d);
                     self.fc_gamma.forward_into(tokens.view(), s.hidden.matrix(rows, d), logits.view_mut());
-                    gather_combine(tokens.view_mut(), first, nb, None, v.view(), 1.0, delta.view());
+                    gather_add(tokens.as_slice_mut().expect("scratch"), idx, flat(&v.view()), dl, d);
                     softmax_weighted_sum(logits.view(), tokens.view(), k, None, out.view_mut(), &mut s.work);
                     out += &f.expect("features with projections").slice(ndarray::s![first..first + out.nrows(), ..]);
                 }
@@ -204,10 +194,12 @@ impl TransformerSetAbstraction {
             let mut logits = s.logits.matrix(rows, d);
 
             // First attention: r1 = Σ softmax(fc_gamma1(q − k + δ)) ⊙ (v + δ).
+            let idx = token_indices(nb, first, rows);
             let q = q1.slice(ndarray::s![first..first + m, ..]);
-            gather_combine(tokens.view_mut(), first, nb, Some(q), k1.view(), -1.0, delta.view());
+            let dl = delta.as_slice().expect("scratch");
+            gather_query_minus_key(tokens.as_slice_mut().expect("scratch"), idx, k, flat(&q), flat(&k1.view()), dl, d);
             self.fc_gamma1.forward_into(tokens.view(), s.hidden.matrix(rows, d), logits.view_mut());
-            gather_combine(tokens.view_mut(), first, nb, None, v1.view(), 1.0, delta.view());
+            gather_add(tokens.as_slice_mut().expect("scratch"), idx, flat(&v1.view()), dl, d);
             let mut r1 = s.conv.matrix(m, d);
             softmax_weighted_sum(logits.view(), tokens.view(), k, None, r1.view_mut(), &mut s.work);
 
@@ -222,9 +214,9 @@ impl TransformerSetAbstraction {
             // Second attention, queried by r1: r2 = Σ softmax(fc_gamma2(q2 − k2 + δ)) ⊙ (v2 + δ).
             let mut q2 = s.query.matrix(m, d);
             self.w_qs2.forward_into(r1.view(), q2.view_mut());
-            gather_combine(tokens.view_mut(), first, nb, Some(q2.view()), k2.view(), -1.0, delta.view());
+            gather_query_minus_key(tokens.as_slice_mut().expect("scratch"), idx, k, flat(&q2.view()), flat(&k2.view()), dl, d);
             self.fc_gamma2.forward_into(tokens.view(), s.hidden.matrix(rows, d), logits.view_mut());
-            gather_combine(tokens.view_mut(), first, nb, None, v2.view(), 1.0, delta.view());
+            gather_add(tokens.as_slice_mut().expect("scratch"), idx, flat(&v2.view()), dl, d);
             softmax_weighted_sum(logits.view(), tokens.view(), k, None, out.view_mut(), &mut s.work);
 
             // out = bnorm2(bnorm1(r1 + r2) + f_c).

@@ -1,13 +1,13 @@
 //! `CrossTransformerDecoder` (SPEC section 2): a query point attends to its nearest anchors and the global
 //! token, then a Res-FC trunk maps the result to a position.
 
-use ndarray::{Array1, Array2, ArrayView2, ArrayViewMut2, Zip};
+use ndarray::{Array1, Array2, ArrayView2, ArrayViewMut2};
 use nsdp_geom::{knn, Point3};
 
 use crate::config::DecoderConfig;
 use crate::encoder::Encoding;
 use crate::linear::{Linear, Mlp2};
-use crate::ops::{relu_inplace, softmax_weighted_sum};
+use crate::ops::{gather_add, relu_inplace, softmax_weighted_sum};
 use crate::scratch::Buf;
 use crate::store::{LoadError, Params};
 
@@ -147,10 +147,12 @@ impl CrossTransformerDecoder {
 
         // a_j = fc_gamma(query − k_j + δ_qj); values v_j + δ_qj; the global token has δ = 0.
         let mut tokens = s.tokens.matrix(rows, d);
-        gather_add(tokens.view_mut(), &idx, ctx.query_minus_key.view(), delta.view());
+        let dl = delta.as_slice().expect("scratch");
+        let qk = ctx.query_minus_key.as_slice().expect("standard layout");
+        gather_add(tokens.as_slice_mut().expect("scratch"), &idx, qk, dl, d);
         let mut logits = s.logits.matrix(rows, d);
         ct.fc_gamma.forward_into(tokens.view(), s.hidden.matrix(rows, d), logits.view_mut());
-        gather_add(tokens.view_mut(), &idx, ctx.values.view(), delta.view());
+        gather_add(tokens.as_slice_mut().expect("scratch"), &idx, ctx.values.as_slice().expect("standard layout"), dl, d);
         let mut h = s.h.matrix(nq, d);
         let global = Some((ctx.global_logits.as_slice(), ctx.global_value.as_slice()));
         softmax_weighted_sum(logits.view(), tokens.view(), k, global, h.view_mut(), &mut s.work);
@@ -179,12 +181,5 @@ impl ResnetBlockFc {
         self.fc_0.forward_relu_into(t.view(), u.view_mut());
         self.fc_1.forward_into(u.view(), t.view_mut());
         x += &t;
-    }
-}
-
-/// `dst[r] = table[idx[r]] + delta[r]`.
-fn gather_add(mut dst: ArrayViewMut2<f32>, idx: &[u32], table: ArrayView2<f32>, delta: ArrayView2<f32>) {
-    for ((mut out, &j), dl) in dst.rows_mut().into_iter().zip(idx).zip(delta.rows()) {
-        Zip::from(&mut out).and(&table.row(j as usize)).and(&dl).for_each(|o, &t, &d| *o = t + d);
     }
 }

@@ -2,6 +2,28 @@
 
 use ndarray::{ArrayView2, ArrayViewMut2};
 
+/// `dst[r] = table[idx[r]] + delta[r]` for rows of width `d`: token values `v_j + δ`, or the decoder's
+/// precomputed `(query − k_j) + δ`.
+pub fn gather_add(dst: &mut [f32], idx: &[u32], table: &[f32], delta: &[f32], d: usize) {
+    for ((o, dl), &j) in dst.chunks_exact_mut(d).zip(delta.chunks_exact(d)).zip(idx) {
+        let t = &table[j as usize * d..(j as usize + 1) * d];
+        for c in 0..d {
+            o[c] = t[c] + dl[c];
+        }
+    }
+}
+
+/// `dst[r] = (query[r / k] − keys[idx[r]]) + delta[r]`: the argument of `fc_gamma` for `k` tokens per centre.
+pub fn gather_query_minus_key(dst: &mut [f32], idx: &[u32], k: usize, query: &[f32], keys: &[f32], delta: &[f32], d: usize) {
+    for (r, ((o, dl), &j)) in dst.chunks_exact_mut(d).zip(delta.chunks_exact(d)).zip(idx).enumerate() {
+        let q = &query[(r / k) * d..(r / k + 1) * d];
+        let t = &keys[j as usize * d..(j as usize + 1) * d];
+        for c in 0..d {
+            o[c] = (q[c] - t[c]) + dl[c];
+        }
+    }
+}
+
 /// `x = max(x, 0)`.
 pub fn relu_inplace(mut x: ArrayViewMut2<f32>) {
     x.mapv_inplace(|v| v.max(0.0));
