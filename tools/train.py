@@ -63,6 +63,7 @@ DEFAULT_TRAIN = {
     "stage1_steps": 6000,
     "lr": 5.0e-4,
     "lr_stage2": 1.0e-4,
+    "lr_halve_every": 0,         # steps; 0 = constant lr within a stage
     "w_canonical_stage2": 1.0,   # stage 2 keeps the canonical pose anchored with this weight
     "adam_betas": [0.9, 0.999],
     "adam_eps": 1.0e-8,
@@ -396,6 +397,15 @@ def stage_for(step, forced, tcfg):
     return 1 if step < tcfg["stage1_steps"] else 2
 
 
+def learning_rate(step, stage, tcfg):
+    """The stage's base lr, halved every `lr_halve_every` steps (counted from the step the stage starts)."""
+    base = tcfg["lr"] if stage == 1 else tcfg["lr_stage2"]
+    if not tcfg["lr_halve_every"]:
+        return base
+    start = 0 if stage == 1 else tcfg["stage1_steps"]
+    return base * 0.5 ** (max(0, step - start) // tcfg["lr_halve_every"])
+
+
 def set_lr(optimizer, lr):
     for g in optimizer.param_groups:
         g["lr"] = lr
@@ -458,7 +468,7 @@ class Trainer:
             self.log(f"step {self.state['step']}: entering stage {stage}")
             self.optimizer = make_optimizer(self.model, self.tcfg, self.tcfg["lr"])  # fresh moments per stage
             self.state["stage"] = stage
-        set_lr(self.optimizer, self.tcfg["lr"] if stage == 1 else self.tcfg["lr_stage2"])
+        set_lr(self.optimizer, learning_rate(self.state["step"], stage, self.tcfg))
         batch = self.next_batch()
         losses_fn = stage1_losses if stage == 1 else stage2_losses
         loss, terms = losses_fn(self.model, batch, self.tcfg)

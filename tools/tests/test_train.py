@@ -255,6 +255,15 @@ def test_stage_schedule_and_forced_stage():
     assert train.stage_for(0, 2, t) == 2 and train.stage_for(100, 1, t) == 1
 
 
+def test_learning_rate_is_constant_by_default_and_halves_when_asked():
+    t = tiny_config(stage1_steps=100)["train"]
+    assert train.learning_rate(0, 1, t) == train.learning_rate(99, 1, t) == t["lr"]
+    assert train.learning_rate(150, 2, t) == t["lr_stage2"]
+    t = tiny_config(stage1_steps=100, lr_halve_every=40)["train"]
+    assert [train.learning_rate(s, 1, t) / t["lr"] for s in [0, 39, 40, 80]] == [1, 1, 0.5, 0.25]
+    assert train.learning_rate(100, 2, t) == t["lr_stage2"] and train.learning_rate(140, 2, t) == t["lr_stage2"] / 2
+
+
 def test_stage1_trains_networks_separately():
     """Stage 1's backward loss does not reach the forward net and vice versa (GT canonical feeds it)."""
     cfg = tiny_config()
