@@ -56,6 +56,7 @@ from nsdp_ref.config import Config  # noqa: E402
 from nsdp_ref.modelfile import load_model  # noqa: E402
 
 MATMUL_SIZE = 2048
+TRAINING = r"^[^ ]*python[0-9.]* tools/train\.py"  # pgrep -f pattern of the background training job
 AGREEMENT = 1e-4
 
 
@@ -234,12 +235,19 @@ def forward_anchor_gaps(model, vertices, mask, target) -> np.ndarray:
     return (d[:, k] - d[:, k - 1]).numpy()
 
 
-def time_torch(fn) -> tuple[float, float, torch.Tensor]:
-    """(wall s, CPU s of this process, output)."""
+def machine_busy_s() -> float:
+    """CPU seconds all processes of the machine have used so far (/proc/stat: user, nice, system, irq, softirq)."""
+    with open("/proc/stat") as f:
+        fields = f.readline().split()[1:]
+    return sum(int(fields[i]) for i in (0, 1, 2, 5, 6)) / os.sysconf("SC_CLK_TCK")
+
+
+def time_torch(fn) -> tuple[float, float, float, torch.Tensor]:
+    """(wall s, CPU s of this process, CPU s of the whole machine, output)."""
     with torch.inference_mode():
-        cpu, start = time.process_time(), time.perf_counter()
+        busy, cpu, start = machine_busy_s(), time.process_time(), time.perf_counter()
         out = fn()
-        return time.perf_counter() - start, time.process_time() - cpu, out
+        return time.perf_counter() - start, time.process_time() - cpu, machine_busy_s() - busy, out
 
 
 STDERR_TIMES = {
@@ -252,11 +260,11 @@ def run_nsdp(binary: Path, workload: Path, out: Path, threads: int, points: str)
     cmd = [str(binary), "deform", "--mesh", str(workload / "source.obj"), "--handles", str(workload / "handles.json"),
            "-o", str(out), "--model", str(workload / "model.safetensors"), "--points", points,
            "--normalize", "none", "--threads", str(threads)]
-    before = os.times()
+    before, busy = os.times(), machine_busy_s()
     start = time.perf_counter()
     proc = subprocess.run(cmd, capture_output=True, text=True)
     wall = time.perf_counter() - start
-    after = os.times()
+    after, busy = os.times(), machine_busy_s() - busy
     cpu = (after.children_user - before.children_user) + (after.children_system - before.children_system)
     if proc.returncode != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed ({proc.returncode}): {proc.stderr.strip()}")
@@ -264,7 +272,7 @@ def run_nsdp(binary: Path, workload: Path, out: Path, threads: int, points: str)
     deform = STDERR_TIMES["deform"].search(proc.stderr)
     if not canon or not deform:
         raise RuntimeError(f"nsdp printed no timings:\n{proc.stderr}")
-    return {"wall": wall, "cpu": cpu, "canonicalise": float(canon.group(2)), "deform": float(deform.group(1)),
+    return {"wall": wall, "cpu": cpu, "others": max(busy - cpu, 0.0) / wall, "canonicalise": float(canon.group(2)), "deform": float(deform.group(1)),
             "engine": float(canon.group(2)) + float(deform.group(1)), "cloud": int(canon.group(1)),
             "command": " ".join(cmd)}
 
@@ -289,37 +297,55 @@ def matmul_peak(threads: int, repeats: int = 5) -> dict:
 
 
 class PausedTraining:
-    """SIGSTOP the `tools/train.py` processes while measuring, SIGCONT them on exit, error or signal."""
+    """SIGSTOP the `tools/train.py` processes while measuring, SIGCONT them on exit, error or signal.
+    `ensure()` before each timed run stops them again if something else resumed them (and counts that)."""
 
     def __init__(self, enabled: bool):
-        self.pids: list[int] = []
+        self.pids: set[int] = set()
         self.enabled = enabled
+        self.found_running = 0
 
     def __enter__(self):
         if self.enabled:
-            found = subprocess.run(["pgrep", "-f", "tools/train.py"], capture_output=True, text=True).stdout.split()
-            self.pids = [int(p) for p in found if int(p) != os.getpid()]
             for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
                 signal.signal(sig, self._on_signal)
-            for p in self.pids:
-                self._send(p, signal.SIGSTOP)
-            print(f"paused training processes {self.pids}", file=sys.stderr)
+            self.ensure()
+            self.found_running = 0
+            print(f"paused training processes {sorted(self.pids)}", file=sys.stderr)
         return self
 
     def __exit__(self, *exc):
         self.resume()
         return False
 
+    def ensure(self):
+        if not self.enabled:
+            return
+        found = subprocess.run(["pgrep", "-f", TRAINING], capture_output=True, text=True).stdout.split()
+        for pid in (int(p) for p in found):
+            if pid != os.getpid() and self._state(pid) not in ("T", None):
+                self.found_running += 1
+                self.pids.add(pid)
+                self._send(pid, signal.SIGSTOP)
+
     def resume(self):
         for p in self.pids:
             self._send(p, signal.SIGCONT)
         if self.pids:
-            print(f"resumed training processes {self.pids}", file=sys.stderr)
-        self.pids = []
+            print(f"resumed training processes {sorted(self.pids)}", file=sys.stderr)
+        self.pids = set()
 
     def _on_signal(self, signum, frame):
         self.resume()
         sys.exit(128 + signum)
+
+    @staticmethod
+    def _state(pid: int) -> str | None:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                return f.read().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            return None
 
     @staticmethod
     def _send(pid: int, sig: int):
@@ -336,7 +362,7 @@ def median(xs):
     return statistics.median(xs)
 
 
-def measure(args, workload: Path) -> dict:
+def measure(args, workload: Path, paused: PausedTraining) -> dict:
     model, _ = load_model(workload / "model.safetensors")
     model.eval()
     cfg = model.config
@@ -382,6 +408,7 @@ def measure(args, workload: Path) -> dict:
     with tempfile.TemporaryDirectory(prefix="nsdp-bench-") as tmp:
         out_obj = Path(tmp) / "out.obj"
         for threads in args.threads:
+            paused.ensure()
             peak = matmul_peak(threads)
             results["runs"][threads] = {"matmul_gflops": peak}
             print(f"T={threads}: torch.matmul {MATMUL_SIZE}^3 peak {peak['best']:.1f} GFLOP/s "
@@ -389,12 +416,15 @@ def measure(args, workload: Path) -> dict:
             for mode in args.modes:
                 torch.set_num_threads(threads)
                 time_torch(torch_fn[mode])  # warm-up (allocator, thread pool)
-                torch_times, torch_cpu, nsdp_runs, errors = [], [], [], []
+                torch_times, torch_cpu, torch_others, nsdp_runs, errors = [], [], [], [], []
                 for r in range(args.repeats):
                     torch.set_num_threads(threads)
-                    t, cpu, out = time_torch(torch_fn[mode])
+                    paused.ensure()
+                    t, cpu, busy, out = time_torch(torch_fn[mode])
                     torch_times.append(t)
                     torch_cpu.append(cpu)
+                    torch_others.append(max(busy - cpu, 0.0) / t)
+                    paused.ensure()
                     run = run_nsdp(args.nsdp, workload, out_obj, threads, points_arg[mode])
                     nsdp_runs.append(run)
                     if mode == "vertices":
@@ -408,6 +438,8 @@ def measure(args, workload: Path) -> dict:
                     "torch_s": torch_times,
                     "torch_cpu_s": torch_cpu,
                     "nsdp_cpu_s": [r["cpu"] for r in nsdp_runs],
+                    "torch_other_cores": torch_others,
+                    "nsdp_other_cores": [r["others"] for r in nsdp_runs],
                     "nsdp_engine_s": [r["engine"] for r in nsdp_runs],
                     "nsdp_canonicalise_s": [r["canonicalise"] for r in nsdp_runs],
                     "nsdp_deform_s": [r["deform"] for r in nsdp_runs],
@@ -466,7 +498,9 @@ def report(results: dict, args) -> str:
                          f"{median(e['nsdp_deform_s']):.2f} s (cloud {e['nsdp_cloud']} points); torch min "
                          f"{min(e['torch_s']):.3f} s, nsdp engine min {min(e['nsdp_engine_s']):.2f} s")
             lines.append(f"T={threads} {mode}: CPU s / wall s: torch {median(e['torch_cpu_s']) / median(e['torch_s']):.2f}, "
-                         f"nsdp {median(e['nsdp_cpu_s']) / median(e['nsdp_wall_s']):.2f} (whole process)")
+                         f"nsdp {median(e['nsdp_cpu_s']) / median(e['nsdp_wall_s']):.2f} (whole process); other "
+                         f"processes used {median(e['torch_other_cores']):.2f} / {median(e['nsdp_other_cores']):.2f} "
+                         f"cores meanwhile (of {os.cpu_count()})")
             if "max_abs_error" in e:
                 per_run = ", ".join(f"{m:.2g}/{100 * f:.2f}%" for m, f in
                                     zip(e["max_abs_error_per_run"], e["fraction_within_1e-4_per_run"]))
@@ -487,6 +521,9 @@ def report(results: dict, args) -> str:
             for who, key in (("torch", "torch_s"), ("nsdp", "nsdp_engine_s")):
                 s = median(results["runs"][a][mode][key]) / median(results["runs"][b][mode][key])
                 lines.append(f"{mode}: {who} T={b} is {s:.2f}× faster than T={a}")
+    if results.get("training_found_running") is not None:
+        lines.append(f"tools/train.py was paused; found resumed by something else and stopped again "
+                     f"{results['training_found_running']} times")
     lines.append(f"(medians of {args.repeats} alternating runs; speedup = torch / nsdp engine time, "
                  f"wall× = torch / nsdp process wall time; %pk = achieved GFLOP/s / best torch.matmul "
                  f"{MATMUL_SIZE}³ GFLOP/s at T threads)")
@@ -525,8 +562,9 @@ def main(argv=None) -> int:
         print(f"bench_vs_torch: {args.nsdp} not found (cargo build --release)", file=sys.stderr)
         return 2
     torch.manual_seed(0)
-    with PausedTraining(args.pause_training):
-        results = measure(args, workload)
+    with PausedTraining(args.pause_training) as paused:
+        results = measure(args, workload, paused)
+        results["training_found_running"] = paused.found_running if args.pause_training else None
     text = report(results, args)
     print(text)
     if args.json:
