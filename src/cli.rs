@@ -50,6 +50,10 @@ struct DeformArgs {
     /// Up axis of the input (`z`: z up, head toward −y; `y`: y up, facing +z as in glTF).
     #[arg(long, value_enum, default_value_t = UpArg::Z)]
     up: UpArg,
+    /// Fixed model-space scale (model units per mesh unit) instead of 0.35/σ₁ of this mesh, e.g. to deform
+    /// the frames of one animation consistently (`--normalize auto` only).
+    #[arg(long)]
+    scale: Option<f64>,
     /// Seed of the surface sampling.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -90,7 +94,7 @@ enum NormalizeArg {
     None,
 }
 
-#[derive(ValueEnum, Clone, Copy, Debug)]
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 enum UpArg {
     Z,
     Y,
@@ -137,14 +141,7 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
     let deformer = Deformer::new(nsdp::load_model(args.model.as_deref())?);
     let options = Options {
         points: args.points,
-        normalize: match (args.normalize, args.up) {
-            (NormalizeArg::None, UpArg::Y) => {
-                return Err(Error::Input("--up y maps axes during normalisation; it cannot go with --normalize none".into()))
-            }
-            (NormalizeArg::None, UpArg::Z) => Normalize::None,
-            (NormalizeArg::Auto, UpArg::Z) => Normalize::Auto(UpAxis::Z),
-            (NormalizeArg::Auto, UpArg::Y) => Normalize::Auto(UpAxis::Y),
-        },
+        normalize: normalize_option(&args)?,
         seed: args.seed,
     };
     // Every input is checked before the networks run: bad handles fail in milliseconds.
@@ -166,6 +163,23 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
         .map_err(|e| Error::Output(e.to_string()))?;
     say(format!("wrote {} ({:.2} s in all)", args.output.display(), start.elapsed().as_secs_f64()));
     Ok(())
+}
+
+fn normalize_option(args: &DeformArgs) -> Result<Normalize, Error> {
+    let up = match args.up {
+        UpArg::Z => UpAxis::Z,
+        UpArg::Y => UpAxis::Y,
+    };
+    match (args.normalize, args.scale) {
+        (NormalizeArg::None, _) if args.up != UpArg::Z => {
+            Err(Error::Input("--up y maps axes during normalisation; it cannot go with --normalize none".into()))
+        }
+        (NormalizeArg::None, Some(_)) => Err(Error::Input("--scale cannot go with --normalize none".into())),
+        (NormalizeArg::None, None) => Ok(Normalize::None),
+        (NormalizeArg::Auto, None) => Ok(Normalize::Auto(up)),
+        (NormalizeArg::Auto, Some(s)) if s.is_finite() && s > 0.0 => Ok(Normalize::FixedScale(up, s)),
+        (NormalizeArg::Auto, Some(s)) => Err(Error::Input(format!("--scale {s}: must be a positive number"))),
+    }
 }
 
 fn check_output_dir(output: &Path) -> Result<(), Error> {

@@ -21,16 +21,19 @@ pub enum CloudSource {
 }
 
 /// How the source mesh is brought into model space (SPEC 4).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Normalize {
     /// Centroid and scale from the mesh's surface moments, with the given axis convention.
     Auto(UpAxis),
+    /// Centroid from the surface moments, a fixed scale (model units per mesh unit), e.g. to deform the frames
+    /// of an animation at one scale.
+    FixedScale(UpAxis, f64),
     /// The mesh is already in model space.
     None,
 }
 
 /// Options of a deformation.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Options {
     /// The encoder cloud; `None` = `Samples(npoints_per_layer[0])` of the model.
     pub points: Option<CloudSource>,
@@ -45,6 +48,7 @@ impl Options {
     pub fn to_model(&self, mesh: &Mesh) -> Similarity {
         match self.normalize {
             Normalize::Auto(up) => model_space(mesh, up),
+            Normalize::FixedScale(up, scale) => Similarity::new(model_space(mesh, up).center(), scale, up),
             Normalize::None => Similarity::identity(),
         }
     }
@@ -207,5 +211,36 @@ fn check_finite(mesh: &Mesh) -> Result<(), Error> {
     match mesh.vertices.iter().position(|v| v.iter().any(|c| !c.is_finite())) {
         Some(i) => Err(Error::Input(format!("mesh vertex {i} has a non-finite coordinate"))),
         None => Ok(()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tetrahedron(scale: f32) -> Mesh {
+        let v = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0]];
+        Mesh { vertices: v.iter().map(|p: &[f32; 3]| p.map(|c| c * scale + 5.0)).collect(), faces: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]] }
+    }
+
+    #[test]
+    fn fixed_scale_keeps_the_centroid_and_uses_the_given_scale() {
+        let mesh = tetrahedron(1.0);
+        let auto = Options { normalize: Normalize::Auto(UpAxis::Z), ..Options::default() }.to_model(&mesh);
+        let fixed = Options { normalize: Normalize::FixedScale(UpAxis::Z, auto.scale() as f64), ..Options::default() };
+        let fixed = fixed.to_model(&mesh);
+        for &p in &mesh.vertices {
+            let (a, b) = (auto.apply(p), fixed.apply(p));
+            assert!((0..3).all(|k| (a[k] - b[k]).abs() < 1e-6), "{a:?} vs {b:?}");
+        }
+        // A mesh twice as large at the same fixed scale comes out twice as large.
+        let big = tetrahedron(2.0);
+        let f2 = Options { normalize: Normalize::FixedScale(UpAxis::Z, 0.5), ..Options::default() }.to_model(&big);
+        let f1 = Options { normalize: Normalize::FixedScale(UpAxis::Z, 0.5), ..Options::default() }.to_model(&mesh);
+        let d = |t: &Similarity, m: &Mesh| {
+            let (a, b) = (t.apply(m.vertices[0]), t.apply(m.vertices[3]));
+            ((0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f32>()).sqrt()
+        };
+        assert!((d(&f2, &big) - 2.0 * d(&f1, &mesh)).abs() < 1e-5);
     }
 }

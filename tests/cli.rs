@@ -131,6 +131,9 @@ fn bad_inputs_exit_2_with_one_line_and_no_output() {
     args.extend(["--normalize".into(), "none".into(), "--up".into(), "y".into()]);
     run(args, "--normalize none");
     let mut args = base(m, h, &model);
+    args.extend(["--scale".into(), "0".into()]);
+    run(args, "--scale");
+    let mut args = base(m, h, &model);
     args[6] = dir.join("no/such/dir/out.obj").display().to_string();
     run(args, "does not exist");
 
