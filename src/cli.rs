@@ -139,11 +139,7 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
     let mesh = Mesh::read_obj(&args.mesh)?;
     let handles = HandleFile::read(&args.handles)?;
     let deformer = Deformer::new(nsdp::load_model(args.model.as_deref())?);
-    let options = Options {
-        points: args.points,
-        normalize: normalize_option(&args)?,
-        seed: args.seed,
-    };
+    let options = Options { points: args.points, normalize: normalize_option(&args)?, seed: args.seed };
     // Every input is checked before the networks run: bad handles fail in milliseconds.
     handles.resolve(&mesh, &options.to_model(&mesh))?;
     say(format!(
@@ -220,7 +216,13 @@ fn info(args: InfoArgs) -> Result<(), Error> {
     let d = &model.config.decoder;
     println!(
         "encoder         npoints {:?}, k {}/{}, d {}/{}, {} final transformers, full_SA {}",
-        e.npoints_per_layer, e.nneighbor, e.nneighbor_reduced, e.d_reduced, e.d_transformer, e.nfinal_transformers, e.full_sa
+        e.npoints_per_layer,
+        e.nneighbor,
+        e.nneighbor_reduced,
+        e.d_reduced,
+        e.d_transformer,
+        e.nfinal_transformers,
+        e.full_sa
     );
     println!("decoder         dim {}, nneigh {}, hidden {}, {} blocks", d.dim, d.nneigh, d.hidden_dim, d.n_blocks);
     let mut keys: Vec<_> = model.metadata.iter().filter(|(k, _)| k.as_str() != "nsdp.config").collect();

@@ -99,7 +99,10 @@ enum Selection {
     /// Indices as given (u64 so that huge values are reported as out of range, not wrapped).
     Vertices(Vec<u64>),
     Region(Region),
-    Sphere { center: Point3, radius: f32 },
+    Sphere {
+        center: Point3,
+        radius: f32,
+    },
 }
 
 /// What happens to the selected vertices.
@@ -157,8 +160,10 @@ impl HandleFile {
 
     /// Read and parse a handle file; errors name the file.
     pub fn read(path: &Path) -> Result<Self, HandleError> {
-        let text = std::fs::read_to_string(path).map_err(|source| HandleError::Io { path: path.to_path_buf(), source })?;
-        let mut file = parse_file(&text).map_err(|message| HandleError::Invalid { path: Some(path.to_path_buf()), message })?;
+        let text =
+            std::fs::read_to_string(path).map_err(|source| HandleError::Io { path: path.to_path_buf(), source })?;
+        let mut file =
+            parse_file(&text).map_err(|message| HandleError::Invalid { path: Some(path.to_path_buf()), message })?;
         file.path = Some(path.to_path_buf());
         Ok(file)
     }
@@ -197,14 +202,18 @@ impl HandleFile {
                 Selection::Region(region) => {
                     let s: Vec<usize> = (0..model.len()).filter(|&i| region.contains(model[i], min, max)).collect();
                     if s.is_empty() {
-                        return Err(format!("handles[{e}].region: \"{}\" selects no vertex of this mesh", region.name()));
+                        return Err(format!(
+                            "handles[{e}].region: \"{}\" selects no vertex of this mesh",
+                            region.name()
+                        ));
                     }
                     s
                 }
                 Selection::Sphere { center, radius } => {
                     let c = to_point(*center);
                     let r = if self.space == Space::Mesh { radius * to_model.scale() } else { *radius };
-                    let s: Vec<usize> = (0..model.len()).filter(|&i| nsdp_geom::squared_distance(model[i], c) <= r * r).collect();
+                    let s: Vec<usize> =
+                        (0..model.len()).filter(|&i| nsdp_geom::squared_distance(model[i], c) <= r * r).collect();
                     if s.is_empty() {
                         return Err(format!("handles[{e}].sphere: selects no vertex of this mesh"));
                     }
@@ -345,7 +354,12 @@ fn parse_entry(e: usize, value: &Value) -> Result<Entry, String> {
         }
         ["sphere"] => parse_sphere(&at, &obj["sphere"])?,
         [] => return Err(format!("{at}: selects nothing: give one of \"vertices\", \"region\", \"sphere\"")),
-        several => return Err(format!("{at}: give only one of \"vertices\", \"region\", \"sphere\" (found {})", several.join(", "))),
+        several => {
+            return Err(format!(
+                "{at}: give only one of \"vertices\", \"region\", \"sphere\" (found {})",
+                several.join(", ")
+            ))
+        }
     };
     let motion = match (obj.get("offset"), obj.get("target")) {
         (None, None) => Motion::Pinned,
@@ -355,30 +369,42 @@ fn parse_entry(e: usize, value: &Value) -> Result<Entry, String> {
     };
     if let (Selection::Vertices(list), Motion::Target(_)) = (&selection, motion) {
         if list.len() > 1 {
-            return Err(format!("{at}.target: a target moves a single vertex, but \"vertices\" lists {} (use \"offset\")", list.len()));
+            return Err(format!(
+                "{at}.target: a target moves a single vertex, but \"vertices\" lists {} (use \"offset\")",
+                list.len()
+            ));
         }
     }
     Ok(Entry { selection, motion })
 }
 
 fn parse_indices(at: &str, value: &Value) -> Result<Vec<u64>, String> {
-    let list = value.as_array().ok_or_else(|| format!("{at}.vertices: must be a list of vertex indices, found {}", kind(value)))?;
+    let list = value
+        .as_array()
+        .ok_or_else(|| format!("{at}.vertices: must be a list of vertex indices, found {}", kind(value)))?;
     if list.is_empty() {
         return Err(format!("{at}.vertices: empty selection"));
     }
     list.iter()
         .enumerate()
-        .map(|(j, v)| v.as_u64().ok_or_else(|| format!("{at}.vertices[{j}]: must be a non-negative integer vertex index, found {v}")))
+        .map(|(j, v)| {
+            v.as_u64()
+                .ok_or_else(|| format!("{at}.vertices[{j}]: must be a non-negative integer vertex index, found {v}"))
+        })
         .collect()
 }
 
 fn parse_sphere(at: &str, value: &Value) -> Result<Selection, String> {
     let at = format!("{at}.sphere");
-    let obj = value.as_object().ok_or_else(|| format!("{at}: must be an object {{\"center\": [x, y, z], \"radius\": r}}"))?;
+    let obj =
+        value.as_object().ok_or_else(|| format!("{at}: must be an object {{\"center\": [x, y, z], \"radius\": r}}"))?;
     check_keys(obj, &["center", "radius"], &at)?;
-    let center = parse_vec3(&format!("{at}.center"), obj.get("center").ok_or_else(|| format!("{at}: missing key \"center\""))?)?;
+    let center =
+        parse_vec3(&format!("{at}.center"), obj.get("center").ok_or_else(|| format!("{at}: missing key \"center\""))?)?;
     let radius_value = obj.get("radius").ok_or_else(|| format!("{at}: missing key \"radius\""))?;
-    let radius = finite_f32(radius_value).filter(|r| *r > 0.0).ok_or_else(|| format!("{at}.radius: must be a finite number > 0, found {radius_value}"))?;
+    let radius = finite_f32(radius_value)
+        .filter(|r| *r > 0.0)
+        .ok_or_else(|| format!("{at}.radius: must be a finite number > 0, found {radius_value}"))?;
     Ok(Selection::Sphere { center, radius })
 }
 
@@ -492,7 +518,9 @@ mod tests {
         ];
         for (name, left, front) in cases {
             let want = grid_filter(|p| {
-                p[2] == -0.5 && (if left { p[0] > 0.0 } else { p[0] < 0.0 }) && (if front { p[1] < 0.0 } else { p[1] > 0.0 })
+                p[2] == -0.5
+                    && (if left { p[0] > 0.0 } else { p[0] < 0.0 })
+                    && (if front { p[1] < 0.0 } else { p[1] > 0.0 })
             });
             assert_eq!(want.len(), 4);
             assert_eq!(selected(&format!(r#"{{"handles": [{{"region": "{name}"}}]}}"#)), want, "{name}");
@@ -574,23 +602,30 @@ mod tests {
     #[test]
     fn error_unknown_key() {
         assert!(err(r#"{"handles": [], "extra": 1}"#).contains("top level: unknown key \"extra\""));
-        assert!(err(r#"{"handles": [{"vertices": [1]}, {"vertices": [1], "ofset": [0,0,0]}]}"#).contains("handles[1]: unknown key \"ofset\""));
-        assert!(err(r#"{"handles": [{"sphere": {"center": [0,0,0], "radius": 1, "r": 2}}]}"#).contains("handles[0].sphere: unknown key \"r\""));
+        assert!(err(r#"{"handles": [{"vertices": [1]}, {"vertices": [1], "ofset": [0,0,0]}]}"#)
+            .contains("handles[1]: unknown key \"ofset\""));
+        assert!(err(r#"{"handles": [{"sphere": {"center": [0,0,0], "radius": 1, "r": 2}}]}"#)
+            .contains("handles[0].sphere: unknown key \"r\""));
     }
 
     #[test]
     fn error_index_out_of_range() {
         let e = err(r#"{"handles": [{"vertices": [3, 125]}]}"#);
-        assert!(e.contains("handles[0].vertices[1]: vertex index 125 is out of range (the mesh has 125 vertices)"), "{e}");
+        assert!(
+            e.contains("handles[0].vertices[1]: vertex index 125 is out of range (the mesh has 125 vertices)"),
+            "{e}"
+        );
         assert!(err(r#"{"handles": [{"vertices": [18446744073709551615]}]}"#).contains("out of range"));
-        assert!(err(r#"{"handles": [{"vertices": [-1]}]}"#).contains("handles[0].vertices[0]: must be a non-negative integer"));
+        assert!(err(r#"{"handles": [{"vertices": [-1]}]}"#)
+            .contains("handles[0].vertices[0]: must be a non-negative integer"));
         assert!(err(r#"{"handles": [{"vertices": [1.5]}]}"#).contains("non-negative integer"));
     }
 
     #[test]
     fn error_empty_selection() {
         assert!(err(r#"{"handles": [{"vertices": []}]}"#).contains("handles[0].vertices: empty selection"));
-        assert!(err(r#"{"handles": [{"sphere": {"center": [0.1, 0.1, 0.1], "radius": 0.05}}]}"#).contains("handles[0].sphere: selects no vertex"));
+        assert!(err(r#"{"handles": [{"sphere": {"center": [0.1, 0.1, 0.1], "radius": 0.05}}]}"#)
+            .contains("handles[0].sphere: selects no vertex"));
         // A flat mesh at z = 0 with all y equal: "feet" still selects (everything), a far sphere does not.
         let flat = Mesh { vertices: vec![[-1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]], faces: vec![[0, 1, 2]] };
         let e = resolve(r#"{"handles": [{"region": "front-left-foot"}]}"#, &flat, &Similarity::identity()).unwrap_err();
@@ -600,19 +635,27 @@ mod tests {
 
     #[test]
     fn error_target_with_several_vertices() {
-        assert!(err(r#"{"handles": [{"vertices": [1, 2], "target": [0, 0, 0]}]}"#).contains("handles[0].target: a target moves a single vertex"));
+        assert!(err(r#"{"handles": [{"vertices": [1, 2], "target": [0, 0, 0]}]}"#)
+            .contains("handles[0].target: a target moves a single vertex"));
         assert!(err(r#"{"handles": [{"region": "head", "target": [0, 0, 0]}]}"#).contains("this entry selects 25"));
         // One vertex selected by a sphere is fine.
-        assert_eq!(selected(r#"{"handles": [{"sphere": {"center": [0, 0, 0], "radius": 0.1}, "target": [0, 0, 1]}]}"#), vec![62]);
+        assert_eq!(
+            selected(r#"{"handles": [{"sphere": {"center": [0, 0, 0], "radius": 0.1}, "target": [0, 0, 1]}]}"#),
+            vec![62]
+        );
     }
 
     #[test]
     fn error_non_finite_numbers() {
-        assert!(err(r#"{"handles": [{"vertices": [1], "offset": [0, 1e39, 0]}]}"#).contains("handles[0].offset: must be a list of 3 finite numbers"));
-        assert!(err(r#"{"handles": [{"vertices": [1], "target": [0, 0]}]}"#).contains("handles[0].target: must be a list of 3 finite numbers"));
+        assert!(err(r#"{"handles": [{"vertices": [1], "offset": [0, 1e39, 0]}]}"#)
+            .contains("handles[0].offset: must be a list of 3 finite numbers"));
+        assert!(err(r#"{"handles": [{"vertices": [1], "target": [0, 0]}]}"#)
+            .contains("handles[0].target: must be a list of 3 finite numbers"));
         assert!(err(r#"{"handles": [{"vertices": [1], "offset": [0, "a", 0]}]}"#).contains("finite numbers"));
-        assert!(err(r#"{"handles": [{"sphere": {"center": [0, 0, 1e300], "radius": 1}}]}"#).contains("handles[0].sphere.center"));
-        assert!(err(r#"{"handles": [{"sphere": {"center": [0, 0, 0], "radius": 0}}]}"#).contains("handles[0].sphere.radius: must be a finite number > 0"));
+        assert!(err(r#"{"handles": [{"sphere": {"center": [0, 0, 1e300], "radius": 1}}]}"#)
+            .contains("handles[0].sphere.center"));
+        assert!(err(r#"{"handles": [{"sphere": {"center": [0, 0, 0], "radius": 0}}]}"#)
+            .contains("handles[0].sphere.radius: must be a finite number > 0"));
         assert!(err(r#"{"handles": [{"vertices": [1], "offset": [0, NaN, 0]}]}"#).contains("invalid JSON"));
         // Finite in the file but overflowing once mapped to model space.
         let sim = Similarity::new([0.0; 3], 1e30, UpAxis::Z);
@@ -659,7 +702,9 @@ mod tests {
         let vertices = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]];
         let faces = vec![[0, 1, 2], [1, 3, 2]];
         let lift = |p: Point3| [p[0], p[1], 1.0];
-        let handles = VertexHandles { targets: vec![Some(lift(vertices[0])), Some(lift(vertices[1])), Some(lift(vertices[2])), None] };
+        let handles = VertexHandles {
+            targets: vec![Some(lift(vertices[0])), Some(lift(vertices[1])), Some(lift(vertices[2])), None],
+        };
         let samples = [
             SurfaceSample { face: 0, bary: [0.2, 0.3, 0.5] },
             SurfaceSample { face: 1, bary: [1.0, 0.0, 0.0] }, // on vertex 1, but vertex 3 is free

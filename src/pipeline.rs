@@ -220,7 +220,10 @@ mod tests {
 
     fn tetrahedron(scale: f32) -> Mesh {
         let v = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0]];
-        Mesh { vertices: v.iter().map(|p: &[f32; 3]| p.map(|c| c * scale + 5.0)).collect(), faces: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]] }
+        Mesh {
+            vertices: v.iter().map(|p: &[f32; 3]| p.map(|c| c * scale + 5.0)).collect(),
+            faces: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
+        }
     }
 
     #[test]

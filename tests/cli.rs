@@ -50,8 +50,19 @@ fn deform_matches_the_pytorch_reference_end_to_end() {
     let (mesh, handles, golden) = mesh_case(&dir);
     let out = dir.join("out.obj");
     let run = nsdp(&[
-        "deform", "--mesh", mesh.to_str().unwrap(), "--handles", handles.to_str().unwrap(), "-o",
-        out.to_str().unwrap(), "--model", &model(), "--points", "vertices", "--normalize", "none",
+        "deform",
+        "--mesh",
+        mesh.to_str().unwrap(),
+        "--handles",
+        handles.to_str().unwrap(),
+        "-o",
+        out.to_str().unwrap(),
+        "--model",
+        &model(),
+        "--points",
+        "vertices",
+        "--normalize",
+        "none",
     ]);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let e = max_abs_error(&read_vertices(&out), golden.f("mesh.output"));
@@ -67,8 +78,22 @@ fn deform_is_byte_identical_across_runs_and_thread_counts() {
     for (i, threads) in ["1", "2", "2"].iter().enumerate() {
         let out = dir.join(format!("out{i}.obj"));
         let run = nsdp(&[
-            "deform", "--mesh", mesh.to_str().unwrap(), "--handles", handles.to_str().unwrap(), "-o",
-            out.to_str().unwrap(), "--model", &model(), "--points", "600", "--seed", "3", "--threads", threads, "-q",
+            "deform",
+            "--mesh",
+            mesh.to_str().unwrap(),
+            "--handles",
+            handles.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--model",
+            &model(),
+            "--points",
+            "600",
+            "--seed",
+            "3",
+            "--threads",
+            threads,
+            "-q",
         ]);
         assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
         assert!(run.stderr.is_empty(), "--quiet printed {}", String::from_utf8_lossy(&run.stderr));

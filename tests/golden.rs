@@ -67,7 +67,8 @@ fn check_network(net: &TdNet, golden: &Golden, prefix: &str, report: &mut Report
         let key = format!("{prefix}.{name}");
         assert_eq!(idx, &golden.idx(&key), "{key}: indices differ");
     }
-    let expected_indices = golden.ints.keys().filter(|k| k.starts_with(&format!("{prefix}.")) && !k.contains("decoder")).count();
+    let expected_indices =
+        golden.ints.keys().filter(|k| k.starts_with(&format!("{prefix}.")) && !k.contains("decoder")).count();
     assert_eq!(trace.indices.len(), expected_indices, "{prefix}: index sets traced vs golden");
     for (name, f) in &trace.stages {
         let key = format!("{prefix}.stage.{name}");
@@ -103,7 +104,8 @@ enum ForwardInput {
 fn end_to_end(model: &Model, golden: &Golden, report: &mut Report, forward_input: ForwardInput) {
     let cloud = golden.points("input.cloud");
     let queries = golden.points("input.queries");
-    let backward = model.backward.encode(ArrayView2::from_shape((cloud.len(), 3), golden.f("input.cloud")).unwrap(), None);
+    let backward =
+        model.backward.encode(ArrayView2::from_shape((cloud.len(), 3), golden.f("input.cloud")).unwrap(), None);
     let canonical_cloud = model.backward.decode(&backward, &cloud);
     let canonical_queries = model.backward.decode(&backward, &queries);
     report.check_abs("canonical.cloud", &flatten(&canonical_cloud), golden.f("canonical.cloud"));
@@ -130,7 +132,8 @@ fn end_to_end(model: &Model, golden: &Golden, report: &mut Report, forward_input
         let k = model.config.decoder.nneigh;
         let ours = model.forward.decoder_neighbours(&forward, &canonical_queries);
         let reference = golden.idx("forward.decoder.knn");
-        let same: Vec<usize> = (0..queries.len()).filter(|&q| ours[q * k..(q + 1) * k] == reference[q * k..(q + 1) * k]).collect();
+        let same: Vec<usize> =
+            (0..queries.len()).filter(|&q| ours[q * k..(q + 1) * k] == reference[q * k..(q + 1) * k]).collect();
         let flips = queries.len() - same.len();
         println!("released end to end: {flips} of {} queries chose another anchor set", queries.len());
         assert!(flips * 100 <= queries.len(), "{flips} anchor-set flips of {} queries", queries.len());

@@ -38,7 +38,9 @@ impl fmt::Display for GeomError {
         match self {
             GeomError::Io { path, source } => write!(f, "{}: {}", path.display(), source),
             GeomError::Obj { path, line, message } => write!(f, "{}: line {}: {}", name(path), line, message),
-            GeomError::NoFaces { path } => write!(f, "{}: the OBJ has no faces (a triangle mesh is needed)", name(path)),
+            GeomError::NoFaces { path } => {
+                write!(f, "{}: the OBJ has no faces (a triangle mesh is needed)", name(path))
+            }
             GeomError::ConnectivityMismatch { message } => write!(f, "meshes do not share connectivity: {message}"),
         }
     }

@@ -155,7 +155,14 @@ mod tests {
     #[test]
     fn fps_skips_points_near_origin() {
         // Index 2 is far from everything but sits at the origin: never chosen, never updated.
-        let p = vec![[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0], [0.02, 0.02, 0.0], [-1.0, 0.0, 0.0], [0.0, 0.0, 0.0316]];
+        let p = vec![
+            [1.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0],
+            [0.02, 0.02, 0.0],
+            [-1.0, 0.0, 0.0],
+            [0.0, 0.0, 0.0316],
+        ];
         let got = farthest_point_sampling(&p, 6);
         assert_eq!(got, fps_reference(&p, 6));
         assert_eq!(&got[..3], &[0, 4, 1]);

@@ -216,7 +216,8 @@ mod tests {
     fn knn_reference(reference: &[Point3], queries: &[Point3], k: usize) -> Vec<u32> {
         let mut out = Vec::new();
         for q in queries {
-            let mut all: Vec<(f32, u32)> = reference.iter().enumerate().map(|(j, p)| (squared_distance(*q, *p), j as u32)).collect();
+            let mut all: Vec<(f32, u32)> =
+                reference.iter().enumerate().map(|(j, p)| (squared_distance(*q, *p), j as u32)).collect();
             all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
             out.extend(all[..k].iter().map(|x| x.1));
         }
@@ -247,7 +248,9 @@ mod tests {
 
     #[test]
     fn knn_matches_brute_force_on_random_points() {
-        for (n, m, k, seed) in [(100, 50, 16, 1), (5000, 700, 16, 2), (1000, 1000, 7, 3), (300, 20, 300, 4), (257, 9, 1, 5)] {
+        for (n, m, k, seed) in
+            [(100, 50, 16, 1), (5000, 700, 16, 2), (1000, 1000, 7, 3), (300, 20, 300, 4), (257, 9, 1, 5)]
+        {
             let r = random_points(n, seed);
             let q = random_points(m, seed + 100);
             assert_eq!(knn(&r, &q, k), knn_reference(&r, &q, k), "n={n} m={m} k={k}");
@@ -257,7 +260,7 @@ mod tests {
     #[test]
     fn knn_breaks_ties_by_lowest_index_on_grids() {
         let g = shuffled_grid(12, 7); // 1728 points: kd-tree path
-        // Queries on grid points, cell centres, face centres and edge midpoints: many equidistant neighbours.
+                                      // Queries on grid points, cell centres, face centres and edge midpoints: many equidistant neighbours.
         let mut q: Vec<Point3> = g.iter().step_by(3).copied().collect();
         q.extend(g.iter().step_by(5).map(|p| [p[0] + 0.05, p[1] + 0.05, p[2] + 0.05]));
         q.extend(g.iter().step_by(7).map(|p| [p[0] + 0.05, p[1], p[2] + 0.05]));

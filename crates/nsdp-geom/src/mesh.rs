@@ -33,7 +33,8 @@ impl ObjParser {
                 let mut p = [0.0f32; 3];
                 for (axis, slot) in p.iter_mut().enumerate() {
                     let token = tokens.next().ok_or_else(|| err(format!("vertex has {axis} coordinates, 3 needed")))?;
-                    let value: f32 = token.parse().map_err(|_| err(format!("vertex coordinate `{token}` is not a number")))?;
+                    let value: f32 =
+                        token.parse().map_err(|_| err(format!("vertex coordinate `{token}` is not a number")))?;
                     if !value.is_finite() {
                         return Err(err(format!("vertex coordinate `{token}` is not finite")));
                     }
@@ -45,7 +46,8 @@ impl ObjParser {
                 self.polygon.clear();
                 for token in tokens {
                     let first = token.split('/').next().unwrap_or("");
-                    let index: i64 = first.parse().map_err(|_| err(format!("face index `{token}` is not an integer")))?;
+                    let index: i64 =
+                        first.parse().map_err(|_| err(format!("face index `{token}` is not an integer")))?;
                     let absolute = match index {
                         0 => return Err(err("face index 0 (OBJ indices start at 1)".to_string())),
                         i if i < 0 => {
@@ -234,12 +236,17 @@ mod tests {
 
     #[test]
     fn obj_round_trip_is_bit_exact() {
-        let mut vertices = vec![[0.1f32, -0.0, 1e-30], [f32::MAX, f32::MIN_POSITIVE, -3.4028e-38], [1.0 / 3.0, 2.0f32.sqrt(), -7.25]];
+        let mut vertices =
+            vec![[0.1f32, -0.0, 1e-30], [f32::MAX, f32::MIN_POSITIVE, -3.4028e-38], [1.0 / 3.0, 2.0f32.sqrt(), -7.25]];
         let mut s = 12345u64;
         for _ in 0..300 {
             s = crate::splitmix64(s);
             let bits = (s as u32) & 0xBFFF_FFFF; // exponent < 255: finite
-            vertices.push([f32::from_bits(bits), f32::from_bits((s >> 32) as u32 & 0xBFFF_FFFF), (s % 1000) as f32 * 0.001]);
+            vertices.push([
+                f32::from_bits(bits),
+                f32::from_bits((s >> 32) as u32 & 0xBFFF_FFFF),
+                (s % 1000) as f32 * 0.001,
+            ]);
         }
         let faces = (0..vertices.len() as u32 - 2).map(|i| [i, i + 1, i + 2]).collect();
         let mesh = Mesh { vertices, faces };
@@ -327,7 +334,10 @@ mod tests {
 
     #[test]
     fn face_areas_and_normals_of_a_right_triangle() {
-        let m = Mesh { vertices: vec![[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 3.0, 0.0], [1.0, 1.0, 1.0]], faces: vec![[0, 1, 2], [0, 2, 1], [3, 3, 3]] };
+        let m = Mesh {
+            vertices: vec![[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [0.0, 3.0, 0.0], [1.0, 1.0, 1.0]],
+            faces: vec![[0, 1, 2], [0, 2, 1], [3, 3, 3]],
+        };
         assert_eq!(m.face_areas(), vec![3.0, 3.0, 0.0]);
         assert_eq!(m.face_normals(), vec![[0.0, 0.0, 1.0], [0.0, 0.0, -1.0], [0.0, 0.0, 0.0]]);
     }

@@ -42,21 +42,24 @@ pub fn metrics(pred: &Mesh, gt: &Mesh, seed: u64) -> Result<Metrics, GeomError> 
     let map = |m: &Mesh| Mesh { vertices: sim.apply_all(&m.vertices), faces: m.faces.clone() };
     let (p, g) = (map(pred), map(gt));
 
-    let l2 = p.vertices.iter().zip(&g.vertices).map(|(a, b)| squared_distance_f64(*a, *b)).sum::<f64>() / p.vertices.len() as f64;
+    let l2 = p.vertices.iter().zip(&g.vertices).map(|(a, b)| squared_distance_f64(*a, *b)).sum::<f64>()
+        / p.vertices.len() as f64;
 
     let samples = sample_surface(&p, CD_SAMPLES, seed);
     let ps = interpolate(&p.vertices, &p.faces, &samples);
     let gs = interpolate(&g.vertices, &g.faces, &samples);
     let cd = 0.5 * (mean_nn_distance(&ps, &gs) + mean_nn_distance(&gs, &ps));
 
-    let fnc = p.face_normals_f64().zip(g.face_normals_f64()).map(|(a, b)| dot(a, b).abs()).sum::<f64>() / p.faces.len() as f64;
+    let fnc = p.face_normals_f64().zip(g.face_normals_f64()).map(|(a, b)| dot(a, b).abs()).sum::<f64>()
+        / p.faces.len() as f64;
     Ok(Metrics { l2, cd, fnc })
 }
 
 /// Mean over `from` of the Euclidean distance to the nearest point of `to`.
 fn mean_nn_distance(from: &[Point3], to: &[Point3]) -> f64 {
     let nn = knn(to, from, 1);
-    from.iter().zip(&nn).map(|(q, &j)| (squared_distance(*q, to[j as usize]) as f64).sqrt()).sum::<f64>() / from.len() as f64
+    from.iter().zip(&nn).map(|(q, &j)| (squared_distance(*q, to[j as usize]) as f64).sqrt()).sum::<f64>()
+        / from.len() as f64
 }
 
 fn squared_distance_f64(a: Point3, b: Point3) -> f64 {
@@ -105,7 +108,10 @@ mod tests {
     fn translated_copy_has_known_l2() {
         let gt = surface();
         let t = [0.03f32, -0.04, 0.0];
-        let pred = Mesh { vertices: gt.vertices.iter().map(|p| [p[0] + t[0], p[1] + t[1], p[2] + t[2]]).collect(), faces: gt.faces.clone() };
+        let pred = Mesh {
+            vertices: gt.vertices.iter().map(|p| [p[0] + t[0], p[1] + t[1], p[2] + t[2]]).collect(),
+            faces: gt.faces.clone(),
+        };
         let r = metrics(&pred, &gt, 1).unwrap();
         let s = model_space(&gt, UpAxis::Z).scale() as f64;
         let expected = (0.05 * s).powi(2);

@@ -48,7 +48,13 @@ mod tests {
     fn splitmix64_matches_reference_values() {
         // Reference outputs of the canonical C implementation seeded with 1234567.
         let mut r = Rng::new(1234567);
-        let expected = [6457827717110365317u64, 3203168211198807973, 9817491932198370423, 4593380528125082431, 16408922859458223821];
+        let expected = [
+            6457827717110365317u64,
+            3203168211198807973,
+            9817491932198370423,
+            4593380528125082431,
+            16408922859458223821,
+        ];
         for e in expected {
             assert_eq!(r.next_u64(), e);
         }

@@ -105,7 +105,15 @@ mod tests {
         let mut counts = [0usize; 4];
         for p in &pts {
             assert!(p[0] >= 0.0 && p[1] >= 0.0 && p[0] + p[1] <= 1.0 + 1e-6);
-            let cell = if p[0] > 0.5 { 0 } else if p[1] > 0.5 { 1 } else if p[0] + p[1] < 0.5 { 2 } else { 3 };
+            let cell = if p[0] > 0.5 {
+                0
+            } else if p[1] > 0.5 {
+                1
+            } else if p[0] + p[1] < 0.5 {
+                2
+            } else {
+                3
+            };
             counts[cell] += 1;
         }
         let e = n as f64 / 4.0;

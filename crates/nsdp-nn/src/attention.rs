@@ -99,32 +99,43 @@ impl TransformerBlock {
         };
         let (d, k) = (self.dim, nb.k);
         let mut out = Array2::zeros((x.len(), d));
-        par_row_chunks(&mut out, k, |first, mut out| with_scratch(|s: &mut AttnScratch| {
-            let rows = out.nrows() * k;
-            let mut rel = s.rel.matrix(rows, 3);
-            relative_positions(rel.view_mut(), first, nb, |i| x[i], false, x);
-            let mut delta = s.delta.matrix(rows, d);
-            self.fc_delta.forward_into(rel.view(), s.hidden.matrix(rows, d), delta.view_mut());
-            let mut tokens = s.tokens.matrix(rows, d);
-            let mut logits = s.logits.matrix(rows, d);
-            match &projections {
-                Some((q, kf, v)) => {
-                    let idx = token_indices(nb, first, rows);
-                    let q = q.slice(ndarray::s![first..first + out.nrows(), ..]);
-                    let dl = delta.as_slice().expect("scratch");
-                    gather_query_minus_key(tokens.as_slice_mut().expect("scratch"), idx, k, flat(&q), flat(&kf.view()), dl, d);
-                    self.fc_gamma.forward_into(tokens.view(), s.hidden.matrix(rows, d), logits.view_mut());
-                    gather_add(tokens.as_slice_mut().expect("scratch"), idx, flat(&v.view()), dl, d);
-                    softmax_weighted_sum(logits.view(), tokens.view(), k, None, out.view_mut(), &mut s.work);
-                    out += &f.expect("features with projections").slice(ndarray::s![first..first + out.nrows(), ..]);
+        par_row_chunks(&mut out, k, |first, mut out| {
+            with_scratch(|s: &mut AttnScratch| {
+                let rows = out.nrows() * k;
+                let mut rel = s.rel.matrix(rows, 3);
+                relative_positions(rel.view_mut(), first, nb, |i| x[i], false, x);
+                let mut delta = s.delta.matrix(rows, d);
+                self.fc_delta.forward_into(rel.view(), s.hidden.matrix(rows, d), delta.view_mut());
+                let mut tokens = s.tokens.matrix(rows, d);
+                let mut logits = s.logits.matrix(rows, d);
+                match &projections {
+                    Some((q, kf, v)) => {
+                        let idx = token_indices(nb, first, rows);
+                        let q = q.slice(ndarray::s![first..first + out.nrows(), ..]);
+                        let dl = delta.as_slice().expect("scratch");
+                        gather_query_minus_key(
+                            tokens.as_slice_mut().expect("scratch"),
+                            idx,
+                            k,
+                            flat(&q),
+                            flat(&kf.view()),
+                            dl,
+                            d,
+                        );
+                        self.fc_gamma.forward_into(tokens.view(), s.hidden.matrix(rows, d), logits.view_mut());
+                        gather_add(tokens.as_slice_mut().expect("scratch"), idx, flat(&v.view()), dl, d);
+                        softmax_weighted_sum(logits.view(), tokens.view(), k, None, out.view_mut(), &mut s.work);
+                        out +=
+                            &f.expect("features with projections").slice(ndarray::s![first..first + out.nrows(), ..]);
+                    }
+                    None => {
+                        self.fc_gamma.forward_into(delta.view(), s.hidden.matrix(rows, d), logits.view_mut());
+                        softmax_weighted_sum(logits.view(), delta.view(), k, None, out.view_mut(), &mut s.work);
+                    }
                 }
-                None => {
-                    self.fc_gamma.forward_into(delta.view(), s.hidden.matrix(rows, d), logits.view_mut());
-                    softmax_weighted_sum(logits.view(), delta.view(), k, None, out.view_mut(), &mut s.work);
-                }
-            }
-            self.bn.apply_inplace(out);
-        }));
+                self.bn.apply_inplace(out);
+            })
+        });
         out
     }
 }
@@ -183,48 +194,66 @@ impl TransformerSetAbstraction {
         let (k1, v1) = (self.w_ks.forward(f), self.w_vs.forward(f));
         let (k2, v2) = (self.w_ks2.forward(f), self.w_vs2.forward(f));
         let mut out = Array2::zeros((centres.len(), d));
-        par_row_chunks(&mut out, k, |first, mut out| with_scratch(|s: &mut AttnScratch| {
-            let m = out.nrows();
-            let rows = m * k;
-            let mut rel = s.rel.matrix(rows, 3);
-            relative_positions(rel.view_mut(), first, nb, |i| x[centres[i] as usize], true, x);
-            let mut delta = s.delta.matrix(rows, d);
-            self.fc_delta1.forward_into(rel.view(), s.hidden.matrix(rows, d), delta.view_mut());
-            let mut tokens = s.tokens.matrix(rows, d);
-            let mut logits = s.logits.matrix(rows, d);
+        par_row_chunks(&mut out, k, |first, mut out| {
+            with_scratch(|s: &mut AttnScratch| {
+                let m = out.nrows();
+                let rows = m * k;
+                let mut rel = s.rel.matrix(rows, 3);
+                relative_positions(rel.view_mut(), first, nb, |i| x[centres[i] as usize], true, x);
+                let mut delta = s.delta.matrix(rows, d);
+                self.fc_delta1.forward_into(rel.view(), s.hidden.matrix(rows, d), delta.view_mut());
+                let mut tokens = s.tokens.matrix(rows, d);
+                let mut logits = s.logits.matrix(rows, d);
 
-            // First attention: r1 = Σ softmax(fc_gamma1(q − k + δ)) ⊙ (v + δ).
-            let idx = token_indices(nb, first, rows);
-            let q = q1.slice(ndarray::s![first..first + m, ..]);
-            let dl = delta.as_slice().expect("scratch");
-            gather_query_minus_key(tokens.as_slice_mut().expect("scratch"), idx, k, flat(&q), flat(&k1.view()), dl, d);
-            self.fc_gamma1.forward_into(tokens.view(), s.hidden.matrix(rows, d), logits.view_mut());
-            gather_add(tokens.as_slice_mut().expect("scratch"), idx, flat(&v1.view()), dl, d);
-            let mut r1 = s.conv.matrix(m, d);
-            softmax_weighted_sum(logits.view(), tokens.view(), k, None, r1.view_mut(), &mut s.work);
+                // First attention: r1 = Σ softmax(fc_gamma1(q − k + δ)) ⊙ (v + δ).
+                let idx = token_indices(nb, first, rows);
+                let q = q1.slice(ndarray::s![first..first + m, ..]);
+                let dl = delta.as_slice().expect("scratch");
+                gather_query_minus_key(
+                    tokens.as_slice_mut().expect("scratch"),
+                    idx,
+                    k,
+                    flat(&q),
+                    flat(&k1.view()),
+                    dl,
+                    d,
+                );
+                self.fc_gamma1.forward_into(tokens.view(), s.hidden.matrix(rows, d), logits.view_mut());
+                gather_add(tokens.as_slice_mut().expect("scratch"), idx, flat(&v1.view()), dl, d);
+                let mut r1 = s.conv.matrix(m, d);
+                softmax_weighted_sum(logits.view(), tokens.view(), k, None, r1.view_mut(), &mut s.work);
 
-            // r1 = bnorm0(r1 + conv2(relu(bn1(conv1(r1))))).
-            let mut h = s.conv_hidden.matrix(m, d);
-            self.conv1_bn1.forward_relu_into(r1.view(), h.view_mut());
-            let mut t = s.second.matrix(m, d);
-            self.conv2.forward_into(h.view(), t.view_mut());
-            r1 += &t;
-            self.bnorm0.apply_inplace(r1.view_mut());
+                // r1 = bnorm0(r1 + conv2(relu(bn1(conv1(r1))))).
+                let mut h = s.conv_hidden.matrix(m, d);
+                self.conv1_bn1.forward_relu_into(r1.view(), h.view_mut());
+                let mut t = s.second.matrix(m, d);
+                self.conv2.forward_into(h.view(), t.view_mut());
+                r1 += &t;
+                self.bnorm0.apply_inplace(r1.view_mut());
 
-            // Second attention, queried by r1: r2 = Σ softmax(fc_gamma2(q2 − k2 + δ)) ⊙ (v2 + δ).
-            let mut q2 = s.query.matrix(m, d);
-            self.w_qs2.forward_into(r1.view(), q2.view_mut());
-            gather_query_minus_key(tokens.as_slice_mut().expect("scratch"), idx, k, flat(&q2.view()), flat(&k2.view()), dl, d);
-            self.fc_gamma2.forward_into(tokens.view(), s.hidden.matrix(rows, d), logits.view_mut());
-            gather_add(tokens.as_slice_mut().expect("scratch"), idx, flat(&v2.view()), dl, d);
-            softmax_weighted_sum(logits.view(), tokens.view(), k, None, out.view_mut(), &mut s.work);
+                // Second attention, queried by r1: r2 = Σ softmax(fc_gamma2(q2 − k2 + δ)) ⊙ (v2 + δ).
+                let mut q2 = s.query.matrix(m, d);
+                self.w_qs2.forward_into(r1.view(), q2.view_mut());
+                gather_query_minus_key(
+                    tokens.as_slice_mut().expect("scratch"),
+                    idx,
+                    k,
+                    flat(&q2.view()),
+                    flat(&k2.view()),
+                    dl,
+                    d,
+                );
+                self.fc_gamma2.forward_into(tokens.view(), s.hidden.matrix(rows, d), logits.view_mut());
+                gather_add(tokens.as_slice_mut().expect("scratch"), idx, flat(&v2.view()), dl, d);
+                softmax_weighted_sum(logits.view(), tokens.view(), k, None, out.view_mut(), &mut s.work);
 
-            // out = bnorm2(bnorm1(r1 + r2) + f_c).
-            out += &r1;
-            self.bnorm1.apply_inplace(out.view_mut());
-            out += &fc.slice(ndarray::s![first..first + m, ..]);
-            self.bnorm2.apply_inplace(out);
-        }));
+                // out = bnorm2(bnorm1(r1 + r2) + f_c).
+                out += &r1;
+                self.bnorm1.apply_inplace(out.view_mut());
+                out += &fc.slice(ndarray::s![first..first + m, ..]);
+                self.bnorm2.apply_inplace(out);
+            })
+        });
         out
     }
 }

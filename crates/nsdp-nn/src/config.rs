@@ -64,14 +64,7 @@ impl Config {
                 d_reduced: 120,
                 full_sa: true,
             },
-            decoder: DecoderConfig {
-                dim_inp: 256,
-                dim: 200,
-                nneigh: 7,
-                hidden_dim: 128,
-                n_blocks: 5,
-                out_dim: 3,
-            },
+            decoder: DecoderConfig { dim_inp: 256, dim: 200, nneigh: 7, hidden_dim: 128, n_blocks: 5, out_dim: 3 },
         }
     }
 
@@ -133,11 +126,7 @@ impl Config {
             return bad(&format!("decoder.out_dim is {}, nsdp predicts positions (3)", d.out_dim));
         }
         if d.nneigh > self.anchors() {
-            return bad(&format!(
-                "decoder.nneigh ({}) exceeds the number of anchors ({})",
-                d.nneigh,
-                self.anchors()
-            ));
+            return bad(&format!("decoder.nneigh ({}) exceeds the number of anchors ({})", d.nneigh, self.anchors()));
         }
         Ok(())
     }

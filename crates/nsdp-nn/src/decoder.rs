@@ -110,7 +110,8 @@ impl CrossTransformerDecoder {
         let query_minus_key = Array2::from_shape_fn(keys.raw_dim(), |(j, c)| query[c] - keys[[j, c]]);
         let key_global = ct.w_k_global.forward_vec(global);
         let g: Vec<f32> = query.iter().zip(&key_global).map(|(q, k)| q - k).collect();
-        let global_logits = ct.fc_gamma.forward(ArrayView2::from_shape((1, g.len()), &g).expect("row")).into_raw_vec_and_offset().0;
+        let global_logits =
+            ct.fc_gamma.forward(ArrayView2::from_shape((1, g.len()), &g).expect("row")).into_raw_vec_and_offset().0;
         DecoderContext {
             anchors: encoding.anchors.clone(),
             query_minus_key,
@@ -127,7 +128,13 @@ impl CrossTransformerDecoder {
 
     /// Decodes a chunk of queries into `out` (`[queries, out_dim]`), single-threaded; the caller splits work
     /// into chunks (see [`crate::TdNet::decode`]).
-    pub fn decode_chunk(&self, ctx: &DecoderContext, queries: &[Point3], s: &mut DecoderScratch, mut out: ArrayViewMut2<f32>) {
+    pub fn decode_chunk(
+        &self,
+        ctx: &DecoderContext,
+        queries: &[Point3],
+        s: &mut DecoderScratch,
+        mut out: ArrayViewMut2<f32>,
+    ) {
         let ct = &self.ct1;
         let (k, d, hd) = (self.config.nneigh, self.config.dim, self.config.hidden_dim);
         let nq = queries.len();
@@ -152,7 +159,13 @@ impl CrossTransformerDecoder {
         gather_add(tokens.as_slice_mut().expect("scratch"), &idx, qk, dl, d);
         let mut logits = s.logits.matrix(rows, d);
         ct.fc_gamma.forward_into(tokens.view(), s.hidden.matrix(rows, d), logits.view_mut());
-        gather_add(tokens.as_slice_mut().expect("scratch"), &idx, ctx.values.as_slice().expect("standard layout"), dl, d);
+        gather_add(
+            tokens.as_slice_mut().expect("scratch"),
+            &idx,
+            ctx.values.as_slice().expect("standard layout"),
+            dl,
+            d,
+        );
         let mut h = s.h.matrix(nq, d);
         let global = Some((ctx.global_logits.as_slice(), ctx.global_value.as_slice()));
         softmax_weighted_sum(logits.view(), tokens.view(), k, global, h.view_mut(), &mut s.work);

@@ -67,17 +67,19 @@ impl ElementwiseMlp {
     pub fn forward(&self, x: ArrayView2<f32>) -> Array2<f32> {
         let dim = x.ncols();
         let mut out = Array2::zeros(x.raw_dim());
-        par_row_chunks(&mut out, 1, |first, mut out| with_scratch(|(h1, h2): &mut (Buf, Buf)| {
-            let rows = out.nrows();
-            let xs = x.slice(ndarray::s![first..first + rows, ..]);
-            let mut a = h1.matrix(rows, dim);
-            self.conv1_bn1.forward_relu_into(xs, a.view_mut());
-            let mut b = h2.matrix(rows, dim);
-            self.conv2_bn2.forward_relu_into(a.view(), b.view_mut());
-            out.assign(&xs);
-            out += &b;
-            self.bn3.apply_inplace(out);
-        }));
+        par_row_chunks(&mut out, 1, |first, mut out| {
+            with_scratch(|(h1, h2): &mut (Buf, Buf)| {
+                let rows = out.nrows();
+                let xs = x.slice(ndarray::s![first..first + rows, ..]);
+                let mut a = h1.matrix(rows, dim);
+                self.conv1_bn1.forward_relu_into(xs, a.view_mut());
+                let mut b = h2.matrix(rows, dim);
+                self.conv2_bn2.forward_relu_into(a.view(), b.view_mut());
+                out.assign(&xs);
+                out += &b;
+                self.bn3.apply_inplace(out);
+            })
+        });
         out
     }
 }

@@ -16,8 +16,8 @@ pub struct Linear {
 impl Linear {
     /// Loads `weight` (and `bias` when `bias`) of the module `p`.
     pub fn load(p: &Params, in_dim: usize, out_dim: usize, bias: bool) -> Result<Self, LoadError> {
-        let w = Array2::from_shape_vec((out_dim, in_dim), p.tensor("weight", &[out_dim, in_dim])?)
-            .expect("shape checked");
+        let w =
+            Array2::from_shape_vec((out_dim, in_dim), p.tensor("weight", &[out_dim, in_dim])?).expect("shape checked");
         let b = if bias { p.tensor("bias", &[out_dim])? } else { vec![0.0; out_dim] };
         Ok(Linear { packed: PackedLinear::new(w, b) })
     }
@@ -46,7 +46,8 @@ impl Linear {
         for (mut row, &s) in w.rows_mut().into_iter().zip(a.scale.iter()) {
             row *= s;
         }
-        let b = self.packed.bias().iter().zip(a.scale.iter().zip(a.shift.iter())).map(|(b, (s, t))| b * s + t).collect();
+        let b =
+            self.packed.bias().iter().zip(a.scale.iter().zip(a.shift.iter())).map(|(b, (s, t))| b * s + t).collect();
         Linear { packed: PackedLinear::new(w, b) }
     }
 

@@ -3,8 +3,8 @@
 use std::collections::HashMap;
 
 use ndarray::{ArrayView2, ArrayViewMut2};
-use rayon::prelude::*;
 use nsdp_geom::Point3;
+use rayon::prelude::*;
 
 use crate::config::Config;
 use crate::decoder::{CrossTransformerDecoder, DecoderContext, DecoderScratch};

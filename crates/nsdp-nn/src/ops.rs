@@ -14,7 +14,15 @@ pub fn gather_add(dst: &mut [f32], idx: &[u32], table: &[f32], delta: &[f32], d:
 }
 
 /// `dst[r] = (query[r / k] − keys[idx[r]]) + delta[r]`: the argument of `fc_gamma` for `k` tokens per centre.
-pub fn gather_query_minus_key(dst: &mut [f32], idx: &[u32], k: usize, query: &[f32], keys: &[f32], delta: &[f32], d: usize) {
+pub fn gather_query_minus_key(
+    dst: &mut [f32],
+    idx: &[u32],
+    k: usize,
+    query: &[f32],
+    keys: &[f32],
+    delta: &[f32],
+    d: usize,
+) {
     for (r, ((o, dl), &j)) in dst.chunks_exact_mut(d).zip(delta.chunks_exact(d)).zip(idx).enumerate() {
         let q = &query[(r / k) * d..(r / k + 1) * d];
         let t = &keys[j as usize * d..(j as usize + 1) * d];
@@ -108,9 +116,10 @@ mod avx512 {
     #[inline]
     pub unsafe fn exp(x: __m512) -> __m512 {
         let x = _mm512_max_ps(x, _mm512_set1_ps(-104.0));
-        let n = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
-            _mm512_mul_ps(x, _mm512_set1_ps(std::f32::consts::LOG2_E)),
-        );
+        let n = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm512_mul_ps(
+            x,
+            _mm512_set1_ps(std::f32::consts::LOG2_E),
+        ));
         let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693_359_4), x);
         let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.121_944_4e-4), r);
         let mut p = _mm512_set1_ps(1.987_569_1e-4);

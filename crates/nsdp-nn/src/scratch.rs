@@ -1,7 +1,7 @@
 //! Reusable buffers and the parallel row-chunk driver shared by every layer.
 
-use ndarray::{Array2, ArrayViewMut2, Axis};
 use ndarray::parallel::prelude::*;
+use ndarray::{Array2, ArrayViewMut2, Axis};
 
 /// A growable float buffer handed out as a `[rows, cols]` matrix; reused across chunks, so the hot loops
 /// allocate only when a chunk is larger than any before it.

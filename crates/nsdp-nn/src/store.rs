@@ -67,8 +67,7 @@ pub struct TensorStore {
 impl TensorStore {
     /// Parses safetensors bytes. Every tensor is widened to float32 now, so inference never converts.
     pub fn from_bytes(bytes: &[u8]) -> Result<Self, LoadError> {
-        let (_, header) =
-            SafeTensors::read_metadata(bytes).map_err(|e| LoadError::NotSafetensors(e.to_string()))?;
+        let (_, header) = SafeTensors::read_metadata(bytes).map_err(|e| LoadError::NotSafetensors(e.to_string()))?;
         let metadata = header.metadata().clone().unwrap_or_default();
         let file = SafeTensors::deserialize(bytes).map_err(|e| LoadError::NotSafetensors(e.to_string()))?;
         let mut tensors = HashMap::new();
@@ -124,8 +123,8 @@ impl TensorStore {
     pub fn check_all_used(&self) -> Result<(), LoadError> {
         let used = self.used.borrow();
         let tensors = self.tensors.borrow();
-        let mut left: Vec<String> = tensors
-            .keys().filter(|n| !used.contains(*n) && !n.ends_with("num_batches_tracked")).cloned().collect();
+        let mut left: Vec<String> =
+            tensors.keys().filter(|n| !used.contains(*n) && !n.ends_with("num_batches_tracked")).cloned().collect();
         if left.is_empty() {
             return Ok(());
         }
@@ -146,7 +145,11 @@ impl TensorStore {
         }
         self.used.borrow_mut().insert(name.to_string());
         // A file's tensors are moved out (each is read once); invented ones stay for `tensors()`.
-        Ok(if self.portable_seed.is_some() { tensors[name].1.clone() } else { tensors.remove(name).expect("present").1 })
+        Ok(if self.portable_seed.is_some() {
+            tensors[name].1.clone()
+        } else {
+            tensors.remove(name).expect("present").1
+        })
     }
 
     /// Portable weights for `name`. A bias belongs to a BatchNorm when its module's weight (always requested
