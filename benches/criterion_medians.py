@@ -1,11 +1,12 @@
 #!/usr/bin/env python3
 """Print the criterion medians of the nsdp benches as a Markdown table.
 
-  benches/criterion_medians.py [--criterion target/criterion]
+  benches/criterion_medians.py [--criterion target/criterion] [--targets BENCH_VS_TORCH.json]
 
 Reads `<group>/<bench>/<param>/new/estimates.json` (the last `cargo bench` run) and prints, per benchmark,
 the median time and its 95 % confidence interval; for the decoder also queries per second (and per core at
-1 thread). Deterministic: no randomness involved.
+1 thread). With --targets, also the issue-5 targets, from these medians and the JSON of
+tools/bench_vs_torch.py --json. Deterministic: no randomness involved.
 """
 
 from __future__ import annotations
@@ -39,9 +40,50 @@ def rows(criterion: Path):
         yield bench, median, bench_json.get("throughput")
 
 
+def medians(criterion: Path) -> dict[str, float]:
+    return {bench: m["point_estimate"] / 1e9 for bench, m, _ in rows(criterion)}
+
+
+def targets(med: dict[str, float], vs_torch: dict) -> list[str]:
+    """Issue 5's targets, each with the measured value and met / not met."""
+    from statistics import median
+    runs = vs_torch["runs"]
+    out = ["| target | measured | met |", "| --- | --- | --- |"]
+
+    def row(name, value, ok):
+        out.append(f"| {name} | {value} | {'yes' if ok else '**no**'} |")
+
+    for mode in ("vertices", "samples"):
+        if "2" not in runs or mode not in runs["2"]:
+            continue
+        e = runs["2"][mode]
+        speedup = median(e["torch_s"]) / median(e["nsdp_engine_s"])
+        row(f"whole deformation ≥ 10× faster than PyTorch at 2 threads ({mode})", f"{speedup:.1f}×", speedup >= 10)
+        share = vs_torch["flops"][mode]["total"] / median(e["nsdp_engine_s"]) / 1e9 / runs["2"]["matmul_gflops"]["best"]
+        row(f"≥ 50 % of the matmul peak at 2 threads ({mode})", f"{100 * share:.1f} %", share >= 0.5)
+    q = med.get("decoder/threads1/4096")
+    if q:
+        row("decoder ≥ 20,000 queries/s per core (4,096 queries, 1 thread)", f"{4096 / q:,.0f} queries/s", 4096 / q >= 20000)
+    for mode in ("vertices", "samples"):
+        if "1" in runs and "2" in runs and mode in runs["1"]:
+            s = median(runs["1"][mode]["nsdp_engine_s"]) / median(runs["2"][mode]["nsdp_engine_s"])
+            row(f"2 threads ≥ 1.8× faster than 1 (bench_vs_torch, nsdp engine, {mode})", f"{s:.2f}×", s >= 1.8)
+        a, b = med.get(f"deform/whole_{mode}/threads1"), med.get(f"deform/whole_{mode}/threads2")
+        if a and b:
+            row(f"2 threads ≥ 1.8× faster than 1 (criterion whole_{mode})", f"{a / b:.2f}×", a / b >= 1.8)
+    for mode in ("vertices", "samples"):
+        for t in (1, 2):
+            a, b = med.get(f"deform/whole_{mode}/threads{t}"), med.get(f"deform/redeform_{mode}/threads{t}")
+            if a and b:
+                row(f"re-deformation ≥ 1.8× faster than the first ({mode}, {t} thread{'s' if t > 1 else ''})",
+                    f"{a / b:.2f}×", a / b >= 1.8)
+    return out
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--criterion", default=str(ROOT / "target" / "criterion"), help="criterion output folder")
+    p.add_argument("--targets", help="JSON of tools/bench_vs_torch.py --json: also print the issue-5 targets")
     args = p.parse_args(argv)
     found = list(rows(Path(args.criterion)))
     if not found:
@@ -57,6 +99,9 @@ def main(argv=None) -> int:
             n = throughput["Elements"]
             extra = f"{n / t:,.0f} queries/s"
         print(f"| {bench} | {fmt(t)} | {fmt(ci['lower_bound'] / 1e9)} – {fmt(ci['upper_bound'] / 1e9)} | {extra} |")
+    if args.targets:
+        print()
+        print("\n".join(targets(medians(Path(args.criterion)), json.loads(Path(args.targets).read_text()))))
     return 0
 
 
