@@ -52,4 +52,5 @@ snapshot() { date -u; top -bn2 -d1 -o %CPU | awk '/^top -/{n++} n==2 && c++<14';
 for b in "${benches[@]}"; do "$b" --bench; done 2>&1 | tee "$out/criterion.txt"
 python3 benches/criterion_medians.py | tee "$out/criterion_medians.md"
 python3 tools/bench_vs_torch.py --json "$out/bench_vs_torch.json" 2>&1 | tee "$out/bench_vs_torch.txt"
+python3 benches/criterion_medians.py --targets "$out/bench_vs_torch.json" > "$out/targets.md"
 snapshot >> "$out/machine.txt"
