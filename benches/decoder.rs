@@ -5,8 +5,8 @@ mod common;
 
 use std::hint::black_box;
 
-use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use common::{forward_matrix, options, pool, Workload, THREADS};
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use nsdp::pipeline::CloudSource;
 
 fn decoder(c: &mut Criterion) {

@@ -7,8 +7,8 @@ mod common;
 
 use std::hint::black_box;
 
-use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use common::{modes, options, pool, Workload, THREADS};
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 
 fn deform(c: &mut Criterion) {
     let w = Workload::load();
@@ -20,14 +20,17 @@ fn deform(c: &mut Criterion) {
             group.bench_function(BenchmarkId::new(format!("whole_{mode}"), format!("threads{threads}")), |b| {
                 pool.install(|| {
                     b.iter(|| {
-                        let canonical = w.deformer.canonicalize(black_box(w.mesh.clone()), &opts).expect("canonicalize");
+                        let canonical =
+                            w.deformer.canonicalize(black_box(w.mesh.clone()), &opts).expect("canonicalize");
                         w.deformer.deform(&canonical, black_box(&w.handles)).expect("deform")
                     })
                 })
             });
             let canonical = pool.install(|| w.deformer.canonicalize(w.mesh.clone(), &opts).expect("canonicalize"));
             group.bench_function(BenchmarkId::new(format!("redeform_{mode}"), format!("threads{threads}")), |b| {
-                pool.install(|| b.iter(|| w.deformer.deform(black_box(&canonical), black_box(&w.handles_b)).expect("deform")))
+                pool.install(|| {
+                    b.iter(|| w.deformer.deform(black_box(&canonical), black_box(&w.handles_b)).expect("deform"))
+                })
             });
         }
     }

@@ -6,8 +6,8 @@ mod common;
 
 use std::hint::black_box;
 
-use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use common::{forward_matrix, options, points_matrix, pool, Workload, THREADS};
+use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use nsdp::pipeline::CloudSource;
 
 fn encoders(c: &mut Criterion) {

@@ -30,10 +30,10 @@ pub struct Workload {
 impl Workload {
     pub fn load() -> Self {
         let dir = workload_dir();
-        let missing = |what: &str| {
-            format!("{}: {what} missing; run `python3 tools/make_bench_workload.py` first", dir.display())
-        };
-        let model_bytes = std::fs::read(dir.join("model.safetensors")).unwrap_or_else(|_| panic!("{}", missing("model")));
+        let missing =
+            |what: &str| format!("{}: {what} missing; run `python3 tools/make_bench_workload.py` first", dir.display());
+        let model_bytes =
+            std::fs::read(dir.join("model.safetensors")).unwrap_or_else(|_| panic!("{}", missing("model")));
         let model = Model::from_bytes(&model_bytes).expect("workload model loads");
         let mesh = Mesh::read_obj(&dir.join("source.obj")).unwrap_or_else(|_| panic!("{}", missing("source.obj")));
         let handles = HandleFile::read(&dir.join("handles.json")).expect("handles.json");
