@@ -19,7 +19,7 @@ What each time covers:
   torch     backward encoding, canonicalisation of cloud and vertices (one decode when the cloud is the
             vertices), forward encoding, decoding of all vertices; not Python start-up, model load or file I/O.
   nsdp      "engine": the sum of nsdp's own stderr timings, canonicalise + deform (the same work, plus the
-            handle resolution and model-space mapping; 10 ms resolution); "wall": the whole process
+            handle resolution and model-space mapping); "wall": the whole process
             (start-up, 36 MB model parse, OBJ read and write).
 
 The FLOP count of one deformation is computed from the model's configuration by `deformation_flops` (every
@@ -432,7 +432,7 @@ def measure(args, workload: Path, paused: PausedTraining) -> dict:
                         errors.append(np.abs(got - out[0].numpy()).max(axis=1))
                         outputs.setdefault("torch", []).append(out[0].numpy())
                         outputs.setdefault("nsdp", []).append(got)
-                    print(f"T={threads} {mode} #{r}: torch {t:.3f} s, nsdp engine {run['engine']:.2f} s, "
+                    print(f"T={threads} {mode} #{r}: torch {t:.3f} s, nsdp engine {run['engine']:.3f} s, "
                           f"wall {run['wall']:.3f} s", file=sys.stderr)
                 entry = {
                     "torch_s": torch_times,
@@ -469,6 +469,10 @@ def measure(args, workload: Path, paused: PausedTraining) -> dict:
 
 def report(results: dict, args) -> str:
     lines = []
+    for threads in args.threads:
+        peak = results["runs"][threads]["matmul_gflops"]
+        lines.append(f"T={threads}: torch.matmul {MATMUL_SIZE}³ float32 peak {peak['best']:.1f} GFLOP/s "
+                     f"(median {peak['median']:.1f})")
     for mode in args.modes:
         f = results["flops"][mode]
         parts = ", ".join(f"{k} {v / 1e9:.3f}" for k, v in f.items() if k != "total")
@@ -487,16 +491,16 @@ def report(results: dict, args) -> str:
             flops = results["flops"][mode]["total"]
             t, n, w = median(e["torch_s"]), median(e["nsdp_engine_s"]), median(e["nsdp_wall_s"])
             tg, ng = flops / t / 1e9, flops / n / 1e9
-            lines.append(f"{mode:<9} {threads:>2} {t:>8.3f} {n:>7.2f} {w:>7.3f} {t / n:>7.1f}× {t / w:>5.1f}× "
+            lines.append(f"{mode:<9} {threads:>2} {t:>8.3f} {n:>7.3f} {w:>7.3f} {t / n:>7.1f}× {t / w:>5.1f}× "
                          f"{tg:>10.2f} {ng:>9.2f} {peak:>9.1f} {100 * tg / peak:>8.1f}% {100 * ng / peak:>7.1f}%")
     lines.append("")
     for threads in args.threads:
         run = results["runs"][threads]
         for mode in args.modes:
             e = run[mode]
-            lines.append(f"T={threads} {mode}: nsdp canonicalise {median(e['nsdp_canonicalise_s']):.2f} s + deform "
-                         f"{median(e['nsdp_deform_s']):.2f} s (cloud {e['nsdp_cloud']} points); torch min "
-                         f"{min(e['torch_s']):.3f} s, nsdp engine min {min(e['nsdp_engine_s']):.2f} s")
+            lines.append(f"T={threads} {mode}: nsdp canonicalise {median(e['nsdp_canonicalise_s']):.3f} s + deform "
+                         f"{median(e['nsdp_deform_s']):.3f} s (cloud {e['nsdp_cloud']} points); torch min "
+                         f"{min(e['torch_s']):.3f} s, nsdp engine min {min(e['nsdp_engine_s']):.3f} s")
             lines.append(f"T={threads} {mode}: CPU s / wall s: torch {median(e['torch_cpu_s']) / median(e['torch_s']):.2f}, "
                          f"nsdp {median(e['nsdp_cpu_s']) / median(e['nsdp_wall_s']):.2f} (whole process); other "
                          f"processes used {median(e['torch_other_cores']):.2f} / {median(e['nsdp_other_cores']):.2f} "
@@ -542,6 +546,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     p.add_argument("--pause-training", action="store_true",
                    help="SIGSTOP tools/train.py processes while measuring (SIGCONT after, always)")
     p.add_argument("--json", help="also write the raw results here")
+    p.add_argument("--report", metavar="JSON", help="only print the report of an earlier --json file")
     args = p.parse_args(argv)
     args.threads = [int(t) for t in args.threads.split(",")]
     args.modes = args.modes.split(",")
@@ -555,6 +560,14 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    if args.report:
+        results = json.loads(Path(args.report).read_text())
+        results["runs"] = {int(t): run for t, run in results["runs"].items()}
+        args.threads = sorted(results["runs"])
+        args.modes = [m for m in ("vertices", "samples") if m in results["runs"][args.threads[0]]]
+        args.repeats = len(results["runs"][args.threads[0]][args.modes[0]]["torch_s"])
+        print(report(results, args))
+        return 0
     workload = Path(args.workload)
     if not (workload / "workload.json").exists():
         subprocess.run([sys.executable, str(TOOLS / "make_bench_workload.py"), "--out", str(workload)], check=True)
