@@ -4,8 +4,8 @@
   benches/criterion_medians.py [--criterion target/criterion] [--targets BENCH_VS_TORCH.json]
 
 Reads `<group>/<bench>/<param>/new/estimates.json` (the last `cargo bench` run) and prints, per benchmark,
-the median time and its 95 % confidence interval; for the decoder also queries per second (and per core at
-1 thread). With --targets, also the issue-5 targets, from these medians and the JSON of
+the median time and its 95 % confidence interval, the FLOPs the bench does (counted from the workload's
+configuration by tools/bench_vs_torch.py) and the rate; for the decoder also queries per second. With --targets, also the issue-5 targets, from these medians and the JSON of
 tools/bench_vs_torch.py --json. Deterministic: no randomness involved.
 """
 
@@ -17,6 +17,32 @@ import sys
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+WORKLOAD = ROOT / "target" / "bench-workload"
+sys.path.insert(0, str(ROOT / "tools"))
+
+
+def bench_flops(bench: str) -> int | None:
+    """FLOPs of one iteration of `bench` on the workload (see the bench sources for what each one runs)."""
+    from bench_vs_torch import decoder_flops, deformation_flops, encoder_flops
+    from nsdp_ref.config import Config
+    info = json.loads((WORKLOAD / "workload.json").read_text())
+    cfg = Config.from_json(json.dumps(info["config"]))
+    n, handles, samples = info["vertices"], info["handle_vertices"], cfg.encoder.npoints_per_layer[0]
+    per_encoding = decoder_flops(cfg, 0)["per_encoding"]
+    group, name, param = bench.split("/")
+    if group == "decoder":  # against a cached encoding: per-query work only
+        return sum(decoder_flops(cfg, int(param)).values()) - per_encoding
+    if group == "encoder":  # TdNet::encode also precomputes the decoder's per-encoding constants
+        return sum(encoder_flops(cfg, n, deform=name.startswith("forward")).values()) + per_encoding
+    vertices = deformation_flops(cfg, n, [n], n, n)
+    sampled = deformation_flops(cfg, samples, [samples, n], samples + handles, n)
+    parts = {"whole_vertices": vertices, "whole_samples": sampled, "redeform_vertices": vertices,
+             "redeform_samples": sampled}.get(name)
+    if parts is None:
+        return None
+    if name.startswith("redeform"):
+        return parts["forward.encoder"] + parts["forward.decoder"]
+    return parts["total"]
 
 
 def fmt(seconds: float) -> str:
@@ -89,8 +115,12 @@ def main(argv=None) -> int:
     if not found:
         print(f"no criterion results under {args.criterion}: run cargo bench first", file=sys.stderr)
         return 2
-    print("| benchmark | median | 95 % CI of the median | throughput |")
-    print("| --- | ---: | ---: | ---: |")
+    peaks = {}
+    if args.targets:
+        runs = json.loads(Path(args.targets).read_text())["runs"]
+        peaks = {int(t): run["matmul_gflops"]["best"] for t, run in runs.items()}
+    print("| benchmark | median | 95 % CI of the median | GFLOP | GFLOP/s | % of matmul peak | throughput |")
+    print("| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
     for bench, median, throughput in found:
         t = median["point_estimate"] / 1e9
         ci = median["confidence_interval"]
@@ -98,7 +128,12 @@ def main(argv=None) -> int:
         if throughput and "Elements" in throughput:
             n = throughput["Elements"]
             extra = f"{n / t:,.0f} queries/s"
-        print(f"| {bench} | {fmt(t)} | {fmt(ci['lower_bound'] / 1e9)} – {fmt(ci['upper_bound'] / 1e9)} | {extra} |")
+        flops = bench_flops(bench)
+        rate = f"{flops / t / 1e9:.1f}" if flops else ""
+        threads = int(next(p for p in bench.split("/") if p.startswith("threads"))[7:])
+        share = f"{100 * flops / t / 1e9 / peaks[threads]:.1f} %" if flops and threads in peaks else ""
+        print(f"| {bench} | {fmt(t)} | {fmt(ci['lower_bound'] / 1e9)} – {fmt(ci['upper_bound'] / 1e9)} | "
+              f"{flops / 1e9:.3f} | {rate} | {share} | {extra} |")
     if args.targets:
         print()
         print("\n".join(targets(medians(Path(args.criterion)), json.loads(Path(args.targets).read_text()))))
