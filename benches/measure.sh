@@ -49,7 +49,9 @@ sleep 2
 snapshot() { date -u; top -bn2 -d1 -o %CPU | awk '/^top -/{n++} n==2 && c++<14'; }
 { echo "HEAD $head ($(git log -1 --format=%cd --date=iso)); uncommitted in crates/ src/:"; git status --short crates src
   lscpu | grep -E 'Model name|^CPU\(s\)|Thread|Core'; snapshot; } > "$out/machine.txt"
+echo "criterion from $(date -u +%T)" >> "$out/machine.txt"
 for b in "${benches[@]}"; do "$b" --bench; done 2>&1 | tee "$out/criterion.txt"
+echo "bench_vs_torch from $(date -u +%T)" >> "$out/machine.txt"
 python3 tools/bench_vs_torch.py --json "$out/bench_vs_torch.json" 2>&1 | tee "$out/bench_vs_torch.txt"
 # Medians (with % of the peak measured by bench_vs_torch) and the issue-5 targets.
 python3 benches/criterion_medians.py --targets "$out/bench_vs_torch.json" | tee "$out/criterion_medians.md"
