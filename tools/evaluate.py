@@ -294,11 +294,10 @@ def verdict(rows):
             if not model or model["l2"] is None or not none or not arap:
                 continue
             ratio = model["l2"] / none["l2"]
-            parts = [f"l2 = {ratio:.3f} × no deformation ({'meets' if ratio <= 0.2 else 'misses'} the ≤ 0.2 bar)"]
+            parts = [f"l2 = {ratio:.3f} × no deformation (bar ≤ 0.2: {'met' if ratio <= 0.2 else 'missed'})"]
             for key, name in (("l2", "l2"), ("cd", "CD")):
-                rel = model[key] / arap[key] - 1.0
-                parts.append(f"{name} {abs(rel) * 100:.0f} % {'below' if rel < 0 else 'above'} ARAP "
-                             f"({'beats' if rel < 0 else 'does not beat'} it)")
+                rel = model[key] / arap[key]
+                parts.append(f"{name} = {rel:.2f} × ARAP ({'beats ARAP' if rel < 1 else 'ARAP not beaten'})")
             lines.append(f"- {split.upper()}, {hset} handles: " + "; ".join(parts) + ".")
     return "\n".join(lines)
 
