@@ -344,18 +344,27 @@ def report(rows, failures, args, context):
     return "\n".join(lines)
 
 
-def update_doc(path, body):
-    """Replaces the marked evaluation section of docs/MODEL.md (appends it if absent); the rest is untouched."""
-    path = Path(path)
-    section = f"{DOC_BEGIN}\n## Evaluation: S1 / S2 against baselines\n\n{body}\n{DOC_END}"
-    text = path.read_text() if path.exists() else ""
+def doc_with_section(text, body, parent="## Metrics"):
+    """`text` with the marked evaluation section replaced; without one, the section goes at the end of the
+    `parent` section (before the next `## ` heading), or at the end of the file. Nothing else changes."""
+    section = f"{DOC_BEGIN}\n### S1 / S2 against the baselines (`tools/evaluate.py`)\n\n{body}\n{DOC_END}"
     if DOC_BEGIN in text and DOC_END in text:
         head, rest = text.split(DOC_BEGIN, 1)
-        tail = rest.split(DOC_END, 1)[1]
-        text = head + section + tail
-    else:
-        text = (text.rstrip("\n") + "\n\n" if text.strip() else "") + section + "\n"
-    atomic_write(path, text)
+        return head + section + rest.split(DOC_END, 1)[1]
+    lines = text.splitlines(keepends=True)
+    start = next((k for k, line in enumerate(lines) if line.rstrip() == parent), None)
+    if start is None:
+        return (text.rstrip("\n") + "\n\n" if text.strip() else "") + section + "\n"
+    end = next((k for k in range(start + 1, len(lines)) if lines[k].startswith("## ")), len(lines))
+    before = "".join(lines[:end]).rstrip("\n")
+    after = "".join(lines[end:])
+    return before + "\n\n" + section + "\n" + ("\n" + after if after else "")
+
+
+def update_doc(path, body):
+    """Writes docs/MODEL.md (or `path`) with the evaluation section replaced or inserted."""
+    path = Path(path)
+    atomic_write(path, doc_with_section(path.read_text() if path.exists() else "", body))
 
 
 # ----------------------------------------------------------------------------------------------------------

@@ -23,6 +23,7 @@ from synthquad.obj import read_obj  # noqa: E402
 from synthquad.space import model_scale  # noqa: E402
 
 PAIRS = 2
+DOC = "# Model\n\nwritten by someone else\n\n## Metrics\n\nintro\n\n## Commands\n\nmore\n"
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +38,7 @@ def run(tmp_path_factory):
     subprocess.run([sys.executable, str(TOOLS / "export_weights.py"), "--random", "--seed", "3", "--config",
                     str(TOOLS / "train_config" / "tiny.yaml"), "-o", str(model)], check=True, capture_output=True)
     doc = tmp / "MODEL.md"
-    doc.write_text("# Model\n\nwritten by someone else\n")
+    doc.write_text(DOC)
     out = tmp / "eval"
     code = evaluate.main(["--pairs", str(PAIRS), "--model", str(model), "--out", str(out), "--update-doc", str(doc),
                           "--note", "a closing note"])
@@ -104,14 +105,17 @@ def test_model_rows_are_finite_and_cached(run):
     assert len(cached) == 2 * PAIRS * len(evaluate.HANDLE_SETS)
 
 
-def test_update_doc_replaces_only_its_section(run):
+def test_update_doc_inserts_into_metrics_and_replaces_only_its_section(run):
     text = run["doc"].read_text()
-    assert text.startswith("# Model\n\nwritten by someone else\n")
     assert text.count(evaluate.DOC_BEGIN) == 1 and text.count(evaluate.DOC_END) == 1
+    assert text.index("intro") < text.index(evaluate.DOC_BEGIN) < text.index(evaluate.DOC_END) < text.index("## Commands")
+    assert text.replace(text[text.index(evaluate.DOC_BEGIN):text.index(evaluate.DOC_END) + len(evaluate.DOC_END)],
+                        "").split() == DOC.split()
     evaluate.update_doc(run["doc"], "new body")
     again = run["doc"].read_text()
-    assert again.startswith("# Model\n\nwritten by someone else\n")
     assert again.count(evaluate.DOC_BEGIN) == 1 and "new body" in again and "| S1 |" not in again
+    assert again.startswith("# Model\n\nwritten by someone else\n\n## Metrics\n\nintro\n\n")
+    assert again.endswith("## Commands\n\nmore\n")
 
 
 def test_help_and_bad_arguments():
