@@ -64,6 +64,7 @@ DEFAULT_TRAIN = {
     "lr": 5.0e-4,
     "lr_stage2": 1.0e-4,
     "lr_halve_every": 0,         # steps; 0 = constant lr within a stage
+    "freeze_bn_step": None,      # from this step on BatchNorm runs on its running statistics (docs/MODEL.md)
     "w_canonical_stage2": 1.0,   # stage 2 keeps the canonical pose anchored with this weight
     "adam_betas": [0.9, 0.999],
     "adam_eps": 1.0e-8,
@@ -351,8 +352,7 @@ def validation_sets(tcfg, n_cloud, datasets):
 @torch.no_grad()
 def evaluate(model, val_sets):
     """Surface l2 of the end-to-end output, of the canonical pose, and of 'no deformation', per val set."""
-    was_training = model.training
-    model.eval()
+    model.eval()  # the next Trainer.step sets the training mode again
     out = {}
     for name, batch in val_sets.items():
         ns = batch["n_surface"]
@@ -360,7 +360,6 @@ def evaluate(model, val_sets):
         out[f"{name}_l2"] = squared_error(query_t, batch["query_target"], ns)[0].item()
         out[f"{name}_canonical_l2"] = squared_error(query_c, batch["query_canonical"], ns)[0].item()
         out[f"{name}_identity_l2"] = squared_error(batch["query_source"], batch["query_target"], ns)[0].item()
-    model.train(was_training)
     return out
 
 
@@ -404,6 +403,16 @@ def learning_rate(step, stage, tcfg):
         return base
     start = 0 if stage == 1 else tcfg["stage1_steps"]
     return base * 0.5 ** (max(0, step - start) // tcfg["lr_halve_every"])
+
+
+def set_train_mode(model, freeze_bn):
+    """Training mode; with `freeze_bn` every BatchNorm normalises with its running statistics, as at
+    inference (SPEC section 2), so the loss is that of the function nsdp will run."""
+    model.train()
+    if freeze_bn:
+        for m in model.modules():
+            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm):
+                m.eval()
 
 
 def set_lr(optimizer, lr):
@@ -469,6 +478,11 @@ class Trainer:
             self.optimizer = make_optimizer(self.model, self.tcfg, self.tcfg["lr"])  # fresh moments per stage
             self.state["stage"] = stage
         set_lr(self.optimizer, learning_rate(self.state["step"], stage, self.tcfg))
+        freeze = self.tcfg["freeze_bn_step"] is not None and self.state["step"] >= self.tcfg["freeze_bn_step"]
+        if freeze and not self.state.get("bn_frozen"):
+            self.log(f"step {self.state['step']}: BatchNorm frozen (running statistics) from here on")
+            self.state["bn_frozen"] = True
+        set_train_mode(self.model, freeze)
         batch = self.next_batch()
         losses_fn = stage1_losses if stage == 1 else stage2_losses
         loss, terms = losses_fn(self.model, batch, self.tcfg)

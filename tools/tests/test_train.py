@@ -264,6 +264,21 @@ def test_learning_rate_is_constant_by_default_and_halves_when_asked():
     assert train.learning_rate(100, 2, t) == t["lr_stage2"] and train.learning_rate(140, 2, t) == t["lr_stage2"] / 2
 
 
+def test_frozen_batchnorm_trains_the_inference_function(tmp_path):
+    """From freeze_bn_step on, BatchNorm layers run in eval mode (running stats unchanged) while training."""
+    pytest.importorskip("nsdp_ref")
+    cfg = tiny_config(stage1_steps=10, freeze_bn_step=1)
+    trainer = train.Trainer(cfg, tmp_path / "bn", fake_datasets(), log=lambda *_: None)
+    trainer.step()
+    bns = [m for m in trainer.model.modules() if isinstance(m, torch.nn.BatchNorm1d)]
+    assert bns and all(m.training for m in bns)
+    before = [m.running_mean.clone() for m in bns]
+    trainer.step()
+    assert trainer.state["bn_frozen"] and not any(m.training for m in bns)
+    assert all(torch.equal(b, m.running_mean) for b, m in zip(before, bns))
+    assert trainer.model.model_deform.decoder.training
+
+
 def test_stage1_trains_networks_separately():
     """Stage 1's backward loss does not reach the forward net and vice versa (GT canonical feeds it)."""
     cfg = tiny_config()
