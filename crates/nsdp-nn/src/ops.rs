@@ -109,25 +109,33 @@ mod avx512 {
 
     use ndarray::{ArrayView2, ArrayViewMut2};
 
-    /// `e^x` for `x <= 0` (softmax arguments after the max is subtracted), within about 1 ulp: Cody–Waite
-    /// reduction `x = n ln2 + r`, `e^r = 1 + r + r² P(r)` with the Cephes `expf` minimax polynomial, then
-    /// scaling by `2^n`.
+    /// `e^x` for `x <= 0` (softmax arguments after the max is subtracted), correctly rounded to float32 in all
+    /// but rare halfway cases: evaluated in float64 (reduction `x = n ln2 + r`, degree-9 Taylor polynomial of
+    /// `e^r`, relative error < 1e-11), then rounded once, as libm's `expf` does. A float32 polynomial (1 ulp)
+    /// rounds differently often enough to flip near-tied anchor choices downstream.
     #[target_feature(enable = "avx512f")]
     #[inline]
     pub unsafe fn exp(x: __m512) -> __m512 {
         let x = _mm512_max_ps(x, _mm512_set1_ps(-104.0));
-        let n = _mm512_roundscale_ps::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm512_mul_ps(
-            x,
-            _mm512_set1_ps(std::f32::consts::LOG2_E),
-        ));
-        let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(0.693_359_4), x);
-        let r = _mm512_fnmadd_ps(n, _mm512_set1_ps(-2.121_944_4e-4), r);
-        let mut p = _mm512_set1_ps(1.987_569_1e-4);
-        for c in [1.398_199_9e-3, 8.333_452e-3, 4.166_579_6e-2, 1.666_666_5e-1, 0.5] {
-            p = _mm512_fmadd_ps(p, r, _mm512_set1_ps(c));
+        let lo = exp_f64(_mm512_cvtps_pd(_mm512_castps512_ps256(x)));
+        let hi = exp_f64(_mm512_cvtps_pd(_mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(x)))));
+        let lo = _mm512_castps256_ps512(_mm512_cvtpd_ps(lo));
+        _mm512_castpd_ps(_mm512_insertf64x4::<1>(_mm512_castps_pd(lo), _mm256_castps_pd(_mm512_cvtpd_ps(hi))))
+    }
+
+    #[target_feature(enable = "avx512f")]
+    #[inline]
+    unsafe fn exp_f64(x: __m512d) -> __m512d {
+        let n = _mm512_roundscale_pd::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
+            _mm512_mul_pd(x, _mm512_set1_pd(std::f64::consts::LOG2_E)),
+        );
+        let r = _mm512_fnmadd_pd(n, _mm512_set1_pd(6.931_471_803_691_238_2e-1), x);
+        let r = _mm512_fnmadd_pd(n, _mm512_set1_pd(1.908_214_929_270_587_7e-10), r);
+        let mut p = _mm512_set1_pd(1.0 / 362_880.0);
+        for c in [1.0 / 40_320.0, 1.0 / 5_040.0, 1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+            p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(c));
         }
-        let y = _mm512_fmadd_ps(_mm512_mul_ps(p, r), r, _mm512_add_ps(r, _mm512_set1_ps(1.0)));
-        _mm512_scalef_ps(y, n)
+        _mm512_scalef_pd(p, n)
     }
 
     /// # Safety
@@ -211,7 +219,7 @@ mod tests {
                 worst = worst.max(((out[0] as f64 - want) / want).abs());
             }
         }
-        assert!(worst < 1.5e-7, "worst relative error {worst:e}");
+        assert!(worst < 6.2e-8, "worst relative error {worst:e} (more than half an ulp)");
     }
 
     #[test]
