@@ -65,6 +65,8 @@ DEFAULT_TRAIN = {
     "lr_stage2": 1.0e-4,
     "lr_halve_every": 0,         # steps; 0 = constant lr within a stage
     "freeze_bn_step": None,      # from this step on BatchNorm runs on its running statistics (docs/MODEL.md)
+    "calib_pairs": 32,           # training pairs whose joint batch statistics become BatchNorm's running stats
+    "calib_seed": 4321,
     "w_canonical_stage2": 1.0,   # stage 2 keeps the canonical pose anchored with this weight
     "adam_betas": [0.9, 0.999],
     "adam_eps": 1.0e-8,
@@ -334,6 +336,40 @@ def open_dataset(split, tcfg, log=print):
     return ds
 
 
+def calibration_batch(tcfg, n_cloud, dataset):
+    """A fixed batch of `calib_pairs` training pairs (training's handle mix), seeded apart from training."""
+    rng = np.random.default_rng([tcfg["calib_seed"], 0])
+    return collate([make_example(dataset.sample_pair(rng), rng, tcfg, n_cloud) for _ in range(tcfg["calib_pairs"])], rng)
+
+
+@torch.no_grad()
+def calibrate_batchnorm(model, batch):
+    """Sets every BatchNorm's running statistics to those of one large batch, layer after layer.
+
+    Training normalises with the statistics of 4 animals; the running averages of those miss the variance
+    between batches, and the eval-mode network (what nsdp runs) drifts far from the trained one (docs/MODEL.md).
+    One train-mode pass over a large batch gives each layer the population statistics of its input as the
+    layers before it will produce them.
+    """
+    bns = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    seen = {}
+
+    def record(module, inputs, _output):
+        x = inputs[0].transpose(0, 1).reshape(inputs[0].shape[1], -1)  # [C, everything else]
+        seen[module] = (x.mean(1), x.var(1, unbiased=False))  # what train mode normalised with
+
+    hooks = [m.register_forward_hook(record) for m in bns]
+    model.train()
+    try:
+        end_to_end(model, batch)
+    finally:
+        for h in hooks:
+            h.remove()
+    for m in bns:
+        m.running_mean.copy_(seen[m][0])
+        m.running_var.copy_(seen[m][1])
+
+
 def validation_sets(tcfg, n_cloud, datasets):
     """Fixed validation batches (seeded apart from training): S1 and S2 with the release's handles, and S2
     with random patches only ("free handles")."""
@@ -444,6 +480,7 @@ class Trainer:
         if self.ckpt.exists():
             self._resume()
         self.val_sets = validation_sets(self.tcfg, self.n_cloud, datasets) if "s1" in datasets else {}
+        self.calib = None
         self.stop = False
 
     def _resume(self):
@@ -499,6 +536,9 @@ class Trainer:
     def validate(self):
         if not self.val_sets:
             return
+        if self.calib is None:
+            self.calib = calibration_batch(self.tcfg, self.n_cloud, self.datasets["train"])
+        calibrate_batchnorm(self.model, self.calib)
         metrics = evaluate(self.model, self.val_sets)
         record = {"kind": "val", "step": self.state["step"], "stage": self.state["stage"],
                   "elapsed_s": round(self.state["elapsed_s"], 1), **metrics}
@@ -577,16 +617,24 @@ def trained_on(cfg, state):
             f"config {cfg['name']}: stage 1 (separate backward/forward) {min(state['step'], t['stage1_steps'])} "
             f"steps, stage 2 (end to end) {max(0, state['step'] - t['stage1_steps'])} steps, batch "
             f"{t['batch_size']}, {t['n_surface']}+{t['n_space']} queries/pair, handles {t['release_handle_prob']:g} "
-            f"release set else random regions+patches; {state['elapsed_s'] / 3600:.2f} h on 2 CPU cores")
+            f"release set else random regions+patches; {state['elapsed_s'] / 3600:.2f} h on 2 CPU cores; "
+            f"BatchNorm statistics recalibrated on {t['calib_pairs']} training pairs")
 
 
-def export(run_dir, out_path):
-    """Converts RUN_DIR/last.pt into an nsdp model file with tools/export_weights.py."""
+def export(run_dir, out_path, train_dataset=None, model_factory=build_model):
+    """Converts RUN_DIR/last.pt, BatchNorm statistics recalibrated, into an nsdp model file with
+    tools/export_weights.py."""
     blob = load_checkpoint(Path(run_dir) / "last.pt")
     cfg = json.loads(blob["config"])
+    model = model_factory(cfg)
+    model.load_state_dict(blob["model_state_dict"])
+    if train_dataset is None:
+        train_dataset = open_dataset("train", cfg["train"])
+    n_cloud = cfg["model"]["encoder_kwargs"]["npoints_per_layer"][0]
+    calibrate_batchnorm(model, calibration_batch(cfg["train"], n_cloud, train_dataset))
     with tempfile.TemporaryDirectory() as tmp:
         ckpt = Path(tmp) / "model.pt"
-        torch.save({"model_state_dict": blob["model_state_dict"]}, ckpt)
+        torch.save({"model_state_dict": model.state_dict()}, ckpt)
         config = Path(tmp) / "config.yaml"
         config.write_text(yaml.safe_dump({"model": cfg["model"]}))
         cmd = [sys.executable, str(TOOLS / "export_weights.py"), str(ckpt), "--config", str(config),

@@ -330,14 +330,30 @@ def test_export_writes_a_model_file_naming_data_recipe_and_steps(tmp_path):
     trainer = train.Trainer(cfg, tmp_path / "run", fake_datasets(), log=lambda *_: None)
     trainer.run(max_steps=2)
     out = tmp_path / "m.safetensors"
-    train.export(tmp_path / "run", out)
+    train.export(tmp_path / "run", out, train_dataset=FakeDataset())
     model, meta = modelfile.load_model(str(out))
     assert "synthquad" in meta["nsdp.trained_on"] and "stage 2 (end to end) 1 steps" in meta["nsdp.trained_on"]
+    assert "recalibrated" in meta["nsdp.trained_on"]
     state = trainer.model.state_dict()
+    exported = model.state_dict()
+    for name, p in trainer.model.named_parameters():
+        assert torch.equal(exported[name], p.detach()), name
     resumed = train.Trainer(cfg, tmp_path / "run", fake_datasets(), log=lambda *_: None)
     assert resumed.state["step"] == 2 and resumed.state["stage"] == 2
     for name, tensor in resumed.model.state_dict().items():
         assert torch.equal(tensor, state[name]), name
-    for name, tensor in model.state_dict().items():
-        if not name.endswith("num_batches_tracked"):
-            assert torch.equal(tensor, state[name]), name
+
+
+def test_calibrated_batchnorm_makes_eval_mode_match_train_mode_on_the_calibration_batch():
+    pytest.importorskip("nsdp_ref")
+    cfg = tiny_config(calib_pairs=6)
+    model = train.build_model(cfg)
+    batch = train.calibration_batch(cfg["train"], 64, FakeDataset())
+    model.train()
+    with torch.no_grad():
+        _, trained = train.end_to_end(model, batch)
+    train.calibrate_batchnorm(model, batch)
+    model.eval()
+    with torch.no_grad():
+        _, inferred = train.end_to_end(model, batch)
+    torch.testing.assert_close(inferred, trained, rtol=1e-4, atol=1e-4)
