@@ -422,6 +422,13 @@ def load_checkpoint(path):
     return torch.load(path, map_location="cpu", weights_only=True)
 
 
+def checkpoint_config(blob):
+    """The run's config as saved, with defaults for train keys added since (older checkpoints lack them)."""
+    cfg = json.loads(blob["config"])
+    cfg["train"] = {**DEFAULT_TRAIN, **cfg["train"]}
+    return cfg
+
+
 def make_optimizer(model, tcfg, lr):
     return torch.optim.Adam(model.parameters(), lr=lr, betas=tuple(tcfg["adam_betas"]), eps=tcfg["adam_eps"])
 
@@ -625,7 +632,7 @@ def export(run_dir, out_path, train_dataset=None, model_factory=build_model):
     """Converts RUN_DIR/last.pt, BatchNorm statistics recalibrated, into an nsdp model file with
     tools/export_weights.py."""
     blob = load_checkpoint(Path(run_dir) / "last.pt")
-    cfg = json.loads(blob["config"])
+    cfg = checkpoint_config(blob)
     model = model_factory(cfg)
     model.load_state_dict(blob["model_state_dict"])
     if train_dataset is None:
@@ -699,7 +706,7 @@ def main(argv=None):
     if args.config:
         cfg = load_config(args.config)
     elif ckpt is not None and ckpt.exists():
-        cfg = json.loads(load_checkpoint(ckpt)["config"])
+        cfg = checkpoint_config(load_checkpoint(ckpt))
     else:
         raise SystemExit("need --config (or a --run-dir holding last.pt)")
     torch.set_num_threads(cfg["train"]["threads"])
