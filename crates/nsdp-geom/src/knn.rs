@@ -139,6 +139,23 @@ fn brute_force(reference: &[Point3], q: Point3, best: &mut TopK) {
 }
 
 fn tree_query(tree: &ImmutableKdTree<f32, 3>, reference: &[Point3], q: Point3, best: &mut TopK) {
+    // Our distance and kiddo's can differ by a few ulps (summation order): allow ~2⁻²⁰ relative either way.
+    const SLACK: f32 = 1.0 / (1u32 << 20) as f32;
+    // Fast path: kiddo's k + 1 nearest, ranked exactly. Every other point is at least kiddo's (k+1)-th distance
+    // R away (by kiddo's metric, so ≥ R(1 − slack) by ours); if our k-th best is below that, no other point can
+    // enter or tie the top k, and the answer is exact.
+    if best.k < reference.len() {
+        let found = tree.query(&q).nearest_n::<SquaredEuclidean<f32>>(NonZero::new(best.k + 1).expect("k + 1 > 0")).execute();
+        let far = found.iter().map(|r| r.distance).fold(0.0f32, f32::max);
+        for r in &found {
+            best.offer(squared_distance(q, reference[r.item as usize]), r.item);
+        }
+        if found.len() == best.k + 1 && best.worst() < far - far * SLACK {
+            return;
+        }
+        best.clear();
+    }
+    // Near-tie (or k = all points): every point within the exact k-th radius, ranked by (distance, index).
     let k = NonZero::new(best.k).expect("k > 0");
     let radius = tree
         .query(&q)
@@ -147,8 +164,7 @@ fn tree_query(tree: &ImmutableKdTree<f32, 3>, reference: &[Point3], q: Point3, b
         .iter()
         .map(|r| squared_distance(q, reference[r.item as usize]))
         .fold(0.0f32, f32::max);
-    // Our distance and kiddo's can differ by a few ulps (summation order); widen by ~2⁻²⁰ relative.
-    let widened = radius + radius * (1.0 / (1u32 << 20) as f32);
+    let widened = radius + radius * SLACK;
     tree.query(&q)
         .within::<SquaredEuclidean<f32>>(widened)
         .unsorted()
