@@ -18,7 +18,7 @@ use crate::{squared_distance, Point3};
 /// wins from about 128 points at k = 7 (the decoder) and 192–256 at k = 16 (the encoder).
 pub const BRUTE_FORCE_MAX_REFERENCE: usize = 128;
 /// Query sets at least this large are split over rayon's pool (results do not depend on the split).
-const PARALLEL_MIN_QUERIES: usize = 512;
+const PARALLEL_MIN_QUERIES: usize = 128;
 /// Queries per rayon task.
 const CHUNK_QUERIES: usize = 64;
 
