@@ -40,6 +40,14 @@ fn read_vertices(path: &Path) -> Vec<f32> {
     nsdp_geom::Mesh::read_obj(path).expect("output OBJ").vertices.into_iter().flatten().collect()
 }
 
+/// `nsdp deform` of `mesh` with `handles` into `out` with the small golden model, plus `extra` arguments.
+fn deform(mesh: &Path, handles: &Path, out: &Path, extra: &[&str]) -> Output {
+    let (m, h, o, model) = (mesh.to_str().unwrap(), handles.to_str().unwrap(), out.to_str().unwrap(), model());
+    let mut args = vec!["deform", "--mesh", m, "--handles", h, "-o", o, "--model", &model];
+    args.extend_from_slice(extra);
+    nsdp(&args)
+}
+
 fn model() -> String {
     golden_path("small.model.safetensors").display().to_string()
 }
@@ -49,21 +57,7 @@ fn deform_matches_the_pytorch_reference_end_to_end() {
     let dir = temp_dir("e2e");
     let (mesh, handles, golden) = mesh_case(&dir);
     let out = dir.join("out.obj");
-    let run = nsdp(&[
-        "deform",
-        "--mesh",
-        mesh.to_str().unwrap(),
-        "--handles",
-        handles.to_str().unwrap(),
-        "-o",
-        out.to_str().unwrap(),
-        "--model",
-        &model(),
-        "--points",
-        "vertices",
-        "--normalize",
-        "none",
-    ]);
+    let run = deform(&mesh, &handles, &out, &["--points", "vertices", "--normalize", "none"]);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let e = max_abs_error(&read_vertices(&out), golden.f("mesh.output"));
     println!("deform vs reference: max abs error {e:.2e}");
@@ -77,24 +71,7 @@ fn deform_is_byte_identical_across_runs_and_thread_counts() {
     let mut outputs = Vec::new();
     for (i, threads) in ["1", "2", "2"].iter().enumerate() {
         let out = dir.join(format!("out{i}.obj"));
-        let run = nsdp(&[
-            "deform",
-            "--mesh",
-            mesh.to_str().unwrap(),
-            "--handles",
-            handles.to_str().unwrap(),
-            "-o",
-            out.to_str().unwrap(),
-            "--model",
-            &model(),
-            "--points",
-            "600",
-            "--seed",
-            "3",
-            "--threads",
-            threads,
-            "-q",
-        ]);
+        let run = deform(&mesh, &handles, &out, &["--points", "600", "--seed", "3", "--threads", threads, "-q"]);
         assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
         assert!(run.stderr.is_empty(), "--quiet printed {}", String::from_utf8_lossy(&run.stderr));
         outputs.push(std::fs::read(&out).unwrap());
