@@ -64,14 +64,7 @@ def open_split(split, root, data_seed):
     """The synthquad split; an identity the generator refuses to build is left out, as tools/train.py does."""
     from synthquad import Dataset
     ds = Dataset(split=split, root=str(root), seed=data_seed, lazy=True, progress=False)
-    kept = []
-    for name in ds.identities:
-        try:
-            ds.identity(name)
-            kept.append(name)
-        except RuntimeError as err:
-            print(f"warning: {split}: leaving out {name}: {err}", file=sys.stderr)
-    ds.identities = kept
+    ds.drop_unbuildable(log=lambda message: print(message, file=sys.stderr))
     return ds
 
 

@@ -325,14 +325,7 @@ def open_dataset(split, tcfg, log=print):
     out with a warning (and named in the log) rather than stopping the run."""
     from synthquad import Dataset
     ds = Dataset(split=split, root=str(REPO / tcfg["data_root"]), seed=tcfg["data_seed"], lazy=True)
-    kept = []
-    for name in ds.identities:
-        try:
-            ds.identity(name)
-            kept.append(name)
-        except RuntimeError as err:
-            log(f"warning: {split}: leaving out {name}: {err}")
-    ds.identities = kept
+    ds.drop_unbuildable(log=log)
     return ds
 
 

@@ -128,6 +128,19 @@ class Dataset:
             self._derived[ident.name] = (canonical, vertex_adjacency(ident.faces, len(ident.verts)))
         return self._derived[ident.name]
 
+    def drop_unbuildable(self, log=print) -> list[str]:
+        """Leave out (and log) the identities the generator refuses to build; returns their names."""
+        kept, dropped = [], []
+        for name in self.identities:
+            try:
+                self.identity(name)
+                kept.append(name)
+            except RuntimeError as err:
+                log(f"warning: {self.split}: leaving out {name}: {err}")
+                dropped.append(name)
+        self.identities = kept
+        return dropped
+
     def canonical(self, name: str) -> np.ndarray:
         """Rest (= canonical) pose of identity `name` in model space, float32 [V,3]."""
         return self._identity_derived(self.identity(name))[0]
