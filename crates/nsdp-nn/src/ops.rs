@@ -129,7 +129,7 @@ mod avx512 {
         let n = _mm512_roundscale_pd::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
             _mm512_mul_pd(x, _mm512_set1_pd(std::f64::consts::LOG2_E)),
         );
-        let r = _mm512_fnmadd_pd(n, _mm512_set1_pd(6.931_471_803_691_238_2e-1), x);
+        let r = _mm512_fnmadd_pd(n, _mm512_set1_pd(0.693_147_180_369_123_8), x);
         let r = _mm512_fnmadd_pd(n, _mm512_set1_pd(1.908_214_929_270_587_7e-10), r);
         let mut p = _mm512_set1_pd(1.0 / 362_880.0);
         for c in [1.0 / 40_320.0, 1.0 / 5_040.0, 1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
