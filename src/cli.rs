@@ -57,6 +57,10 @@ struct DeformArgs {
     /// Seed of the surface sampling.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Put every handle vertex exactly on its target and spread the network's residual there smoothly over
+    /// the rest of the mesh (harmonic extension); without it the output is the network's field (SPEC 1).
+    #[arg(long)]
+    exact_handles: bool,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -153,8 +157,25 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
     let canonical = deformer.canonicalize(mesh, &options)?;
     say(format!("canonicalised with a {}-point cloud in {:.3} s", canonical.cloud_len(), t.elapsed().as_secs_f64()));
     let t = Instant::now();
-    let vertices = deformer.deform_vertices(&canonical, &handles)?;
-    say(format!("deformed in {:.3} s", t.elapsed().as_secs_f64()));
+    let vertices = if args.exact_handles {
+        let (vertices, fit) = deformer.deform_vertices_exact(&canonical, &handles)?;
+        say(format!(
+            "deformed in {:.3} s; exact handles: network residual up to {:.4} model units, spread over {} free \
+             vertices ({} solver iterations)",
+            t.elapsed().as_secs_f64(),
+            fit.max_residual,
+            fit.corrected,
+            fit.iterations
+        ));
+        if !fit.converged {
+            eprintln!("nsdp: warning: the harmonic solve of --exact-handles stopped before its tolerance");
+        }
+        vertices
+    } else {
+        let vertices = deformer.deform_vertices(&canonical, &handles)?;
+        say(format!("deformed in {:.3} s", t.elapsed().as_secs_f64()));
+        vertices
+    };
     nsdp_geom::write_obj(&args.output, &vertices, &canonical.source().faces)
         .map_err(|e| Error::Output(e.to_string()))?;
     say(format!("wrote {} ({:.2} s in all)", args.output.display(), start.elapsed().as_secs_f64()));

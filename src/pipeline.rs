@@ -5,11 +5,13 @@
 //! deformed many times with different handles without running the backward network again.
 
 use ndarray::Array2;
-use nsdp_geom::{interpolate, model_space, sample_surface, Mesh, Point3, Similarity, SurfaceSample, UpAxis};
+use nsdp_geom::{
+    harmonic_extension, interpolate, model_space, sample_surface, Mesh, Point3, Similarity, SurfaceSample, UpAxis,
+};
 use nsdp_nn::{Model, TdNet};
 
 use crate::error::Error;
-use crate::handles::{transfer_to_samples, vertex_cloud, EncoderCloud, HandleFile};
+use crate::handles::{transfer_to_samples, vertex_cloud, EncoderCloud, HandleFile, VertexHandles};
 
 /// What the encoders see of the source mesh.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -99,6 +101,21 @@ pub struct ForwardInput {
     pub cloud: EncoderCloud,
     /// Ω_b of every cloud point.
     pub canonical: Vec<Point3>,
+    /// The handles resolved on the source's vertices (targets in model space).
+    pub handles: VertexHandles,
+}
+
+/// What [`Deformer::deform_vertices_exact`] did besides the network.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HandleFit {
+    /// Largest distance, in model units, between a handle vertex's network prediction and its target.
+    pub max_residual: f32,
+    /// Free vertices that received a share of the correction.
+    pub corrected: usize,
+    /// Conjugate-gradient iterations of the harmonic solve.
+    pub iterations: usize,
+    /// Whether the solve reached its tolerance.
+    pub converged: bool,
 }
 
 /// A model ready to deform meshes.
@@ -154,7 +171,7 @@ impl Deformer {
     pub fn forward_input(&self, canonical: &Canonical, handles: &HandleFile) -> Result<ForwardInput, Error> {
         let vertex_handles = handles.resolve(&canonical.source, &canonical.to_model)?;
         let c = canonical;
-        Ok(match &c.samples {
+        let (cloud, canonical) = match &c.samples {
             Some(samples) => {
                 let cloud = transfer_to_samples(&c.model_vertices, &c.source.faces, samples, &vertex_handles);
                 // The cloud is the samples, then the handle vertices in index order (see transfer_to_samples).
@@ -165,13 +182,11 @@ impl Deformer {
                     .copied()
                     .chain(handle_vertices.map(|(i, _)| c.canonical_vertices[i]))
                     .collect();
-                ForwardInput { cloud, canonical }
+                (cloud, canonical)
             }
-            None => ForwardInput {
-                cloud: vertex_cloud(&c.model_vertices, &vertex_handles),
-                canonical: c.canonical_vertices.clone(),
-            },
-        })
+            None => (vertex_cloud(&c.model_vertices, &vertex_handles), c.canonical_vertices.clone()),
+        };
+        Ok(ForwardInput { cloud, canonical, handles: vertex_handles })
     }
 
     /// Deforms a canonicalised source with `handles`: the output mesh, in the source's units.
@@ -182,11 +197,46 @@ impl Deformer {
     /// The deformed vertex positions, in the source's units (the faces are the source's).
     pub fn deform_vertices(&self, canonical: &Canonical, handles: &HandleFile) -> Result<Vec<Point3>, Error> {
         let input = self.forward_input(canonical, handles)?;
+        let vertices = self.deform_model_space(&input, &canonical.canonical_vertices);
+        Ok(to_source_units(canonical, vertices))
+    }
+
+    /// As [`Deformer::deform_vertices`], then the handles are made hard constraints (`--exact-handles`, not
+    /// SPEC 1's output): every handle vertex is put on its target, and the network's residual at the handles
+    /// (target − prediction) is spread over the free vertices of their connected components by harmonic
+    /// extension on the source mesh (cotangent Laplacian), so the correction is smooth and fades between
+    /// handles. Components without a handle keep the network's prediction.
+    pub fn deform_vertices_exact(
+        &self,
+        canonical: &Canonical,
+        handles: &HandleFile,
+    ) -> Result<(Vec<Point3>, HandleFit), Error> {
+        let input = self.forward_input(canonical, handles)?;
         let mut vertices = self.deform_model_space(&input, &canonical.canonical_vertices);
-        for v in &mut vertices {
-            *v = canonical.to_model.inverse(*v);
+        let targets = &input.handles.targets;
+        let residual: Vec<Option<Point3>> =
+            targets.iter().zip(&vertices).map(|(t, v)| t.map(|t| [t[0] - v[0], t[1] - v[1], t[2] - v[2]])).collect();
+        let max_residual =
+            residual.iter().flatten().map(|r| nsdp_geom::squared_distance(*r, [0.0; 3])).fold(0.0, f32::max);
+        let extension = harmonic_extension(&canonical.source, &residual);
+        let mut corrected = 0;
+        for ((v, t), d) in vertices.iter_mut().zip(targets).zip(&extension.values) {
+            match t {
+                Some(t) => *v = *t,
+                None if *d != [0.0; 3] => {
+                    corrected += 1;
+                    *v = [v[0] + d[0], v[1] + d[1], v[2] + d[2]];
+                }
+                None => {}
+            }
         }
-        Ok(vertices)
+        let fit = HandleFit {
+            max_residual: max_residual.sqrt(),
+            corrected,
+            iterations: extension.iterations,
+            converged: extension.converged,
+        };
+        Ok((to_source_units(canonical, vertices), fit))
     }
 
     /// Ω_f of `queries` (canonical positions) conditioned on `input`, in model space.
@@ -201,6 +251,13 @@ impl Deformer {
         let encoded = forward.encode(x.view(), None);
         forward.decode(&encoded, queries)
     }
+}
+
+fn to_source_units(canonical: &Canonical, mut vertices: Vec<Point3>) -> Vec<Point3> {
+    for v in &mut vertices {
+        *v = canonical.to_model.inverse(*v);
+    }
+    vertices
 }
 
 fn points_matrix(points: &[Point3]) -> Array2<f32> {

@@ -207,3 +207,49 @@ fn eval_reports_zero_error_for_identical_meshes() {
     assert_eq!(v["cd"], 0.0);
     assert!((v["fnc"].as_f64().unwrap() - 1.0).abs() < 1e-12);
 }
+
+#[test]
+fn exact_handles_put_handles_on_their_targets_and_move_the_rest_smoothly() {
+    let dir = temp_dir("exact");
+    let mesh_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/fox_pose.obj");
+    let mesh = nsdp_geom::Mesh::read_obj(&mesh_path).unwrap();
+    let lifted: Vec<usize> = (0..40).collect();
+    let handles = dir.join("handles.json");
+    let doc = serde_json::json!({ "handles": [
+        { "vertices": lifted, "offset": [0.0, 0.0, 0.05] },
+        { "vertices": [3000] } ] });
+    std::fs::write(&handles, doc.to_string()).unwrap();
+    let (field, exact, again) = (dir.join("field.obj"), dir.join("exact.obj"), dir.join("again.obj"));
+    for (out, extra) in
+        [(&field, &[][..]), (&exact, &["--exact-handles"][..]), (&again, &["--exact-handles", "--threads", "1"][..])]
+    {
+        let run = deform(&mesh_path, &handles, out, &[&["-q"][..], extra].concat());
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    }
+    let (f, e) = (nsdp_geom::Mesh::read_obj(&field).unwrap(), nsdp_geom::Mesh::read_obj(&exact).unwrap());
+    let target = |i: usize| {
+        if i == 3000 {
+            mesh.vertices[i]
+        } else {
+            [mesh.vertices[i][0], mesh.vertices[i][1], mesh.vertices[i][2] + 0.05]
+        }
+    };
+    let mut max_residual = 0.0f32;
+    for i in lifted.iter().copied().chain([3000]) {
+        let (t, got) = (target(i), e.vertices[i]);
+        assert!((0..3).all(|c| (got[c] - t[c]).abs() <= 1e-6 * (1.0 + t[c].abs())), "handle {i}: {got:?} vs {t:?}");
+        max_residual = max_residual.max((0..3).map(|c| (t[c] - f.vertices[i][c]).abs()).fold(0.0, f32::max));
+    }
+    // Free vertices move by a share of the handles' residual: some move, none by more than the largest one
+    // (the harmonic extension's maximum principle, with slack for negative cotangent weights).
+    let moves: Vec<f32> = (0..mesh.vertices.len())
+        .map(|i| (0..3).map(|c| (e.vertices[i][c] - f.vertices[i][c]).abs()).fold(0.0, f32::max))
+        .collect();
+    assert!(moves.iter().filter(|&&m| m > 1e-4 * max_residual).count() > mesh.vertices.len() / 2);
+    assert!(
+        moves.iter().all(|&m| m <= 1.05 * max_residual),
+        "max move {:?}, residual {max_residual}",
+        moves.iter().cloned().fold(0.0, f32::max)
+    );
+    assert_eq!(std::fs::read(&exact).unwrap(), std::fs::read(&again).unwrap(), "deterministic");
+}

@@ -56,7 +56,8 @@ def test_table_has_every_split_handle_set_and_method(run):
     assert keys == {(s, h, m) for s in evaluate.SPLITS for h in evaluate.HANDLE_SETS for m in evaluate.METHODS}
     assert all(r["pairs"] == PAIRS and r["failed"] == 0 for r in run["rows"])
     text = (run["out"] / "table.md").read_text()
-    assert text.count("| S1 |") == 6 and text.count("| S2 |") == 6
+    n_rows = len(evaluate.METHODS) * len(evaluate.HANDLE_SETS)
+    assert text.count("| S1 |") == n_rows and text.count("| S2 |") == n_rows
     assert "python tools/evaluate.py --pairs 2" in text and "--note" not in text and "a closing note" in text
 
 
@@ -102,7 +103,17 @@ def test_model_rows_are_finite_and_cached(run):
     model_rows = [r for r in run["rows"] if r["method"] == "model"]
     assert all(np.isfinite([r["l2"], r["cd"], r["fnc"], r["handle_l2"]]).all() for r in model_rows)
     cached = sorted(run["cache"].glob("s*/*/result_model-*.json"))
-    assert len(cached) == 2 * PAIRS * len(evaluate.HANDLE_SETS)
+    per_method = 2 * PAIRS * len(evaluate.HANDLE_SETS)
+    assert len(cached) == per_method * len(evaluate.NETWORK_METHODS)
+    assert len([p for p in cached if "_exact_" in p.name]) == per_method
+
+
+def test_exact_handles_rows_put_the_handles_on_their_targets(run):
+    rows = [r for r in run["rows"] if r["method"] == "exact"]
+    assert len(rows) == len(evaluate.SPLITS) * len(evaluate.HANDLE_SETS)
+    assert all(r["handle_l2"] < 1e-10 for r in rows)  # OBJ keeps 6 decimals
+    model = {(r["split"], r["handles"]): r for r in run["rows"] if r["method"] == "model"}
+    assert all(r["l2"] != model[(r["split"], r["handles"])]["l2"] for r in rows)
 
 
 def test_update_doc_inserts_into_metrics_and_replaces_only_its_section(run):

@@ -5,6 +5,7 @@
 
 mod error;
 mod fps;
+mod harmonic;
 mod knn;
 mod mesh;
 mod metrics;
@@ -14,6 +15,7 @@ mod sampling;
 
 pub use error::GeomError;
 pub use fps::farthest_point_sampling;
+pub use harmonic::{harmonic_extension, Extension};
 pub use knn::{knn, knn_with, KnnIndex, KnnMethod, BRUTE_FORCE_MAX_REFERENCE};
 pub use mesh::{write_obj, Mesh};
 pub use metrics::{metrics, Metrics, CD_SAMPLES};
