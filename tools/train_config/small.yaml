@@ -5,7 +5,8 @@ model:
                    d_transformer: 80, d_reduced: 40, full_SA: true}
   decoder_kwargs: {dim_inp: 80, dim: 64, nneigh: 7, hidden_dim: 64, n_blocks: 4, out_dim: 3}
 # Session 2 (step 4537): val l2 had flattened at lr 5e-4 since step ~3000, so the lr halves every 3000 steps
-# (2.5e-4 from 3000) and stage 2 (end to end, 1.25e-4, halving every 3000) starts at 6000: the model misses its
+# (2.5e-4 from 3000) and stage 2 (end to end, 1.25e-4, halving every 3000) starts where the session-2 run
+# stopped stage 1 (step 5220), to leave stage 2 most of that session: the model misses its
 # own handles by as much as its free vertices (handle l2 6.6-10.6e-3 at step 3450), and stage 1 never shows the
 # forward net the backward net's canonical cloud it meets at inference.
-train: {batch_size: 4, n_surface: 512, n_space: 512, stage1_steps: 6000, lr_halve_every: 3000, lr_stage2: 1.25e-4}
+train: {batch_size: 4, n_surface: 512, n_space: 512, stage1_steps: 5220, lr_halve_every: 3000, lr_stage2: 1.25e-4}
