@@ -74,10 +74,11 @@ def test_no_deformation_row_is_the_source_target_distance(run):
         assert row["l2"] == pytest.approx(np.mean(expected), rel=1e-3)
 
 
-def test_arap_meets_its_hard_constraints(run):
+@pytest.mark.parametrize("method", ["arap", "harmonic"])
+def test_geometric_baselines_meet_their_hard_constraints(run, method):
     for folder in sorted(run["cache"].glob("s*/*")):
         for hset in evaluate.HANDLE_SETS:
-            verts, _ = read_obj(folder / f"arap_{hset}.obj")
+            verts, _ = read_obj(folder / f"{method}_{hset}.obj")
             idx, targets = evaluate.read_handles(folder / f"handles_{hset}.json")
             assert len(idx) > 0
             assert np.abs(verts[idx] - targets).max() < 2e-6  # OBJ keeps 6 decimals
