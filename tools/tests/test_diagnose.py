@@ -1,0 +1,20 @@
+"""tools/diagnose.py: the script's interface (the numbers need a trained checkpoint and the data cache)."""
+
+import subprocess
+import sys
+from pathlib import Path
+
+TOOLS = Path(__file__).resolve().parents[1]
+
+
+def test_help_names_every_row():
+    out = subprocess.run([sys.executable, str(TOOLS / "diagnose.py"), "--help"], capture_output=True, text=True)
+    assert out.returncode == 0
+    for row in ("forward only", "end to end", "canonical", "--run-dir"):
+        assert row in out.stdout
+
+
+def test_missing_checkpoint_fails_cleanly(tmp_path):
+    out = subprocess.run([sys.executable, str(TOOLS / "diagnose.py"), "--run-dir", str(tmp_path)],
+                         capture_output=True, text=True)
+    assert out.returncode != 0 and "last.pt: no checkpoint" in out.stderr and "Traceback" not in out.stderr
