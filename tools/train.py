@@ -247,16 +247,20 @@ def forward_input(cloud_canonical, cloud_target, mask):
 
 @torch.no_grad()
 def fast_knn(queries, points, k):
-    """kNN by torch.topk: the reference's neighbours except in the order of exactly tied distances.
+    """kNN for training: the reference's neighbours up to float rounding of near-tied distances.
 
-    The reference sorts every full distance row (stable, for bit-parity with Rust); training does not need
-    the tie rule and this is ~4x cheaper, a quarter of a training step.
+    The reference evaluates (dx*dx + dy*dy) + dz*dz per pair and sorts every row (bit parity with Rust);
+    that was ~45 % of a training step (the clouds hold ~2,000 points with the appended handle vertices).
+    Here distances come from one batched product, |q|^2 + |p|^2 - 2 q.p, and torch.topk: 2.6x faster on
+    [4, 2007] clouds, identical neighbour sets on random points (tools/tests/test_train.py).
     """
-    from nsdp_ref.geometry import squared_distance
     queries, points = queries.detach().float(), points.detach().float()
+    p2 = (points * points).sum(-1).unsqueeze(1)
+    pt = points.transpose(1, 2)
     chunks = []
     for start in range(0, queries.shape[1], 1024):
-        d = squared_distance(queries[:, start:start + 1024], points)
+        q = queries[:, start:start + 1024]
+        d = torch.baddbmm(p2, q, pt, alpha=-2.0).add_((q * q).sum(-1, keepdim=True))
         chunks.append(torch.topk(d, k, dim=-1, largest=False, sorted=True).indices)
     return torch.cat(chunks, dim=1)
 

@@ -317,11 +317,15 @@ def test_reference_model_trains_a_step(tmp_path):
     assert trainer.state["stage"] == 2
 
 
-def test_fast_knn_matches_reference_knn_without_ties():
+def test_fast_knn_finds_the_reference_neighbours():
     geometry = pytest.importorskip("nsdp_ref.geometry")
     g = torch.Generator().manual_seed(7)
     queries, points = torch.randn(2, 1500, 3, generator=g), torch.randn(2, 700, 3, generator=g)
-    assert torch.equal(train.fast_knn(queries, points, 10), geometry.knn(queries, points, 10))
+    fast, ref = train.fast_knn(queries, points, 10), geometry.knn(queries, points, 10)
+    same_set = (fast.sort(-1).values == ref.sort(-1).values).all(-1)
+    assert same_set.float().mean() >= 0.999  # rounding may swap a near-tie at the k-th place
+    # self-neighbours of a cloud come first, as the encoder's blocks expect
+    assert torch.equal(train.fast_knn(points, points, 1)[..., 0], torch.arange(700).expand(2, 700))
 
 
 def test_export_writes_a_model_file_naming_data_recipe_and_steps(tmp_path):
