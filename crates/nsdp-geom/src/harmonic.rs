@@ -5,6 +5,7 @@
 
 use rayon::prelude::*;
 
+use crate::mesh::{dot, norm};
 use crate::{Mesh, Point3};
 
 /// Relative residual at which the conjugate-gradient solve stops (per coordinate, ‖r‖ ≤ TOL·‖b‖): well
@@ -123,7 +124,7 @@ impl Laplacian {
         let mut diagonal = vec![0.0f64; m];
         for f in &mesh.faces {
             let x = [p(f[0]), p(f[1]), p(f[2])];
-            let double_area = norm(cross(sub(x[1], x[0]), sub(x[2], x[0])));
+            let double_area = norm(mesh.face_cross(f));
             let scale = dot(sub(x[1], x[0]), sub(x[1], x[0])) + dot(sub(x[2], x[0]), sub(x[2], x[0]));
             if double_area.is_nan() || double_area <= 1e-12 * scale {
                 continue; // degenerate: no well-defined gradient, no energy
@@ -472,18 +473,6 @@ fn dot3(a: &[Vec3], b: &[Vec3]) -> Vec3 {
 
 fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
-}
-
-fn norm(a: [f64; 3]) -> f64 {
-    dot(a, a).sqrt()
 }
 
 #[cfg(test)]

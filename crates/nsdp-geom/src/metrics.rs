@@ -1,5 +1,6 @@
 //! Evaluation metrics of SPEC 7: l2 vertex error, Chamfer distance, face normal consistency.
 
+use crate::mesh::dot;
 use crate::{interpolate, knn, model_space, sample_surface, squared_distance, GeomError, Mesh, Point3, UpAxis};
 
 /// Surface samples per mesh for the Chamfer distance (SPEC 7).
@@ -64,10 +65,6 @@ fn mean_nn_distance(from: &[Point3], to: &[Point3]) -> f64 {
 
 fn squared_distance_f64(a: Point3, b: Point3) -> f64 {
     (0..3).map(|k| (a[k] as f64 - b[k] as f64).powi(2)).sum()
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 #[cfg(test)]
