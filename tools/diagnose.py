@@ -51,14 +51,11 @@ def pair_errors(model, pair, example):
     as_batch = lambda a: torch.tensor(np.asarray(a), dtype=torch.float32)[None]
     source, canonical, target = (np.asarray(p) for p in (pair.source, pair.canonical, pair.target))
     handles = T.release_handles(pair.regions)
-    deform, canon = model.model_deform, model.model_canonicalize
+    deform = model.model_deform
     enc = deform.encode(T.forward_input(batch["cloud_canonical"], batch["cloud_target"], batch["cloud_mask"]))
     forward_only = deform.decode(enc, as_batch(canonical))[0].numpy()
-    n_cloud = batch["cloud_source"].shape[1]
-    both = canon.decode(canon.encode(batch["cloud_source"]), torch.cat([batch["cloud_source"], as_batch(source)], 1))
-    cloud_c, query_c = both[:, :n_cloud], both[:, n_cloud:]
-    enc = deform.encode(T.forward_input(cloud_c, batch["cloud_target"], batch["cloud_mask"]))
-    end_to_end = deform.decode(enc, query_c)[0].numpy()
+    query_c, end_to_end = T.end_to_end(model, {**batch, "query_source": as_batch(source)})
+    end_to_end = end_to_end[0].numpy()
     predicted = [(forward_only, target), (end_to_end, target), (query_c[0].numpy(), canonical), (source, target)]
     err = lambda a, b, m: float(((a - b)[m] ** 2).sum(-1).mean())
     return [(err(a, b, handles), err(a, b, ~handles)) for a, b in predicted]

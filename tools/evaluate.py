@@ -193,18 +193,16 @@ def run_job(job):
     try:
         if job["method"] == "none":
             pred = source
-        elif job["method"] == "arap":
+        elif job["method"] in ("arap", "harmonic"):
             from synthquad.obj import read_obj, write_obj
             verts, faces = read_obj(source)
             idx, targets = read_handles(handles)
-            pred = folder / f"arap_{job['handles']}.obj"
-            write_obj(pred, arap_deform(verts, faces, idx, targets, job["arap_iterations"]), faces, "ARAP (libigl)")
-        elif job["method"] == "harmonic":
-            from synthquad.obj import read_obj, write_obj
-            verts, faces = read_obj(source)
-            idx, targets = read_handles(handles)
-            pred = folder / f"harmonic_{job['handles']}.obj"
-            write_obj(pred, harmonic_deform(verts, faces, idx, targets), faces, "harmonic interpolation (libigl)")
+            if job["method"] == "arap":
+                deformed = arap_deform(verts, faces, idx, targets, job["arap_iterations"])
+            else:
+                deformed = harmonic_deform(verts, faces, idx, targets)
+            pred = folder / f"{job['method']}_{job['handles']}.obj"
+            write_obj(pred, deformed, faces, METHOD_NAMES[job["method"]])
         else:
             exact = job["method"] == "exact"
             pred = folder / f"{job['tag']}{'_exact' if exact else ''}_{job['handles']}.obj"
