@@ -70,7 +70,7 @@ def main(argv=None):
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     model, cfg, state = load(args.run_dir)
-    tcfg = cfg["train"]
+    tcfg = dict(cfg["train"], n_handle_queries=0)
     n_cloud = cfg["model"]["encoder_kwargs"]["npoints_per_layer"][0]
     datasets = {s: T.open_dataset(s, tcfg) for s in {"train", args.split}}
     T.calibrate_batchnorm(model, T.calibration_batch(tcfg, n_cloud, datasets["train"]))

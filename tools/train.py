@@ -60,10 +60,13 @@ DEFAULT_TRAIN = {
     "max_random_regions": 3,
     "max_random_patches": 3,
     "append_handle_vertices": True,
+    "n_handle_queries": 0,       # handle vertices (drawn with replacement) added as queries per pair
+    "w_handle": 1.0,             # weight of their squared error (forward net in stage 1, end to end in stage 2)
     "stage1_steps": 6000,
     "lr": 5.0e-4,
     "lr_stage2": 1.0e-4,
     "lr_halve_every": 0,         # steps; 0 = constant lr within a stage
+    "lr_restart": None,          # [step, lr]: from that step the lr is `lr`, halving counted from there
     "freeze_bn_step": None,      # from this step on BatchNorm runs on its running statistics (docs/MODEL.md)
     "calib_pairs": 32,           # training pairs whose joint batch statistics become BatchNorm's running stats
     "calib_seed": 4321,
@@ -210,12 +213,16 @@ def make_example(pair, rng, tcfg, n_cloud, handle_mask=None):
         clouds = [np.concatenate([c, v[idx]]) for c, v in zip(clouds, poses)]
         mask = np.concatenate([mask, np.ones(len(idx), dtype=bool)])
     queries = sample_queries(poses, faces, tcfg["n_surface"], tcfg["n_space"], tcfg["space_sigmas"], rng)
+    n_handle = tcfg["n_handle_queries"]
+    if n_handle:
+        idx = rng.choice(np.flatnonzero(handle_mask), size=n_handle)
+        queries = [np.concatenate([q, v[idx]]) for q, v in zip(queries, poses)]
     f32 = lambda a: np.ascontiguousarray(a, dtype=np.float32)
     return {
         "cloud_source": f32(clouds[0]), "cloud_canonical": f32(clouds[1]), "cloud_target": f32(clouds[2]),
         "cloud_mask": mask,
         "query_source": f32(queries[0]), "query_canonical": f32(queries[1]), "query_target": f32(queries[2]),
-        "n_surface": tcfg["n_surface"],
+        "n_surface": tcfg["n_surface"], "n_handle": n_handle,
     }
 
 
@@ -234,6 +241,7 @@ def collate(examples, rng):
     for k in ["query_source", "query_canonical", "query_target"]:
         out[k] = torch.from_numpy(np.stack([e[k] for e in examples]))
     out["n_surface"] = examples[0]["n_surface"]
+    out["n_handle"] = examples[0].get("n_handle", 0)
     return out
 
 
@@ -273,31 +281,35 @@ def build_model(cfg):
     return NSDP(Config.from_dict(net_config(cfg)))
 
 
-def squared_error(pred, target, n_surface):
-    """(surface, space) mean squared distances: the L2 of the recipe."""
+def squared_error(pred, target, n_surface, n_handle=0):
+    """(surface, space, handle) mean squared distances: the L2 of the recipe. Rows are the n_surface
+    surface samples, then the space samples, then the last n_handle rows (handle vertices)."""
     d = ((pred - target) ** 2).sum(-1)
-    surface = d[:, :n_surface].mean()
-    space = d[:, n_surface:].mean() if d.shape[1] > n_surface else d.new_zeros(())
-    return surface, space
+    mean = lambda part: part.mean() if part.shape[1] else d.new_zeros(())
+    end = d.shape[1] - n_handle
+    return mean(d[:, :n_surface]), mean(d[:, n_surface:end]), mean(d[:, end:])
 
 
-def weighted(tcfg, surface, space):
-    return tcfg["w_surface"] * surface + tcfg["w_space"] * space
+def weighted(tcfg, surface, space, handle=0.0):
+    return tcfg["w_surface"] * surface + tcfg["w_space"] * space + tcfg["w_handle"] * handle
 
 
 def stage1_losses(model, batch, tcfg):
     """Backward and forward nets trained separately: GT canonical cloud feeds the forward net."""
-    ns = batch["n_surface"]
+    ns, nh = batch["n_surface"], batch["n_handle"]
     enc_b = model.model_canonicalize.encode(batch["cloud_source"])
     canon = model.model_canonicalize.decode(enc_b, batch["query_source"])
     cloud_f = forward_input(batch["cloud_canonical"], batch["cloud_target"], batch["cloud_mask"])
     enc_f = model.model_deform.encode(cloud_f)
     deformed = model.model_deform.decode(enc_f, batch["query_canonical"])
-    b_surf, b_space = squared_error(canon, batch["query_canonical"], ns)
-    f_surf, f_space = squared_error(deformed, batch["query_target"], ns)
-    loss = weighted(tcfg, b_surf, b_space) + weighted(tcfg, f_surf, f_space)
-    return loss, {"backward_surface": b_surf, "backward_space": b_space,
-                  "forward_surface": f_surf, "forward_space": f_space}
+    b_surf, b_space, _ = squared_error(canon, batch["query_canonical"], ns, nh)
+    f_surf, f_space, f_handle = squared_error(deformed, batch["query_target"], ns, nh)
+    loss = weighted(tcfg, b_surf, b_space) + weighted(tcfg, f_surf, f_space, f_handle)
+    terms = {"backward_surface": b_surf, "backward_space": b_space,
+             "forward_surface": f_surf, "forward_space": f_space}
+    if nh:
+        terms["forward_handle"] = f_handle
+    return loss, terms
 
 
 def end_to_end(model, batch):
@@ -312,13 +324,16 @@ def end_to_end(model, batch):
 
 def stage2_losses(model, batch, tcfg):
     """End-to-end fine-tuning, with the canonical pose kept as an auxiliary target."""
-    ns = batch["n_surface"]
+    ns, nh = batch["n_surface"], batch["n_handle"]
     query_c, query_t = end_to_end(model, batch)
-    e_surf, e_space = squared_error(query_t, batch["query_target"], ns)
-    c_surf, c_space = squared_error(query_c, batch["query_canonical"], ns)
-    loss = weighted(tcfg, e_surf, e_space) + tcfg["w_canonical_stage2"] * weighted(tcfg, c_surf, c_space)
-    return loss, {"e2e_surface": e_surf, "e2e_space": e_space,
-                  "canonical_surface": c_surf, "canonical_space": c_space}
+    e_surf, e_space, e_handle = squared_error(query_t, batch["query_target"], ns, nh)
+    c_surf, c_space, _ = squared_error(query_c, batch["query_canonical"], ns, nh)
+    loss = weighted(tcfg, e_surf, e_space, e_handle) + tcfg["w_canonical_stage2"] * weighted(tcfg, c_surf, c_space)
+    terms = {"e2e_surface": e_surf, "e2e_space": e_space,
+             "canonical_surface": c_surf, "canonical_space": c_space}
+    if nh:
+        terms["e2e_handle"] = e_handle
+    return loss, terms
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -334,7 +349,9 @@ def open_dataset(split, tcfg, log=print):
 
 
 def calibration_batch(tcfg, n_cloud, dataset):
-    """A fixed batch of `calib_pairs` training pairs (training's handle mix), seeded apart from training."""
+    """A fixed batch of `calib_pairs` training pairs (training's handle mix), seeded apart from training;
+    no handle queries, so the statistics are those of the queries nsdp decodes."""
+    tcfg = dict(tcfg, n_handle_queries=0)
     rng = np.random.default_rng([tcfg["calib_seed"], 0])
     return collate([make_example(dataset.sample_pair(rng), rng, tcfg, n_cloud) for _ in range(tcfg["calib_pairs"])], rng)
 
@@ -369,7 +386,8 @@ def calibrate_batchnorm(model, batch):
 
 def validation_sets(tcfg, n_cloud, datasets):
     """Fixed validation batches (seeded apart from training): S1 and S2 with the release's handles, and S2
-    with random patches only ("free handles")."""
+    with random patches only ("free handles"). No handle queries, so the sets stay those of earlier runs."""
+    tcfg = dict(tcfg, n_handle_queries=0)
     out = {}
     for split in ["s1", "s2"]:
         rng = np.random.default_rng([tcfg["val_seed"], 1 if split == "s1" else 2])
@@ -393,6 +411,11 @@ def evaluate(model, val_sets):
         out[f"{name}_l2"] = squared_error(query_t, batch["query_target"], ns)[0].item()
         out[f"{name}_canonical_l2"] = squared_error(query_c, batch["query_canonical"], ns)[0].item()
         out[f"{name}_identity_l2"] = squared_error(batch["query_source"], batch["query_target"], ns)[0].item()
+        # the handle points of the cloud, decoded: how far the output misses the targets it was given
+        _, cloud_t = end_to_end(model, dict(batch, query_source=batch["cloud_source"]))
+        miss = ((cloud_t - batch["cloud_target"]) ** 2).sum(-1)
+        mask = batch["cloud_mask"][..., 0]
+        out[f"{name}_handle_l2"] = ((miss * mask).sum() / mask.sum()).item()
     return out
 
 
@@ -437,11 +460,14 @@ def stage_for(step, forced, tcfg):
 
 
 def learning_rate(step, stage, tcfg):
-    """The stage's base lr, halved every `lr_halve_every` steps (counted from the step the stage starts)."""
+    """The stage's base lr, halved every `lr_halve_every` steps (counted from the step the stage starts,
+    or from `lr_restart`'s step once it is reached)."""
     base = tcfg["lr"] if stage == 1 else tcfg["lr_stage2"]
+    start = 0 if stage == 1 else tcfg["stage1_steps"]
+    if tcfg["lr_restart"] and step >= tcfg["lr_restart"][0]:
+        start, base = tcfg["lr_restart"]
     if not tcfg["lr_halve_every"]:
         return base
-    start = 0 if stage == 1 else tcfg["stage1_steps"]
     return base * 0.5 ** (max(0, step - start) // tcfg["lr_halve_every"])
 
 
@@ -655,7 +681,8 @@ def summary(run_dir, every=1000):
     state = blob["state"]
     lines = [f"checkpoint `{Path(run_dir) / 'last.pt'}`: step {state['step']}, stage {state['stage']}, "
              f"{state['elapsed_s'] / 3600:.2f} h of training steps", ""]
-    val_keys = ["s1_l2", "s2_l2", "s2_free_l2", "s1_canonical_l2", "s2_canonical_l2"]
+    val_keys = ["s1_l2", "s2_l2", "s2_free_l2", "s1_canonical_l2", "s2_canonical_l2", "s1_handle_l2",
+                "s2_handle_l2"]
     lines += ["| step | stage | train loss (mean of last 100 steps) | " + " | ".join(val_keys) + " |",
               "| --- " * (3 + len(val_keys)) + "|"]
     vals = {r["step"]: r for r in records if r["kind"] == "val"}
@@ -665,7 +692,7 @@ def summary(run_dir, every=1000):
         near = [r["loss"] for r in trains if step - 100 < r["step"] <= step]
         loss = f"{np.mean(near):.5f}" if near else "-"
         lines.append(f"| {step} | {vals[step]['stage']} | {loss} | "
-                     + " | ".join(f"{vals[step][k]:.5f}" for k in val_keys) + " |")
+                     + " | ".join(f"{vals[step][k]:.5f}" if k in vals[step] else "-" for k in val_keys) + " |")
     if vals:
         v = vals[max(vals)]
         lines += ["", "no deformation (output = source) on the same pairs: "

@@ -194,6 +194,29 @@ def test_example_appends_handle_vertices_with_their_targets():
     assert ex["query_source"].shape == (64, 3)
 
 
+def test_handle_queries_are_handle_vertices_in_all_three_poses_and_have_their_own_loss_term():
+    cfg = tiny_config(n_handle_queries=10, w_handle=3.0)["train"]
+    rng = np.random.default_rng(5)
+    pair = FakePair(rng)
+    vmask = train.release_handles(pair.regions)
+    ex = train.make_example(pair, rng, cfg, 64, vmask)
+    assert ex["query_source"].shape == (64 + 10, 3) and ex["n_handle"] == 10
+    handles = {name: getattr(pair, name)[vmask] for name in ["source", "canonical", "target"]}
+    for name in handles:  # each handle query is a handle vertex, the same vertex in every pose
+        d = np.linalg.norm(ex[f"query_{name}"][-10:, None] - handles[name][None], axis=-1)
+        assert d.min(axis=1).max() < 1e-6
+        assert (d.argmin(axis=1) == np.linalg.norm(ex["query_source"][-10:, None] - handles["source"][None],
+                                                  axis=-1).argmin(axis=1)).all()
+    batch = train.collate([ex, train.make_example(pair, rng, cfg, 64, vmask)], rng)
+    pred = batch["query_target"].clone()
+    pred[:, -10:] += 0.1  # a miss on the handle rows only
+    surface, space, handle = train.squared_error(pred, batch["query_target"], 32, 10)
+    assert surface == 0 and space == 0 and abs(handle.item() - 0.03) < 1e-6
+    assert abs(train.weighted(cfg, surface, space, handle).item() - 0.09) < 1e-6
+    _, terms = train.stage2_losses(FakeNSDP(), batch, cfg)
+    assert "e2e_handle" in terms
+
+
 def test_collate_pads_with_own_points_and_builds_seven_channel_input():
     cfg = tiny_config()["train"]
     rng = np.random.default_rng(5)
@@ -262,6 +285,9 @@ def test_learning_rate_is_constant_by_default_and_halves_when_asked():
     t = tiny_config(stage1_steps=100, lr_halve_every=40)["train"]
     assert [train.learning_rate(s, 1, t) / t["lr"] for s in [0, 39, 40, 80]] == [1, 1, 0.5, 0.25]
     assert train.learning_rate(100, 2, t) == t["lr_stage2"] and train.learning_rate(140, 2, t) == t["lr_stage2"] / 2
+    t = tiny_config(stage1_steps=100, lr_halve_every=40, lr_restart=[200, 1e-3])["train"]
+    assert train.learning_rate(199, 2, t) == t["lr_stage2"] / 4
+    assert [train.learning_rate(s, 2, t) for s in [200, 239, 240]] == [1e-3, 1e-3, 5e-4]
 
 
 def test_frozen_batchnorm_trains_the_inference_function(tmp_path):

@@ -9,4 +9,9 @@ model:
 # stopped stage 1 (step 5220), to leave stage 2 most of that session: the model misses its
 # own handles by as much as its free vertices (handle l2 6.6-10.6e-3 at step 3450), and stage 1 never shows the
 # forward net the backward net's canonical cloud it meets at inference.
-train: {batch_size: 4, n_surface: 512, n_space: 512, stage1_steps: 5220, lr_halve_every: 3000, lr_stage2: 1.25e-4}
+# Session 3 (step 11000): tools/diagnose.py put most of the error on the handle vertices (end to end 3.07e-3
+# there against 1.81e-3 on free vertices, step 10205), and --exact-handles, which fixes only that, takes S1 from
+# 0.32x to 0.19x of no deformation. So each pair adds 256 handle vertices as queries (weight 1, on top of the
+# area-weighted surface samples), and the lr restarts at 1e-4 (it had halved to 6.25e-5 with val l2 flat).
+train: {batch_size: 4, n_surface: 512, n_space: 512, stage1_steps: 5220, lr_halve_every: 3000, lr_stage2: 1.25e-4,
+        n_handle_queries: 256, w_handle: 1.0, lr_restart: [11000, 1.0e-4]}
