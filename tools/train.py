@@ -492,7 +492,8 @@ def set_lr(optimizer, lr):
 class Trainer:
     """One run: model, optimiser, data and the loop; resumable from `run_dir/last.pt`."""
 
-    def __init__(self, cfg, run_dir, datasets, model_factory=build_model, forced_stage=None, log=print):
+    def __init__(self, cfg, run_dir, datasets, model_factory=build_model, forced_stage=None, log=print,
+                 init_from=None):
         self.cfg, self.tcfg = cfg, cfg["train"]
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -508,23 +509,45 @@ class Trainer:
         self.optimizer = make_optimizer(self.model, self.tcfg, self.tcfg["lr"])
         self.ckpt = self.run_dir / "last.pt"
         if self.ckpt.exists():
-            self._resume()
+            self._resume(self.ckpt)
+        elif init_from:
+            self._init_from(Path(init_from))
         self.val_sets = validation_sets(self.tcfg, self.n_cloud, datasets) if "s1" in datasets else {}
         self.calib = None
         self.stop = False
 
-    def _resume(self):
-        blob = load_checkpoint(self.ckpt)
+    def _resume(self, path, same_model=True):
+        blob = load_checkpoint(path)
         saved = json.loads(blob["config"])
-        if saved["model"] != self.cfg["model"]:
-            raise SystemExit(f"{self.ckpt}: its model config differs from the one given; use another --run-dir")
-        self.model.load_state_dict(blob["model_state_dict"])
+        if same_model and saved["model"] != self.cfg["model"]:
+            raise SystemExit(f"{path}: its model config differs from the one given; use another --run-dir")
+        try:
+            self.model.load_state_dict(blob["model_state_dict"])
+        except RuntimeError as e:  # a tensor the other model lacks or shapes it differently
+            raise SystemExit(f"{path}: its weights do not fit this model config: {e}")
         self.state = dict(blob["state"])
         self.optimizer.load_state_dict(blob["optimizer"])
         self.rng.bit_generator.state = json.loads(blob["numpy_rng"])
         torch.set_rng_state(blob["torch_rng"])
-        self.log(f"resumed {self.ckpt} at step {self.state['step']} (stage {self.state['stage']}, "
+        self.log(f"resumed {path} at step {self.state['step']} (stage {self.state['stage']}, "
                  f"{self.state['elapsed_s'] / 3600:.2f} h trained)")
+        return saved
+
+    def _init_from(self, path):
+        """A new run that continues another run's checkpoint under a model config with the same weights (for
+        example more anchors: npoints_per_layer sets no tensor shape): weights, optimiser, step, elapsed time
+        and RNG carry over, and so does the other run's log up to that step, so the history stays whole."""
+        if not path.is_file():
+            raise SystemExit(f"--init-from {path}: no such checkpoint")
+        saved = self._resume(path, same_model=False)
+        log = path.parent / "log.jsonl"
+        if log.is_file():
+            records = [l for l in log.read_text().splitlines() if l.strip()]
+            kept = [l for l in records if json.loads(l)["step"] <= self.state["step"]]
+            (self.run_dir / "log.jsonl").write_text("".join(l + "\n" for l in kept))
+        self.write_log({"kind": "init", "step": self.state["step"], "from": str(path),
+                        "from_model": saved["model"], "model": self.cfg["model"]})
+        self.save()
 
     def save(self):
         save_checkpoint(self.ckpt, self.model, self.optimizer, self.state, self.rng, self.cfg)
@@ -710,6 +733,8 @@ def parse_args(argv=None):
     p.add_argument("--max-steps", type=int, help="stop (and checkpoint) at this total step count")
     p.add_argument("--stage", choices=["auto", "1", "2"], default="auto",
                    help="auto: stage 1 for train.stage1_steps steps, then stage 2; 1/2: force a stage")
+    p.add_argument("--init-from", metavar="CKPT",
+                   help="start a new --run-dir from another run's checkpoint (same weights, other config)")
     p.add_argument("--bench", type=int, metavar="STEPS", help="time STEPS steps of --config and exit")
     p.add_argument("--export", metavar="OUT", help="export --run-dir's last.pt to an nsdp model file and exit")
     p.add_argument("--summary", action="store_true", help="print --run-dir's progress as Markdown and exit")
@@ -741,7 +766,8 @@ def main(argv=None):
     if not args.run_dir:
         raise SystemExit("need --run-dir")
     datasets = {s: open_dataset(s, cfg["train"]) for s in ["train", "s1", "s2"]}
-    trainer = Trainer(cfg, args.run_dir, datasets, forced_stage=forced, log=lambda m: print(m, flush=True))
+    trainer = Trainer(cfg, args.run_dir, datasets, forced_stage=forced, log=lambda m: print(m, flush=True),
+                      init_from=args.init_from)
     (Path(args.run_dir) / "config.json").write_text(json.dumps(cfg, indent=1))
 
     def request_stop(signum, _frame):

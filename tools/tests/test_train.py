@@ -259,6 +259,33 @@ def test_resume_continues_exactly_where_it_stopped(tmp_path):
     np.testing.assert_allclose([l for _, l in split], [l for _, l in whole], rtol=1e-6)
 
 
+def test_init_from_continues_another_run_under_a_new_config(tmp_path):
+    pytest.importorskip("nsdp_ref")
+    old = tiny_config()
+    first = train.Trainer(old, tmp_path / "old", fake_datasets(), log=lambda *_: None)
+    first.run(max_steps=2)
+    new = tiny_config()
+    new["model"]["encoder_kwargs"]["npoints_per_layer"] = [64, 16, 12]  # more anchors, same tensors
+    with pytest.raises(SystemExit, match="model config differs"):
+        train.Trainer(new, tmp_path / "old", fake_datasets(), log=lambda *_: None)
+    second = train.Trainer(new, tmp_path / "new", fake_datasets(), log=lambda *_: None,
+                           init_from=tmp_path / "old" / "last.pt")
+    assert second.state["step"] == 2
+    for a, b in zip(first.model.state_dict().values(), second.model.state_dict().values()):
+        assert torch.equal(a, b)
+    records = [json.loads(l) for l in (tmp_path / "new" / "log.jsonl").read_text().splitlines()]
+    assert [r["kind"] for r in records].count("train") == 2 and records[-1]["kind"] == "init"
+    second.run(max_steps=3)
+    again = train.Trainer(new, tmp_path / "new", fake_datasets(), log=lambda *_: None,
+                          init_from=tmp_path / "old" / "last.pt")  # its own last.pt wins
+    assert again.state["step"] == 3
+    wider = tiny_config()
+    wider["model"]["decoder_kwargs"]["hidden_dim"] = 24
+    with pytest.raises(SystemExit, match="do not fit"):
+        train.Trainer(wider, tmp_path / "wider", fake_datasets(), log=lambda *_: None,
+                      init_from=tmp_path / "old" / "last.pt")
+
+
 def test_checkpoint_holds_model_optimizer_step_rng_and_config(tmp_path):
     run_trainer(tmp_path, "r", 2)
     blob = train.load_checkpoint(tmp_path / "r" / "last.pt")

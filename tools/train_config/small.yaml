@@ -1,7 +1,7 @@
-# The default model's configuration (docs/MODEL.md): 1024-point cloud, 64 anchors, widths 40/80.
+# The default model's configuration (docs/MODEL.md): 1024-point cloud, 96 anchors (64 until step 11267), widths 40/80.
 name: small
 model:
-  encoder_kwargs: {npoints_per_layer: [1024, 192, 64], nneighbor: 16, nneighbor_reduced: 10, nfinal_transformers: 2,
+  encoder_kwargs: {npoints_per_layer: [1024, 192, 96], nneighbor: 16, nneighbor_reduced: 10, nfinal_transformers: 2,
                    d_transformer: 80, d_reduced: 40, full_SA: true}
   decoder_kwargs: {dim_inp: 80, dim: 64, nneigh: 7, hidden_dim: 64, n_blocks: 4, out_dim: 3}
 # Session 2 (step 4537): val l2 had flattened at lr 5e-4 since step ~3000, so the lr halves every 3000 steps
@@ -15,3 +15,6 @@ model:
 # area-weighted surface samples), and the lr restarts at 1e-4 (it had halved to 6.25e-5 with val l2 flat).
 train: {batch_size: 4, n_surface: 512, n_space: 512, stage1_steps: 5220, lr_halve_every: 3000, lr_stage2: 1.25e-4,
         n_handle_queries: 256, w_handle: 1.0, lr_restart: [11000, 1.0e-4]}
+# Step 11267: 96 anchors instead of 64 (npoints_per_layer sets no tensor shape, so the weights carry over:
+# tools/train.py --init-from). With no retraining, 96 anchors cut the forward net's handle-vertex error by 10-19 %
+# on 8 S1/S2 pairs (a throwaway loop over tools/diagnose.py pair_errors); a step costs 1.38x (--bench 12, stage 2).
