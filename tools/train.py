@@ -669,7 +669,9 @@ def trained_on(cfg, state):
     return (f"synthquad train split (tools/synthquad, data seed {t['data_seed']}); recipe tools/train.py, "
             f"config {cfg['name']}: stage 1 (separate backward/forward) {min(state['step'], t['stage1_steps'])} "
             f"steps, stage 2 (end to end) {max(0, state['step'] - t['stage1_steps'])} steps, batch "
-            f"{t['batch_size']}, {t['n_surface']}+{t['n_space']} queries/pair, handles {t['release_handle_prob']:g} "
+            f"{t['batch_size']}, {t['n_surface']}+{t['n_space']} queries/pair"
+            + (f" + {t['n_handle_queries']} handle vertices (weight {t['w_handle']:g})" if t["n_handle_queries"] else "")
+            + f", handles {t['release_handle_prob']:g} "
             f"release set else random regions+patches; {state['elapsed_s'] / 3600:.2f} h on 2 CPU cores; "
             f"BatchNorm statistics recalibrated on {t['calib_pairs']} training pairs")
 
