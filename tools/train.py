@@ -47,6 +47,7 @@ if str(TOOLS) not in sys.path:
 DEFAULT_TRAIN = {
     "data_root": "data/synthquad",
     "data_seed": 0,              # synthquad Dataset seed (identities, splits)
+    "articulate": False,         # add synthquad's random-articulation sequences to the train split
     "seed": 0,                   # sampling, handles, init
     "threads": 2,
     "batch_size": 4,
@@ -343,7 +344,8 @@ def open_dataset(split, tcfg, log=print):
     """The synthquad split, built/cached on first use; an identity the generator refuses to build is left
     out with a warning (and named in the log) rather than stopping the run."""
     from synthquad import Dataset
-    ds = Dataset(split=split, root=str(REPO / tcfg["data_root"]), seed=tcfg["data_seed"], lazy=True)
+    ds = Dataset(split=split, root=str(REPO / tcfg["data_root"]), seed=tcfg["data_seed"], lazy=True,
+                 augment=tcfg["articulate"])
     ds.drop_unbuildable(log=log)
     return ds
 

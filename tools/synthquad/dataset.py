@@ -19,6 +19,7 @@ from .space import regions, to_model, model_scale
 SPLITS = ("train", "s1", "s2")
 HELD_OUT_MOTIONS = ("trot", "sit", "scratch")   # S1: seen identities doing these families
 ALL_MOTIONS = tuple(mo.FAMILIES)
+TRAIN_ONLY_MOTIONS = tuple(mo.AUGMENT)           # random articulation (motion.articulate): train split only
 
 
 def split_identities(split: str) -> list[str]:
@@ -27,10 +28,11 @@ def split_identities(split: str) -> list[str]:
     return [s.name for s in catalogue() if is_held_out(s) == (split == "s2")]
 
 
-def split_motions(split: str) -> list[str]:
+def split_motions(split: str, augment: bool = False) -> list[str]:
+    """The split's motion families; `augment` adds TRAIN_ONLY_MOTIONS to the train split (no other)."""
     _check_split(split)
     if split == "train":
-        return [m for m in ALL_MOTIONS if m not in HELD_OUT_MOTIONS]
+        return [m for m in ALL_MOTIONS if m not in HELD_OUT_MOTIONS] + (list(TRAIN_ONLY_MOTIONS) if augment else [])
     return list(HELD_OUT_MOTIONS) if split == "s1" else list(ALL_MOTIONS)
 
 
@@ -91,10 +93,10 @@ class Dataset:
     """Identities and motions of one split; identities are built once and cached under `root`."""
 
     def __init__(self, split: str = "train", root: str | Path = "data/synthquad", seed: int = 0,
-                 lazy: bool = False, progress: bool = True):
+                 lazy: bool = False, progress: bool = True, augment: bool = False):
         self.split = split
         self.identities = split_identities(split)
-        self.motions = split_motions(split)
+        self.motions = split_motions(split, augment)
         self.seed = seed
         self.cache = Path(root) / f"seed{seed}-v{GENERATOR_VERSION}"
         self.progress = progress

@@ -227,11 +227,38 @@ def shake(b, t):
         b.rot(j, Z, p["amp"] * 15 * DEG * s * np.sin(2 * np.pi * (3 * p["cycles"] * t - 0.1 * k)))
 
 
+def articulate(b, t):
+    """Training-only augmentation (not a motion family of any split's evaluation): every joint group follows
+    its own slow random curve, so the two frames of a pair are two unrelated poses and the prior sees joint
+    combinations no single family makes. Each range spans what the TRAINING families reach (lie_down,
+    jump, rear_up, stretch_bow, graze, turn_head, ...); the held-out families (trot, sit, scratch) set none."""
+    p, rig = b.p, b.rig
+    r = np.random.default_rng([p["noise_seed"], 1])   # the same curves at every t of one sequence
+
+    def curve(lo, hi):
+        f, ph, w = r.uniform(0.2, 1.0), r.uniform(0.0, 1.0), r.uniform(0.3, 1.0)
+        return (0.5 * (lo + hi) + 0.5 * (hi - lo) * w * np.sin(2 * np.pi * (f * t + ph))) * DEG
+
+    for leg in rig.legs:
+        b.leg(leg, swing=curve(-55, 40), flex=curve(-15, 110), abduct=curve(-2, 10))
+    b.rot(rig.root, X, curve(-45, 22))
+    b.spread(rig.spine[1:], X, curve(-14, 14))
+    b.spread(rig.spine[1:], Z, curve(-15, 15))
+    b.spread(rig.neck, X, curve(-15, 75))
+    b.spread(rig.neck, Z, curve(-60, 60))
+    b.rot(rig.head, Y, curve(-15, 15))
+    b.rot(rig.tail[0], X, curve(-15, 30))
+    b.spread(rig.tail, Z, curve(-30, 30))
+    b.rot(rig.jaw, X, max(0.0, curve(-12, 12)))
+
+
 FAMILIES = {
     "walk": walk, "trot": trot, "gallop": gallop, "jump": jump, "lie_down": lie_down, "sit": sit,
     "rear_up": rear_up, "turn_head": turn_head, "graze": graze, "wag_tail": wag_tail, "scratch": scratch,
     "stretch_bow": stretch_bow, "paw": paw, "shake": shake,
 }
+# Training-only augmentation (dataset.TRAIN_ONLY_MOTIONS): not in FAMILIES, so no evaluation split draws it.
+AUGMENT = {"articulate": articulate}
 # Cycles per sequence for the periodic part of each family.
 _CYCLES = {"walk": (1.0, 2.5), "trot": (1.5, 3.5), "gallop": (2.0, 4.0), "wag_tail": (2.0, 5.0),
            "shake": (2.0, 4.0)}
@@ -264,7 +291,7 @@ def sample_params(family: str, identity: dict, rng: np.random.Generator, n_joint
 def pose_at(rig: Rig, params: dict, t: float) -> Pose:
     """The pose of sequence `params` at normalised time t in [0, 1]."""
     b = _Builder(rig, params)
-    FAMILIES[params["family"]](b, t)
+    (FAMILIES.get(params["family"]) or AUGMENT[params["family"]])(b, t)
     # Low-frequency per-joint noise so that no two sequences share exact joint curves.
     nrng = np.random.default_rng(params["noise_seed"])
     freq = nrng.uniform(0.3, 1.5, size=(rig.n, 3))

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from synthquad import ALL_MOTIONS, HELD_OUT_MOTIONS, Dataset, split_identities, split_motions
+from synthquad import ALL_MOTIONS, HELD_OUT_MOTIONS, TRAIN_ONLY_MOTIONS, Dataset, split_identities, split_motions
 from synthquad import motion as mo
 from synthquad.examples import validate_handles
 from synthquad.identity import GENERATOR_VERSION, VERTEX_RANGE, build_identity, catalogue, save_identity
@@ -76,7 +76,7 @@ def test_rest_pose_skins_to_rest_mesh(pig):
 
 def test_every_motion_family_moves_the_mesh(pig):
     rng = np.random.default_rng(0)
-    for family in ALL_MOTIONS:
+    for family in ALL_MOTIONS + TRAIN_ONLY_MOTIONS:
         params = mo.sample_params(family, pig.params, rng, pig.rig.n)
         params.update(amp=1.0, t_in=0.0, t_hold=0.2, t_out=1.2, noise_amp=0.0, yaw=0.0, advance=0.0)
         rot, pos = forward_kinematics(pig.skel, mo.pose_at(pig.rig, params, 0.6))
@@ -146,6 +146,22 @@ def test_splits_are_disjoint_as_in_the_paper():
     assert not set(split_motions("train")) & set(split_motions("s1"))
     assert set(split_motions("s1")) == set(HELD_OUT_MOTIONS)
     assert set(split_motions("s2")) == set(ALL_MOTIONS) and len(ALL_MOTIONS) >= 12
+
+
+def test_random_articulation_is_added_to_the_train_split_only_when_asked():
+    assert TRAIN_ONLY_MOTIONS == ("articulate",) and "articulate" not in ALL_MOTIONS
+    assert split_motions("train", augment=True) == split_motions("train") + ["articulate"]
+    for split in ("s1", "s2"):
+        assert split_motions(split, augment=True) == split_motions(split)
+
+
+def test_random_articulation_is_one_smooth_sequence_per_seed(pig):
+    params = mo.sample_params("articulate", pig.params, np.random.default_rng(1), pig.rig.n)
+    a, b, c = (mo.pose_at(pig.rig, params, t).local for t in (0.3, 0.3, 0.301))
+    assert np.array_equal(a, b)                       # a pure function of (params, t)
+    assert 0 < np.abs(c - a).max() < 0.01             # and continuous in t
+    other = mo.sample_params("articulate", pig.params, np.random.default_rng(2), pig.rig.n)
+    assert not np.allclose(mo.pose_at(pig.rig, other, 0.3).local, a)
 
 
 def test_obj_round_trip(tmp_path, pig):
