@@ -40,7 +40,7 @@ def load(run_dir):
     blob = T.load_checkpoint(path)
     cfg = T.checkpoint_config(blob)
     model = T.build_model(cfg)
-    model.load_state_dict(blob["model_state_dict"])
+    T.load_weights(model, blob)  # the weights export writes
     return model, cfg, blob["state"]
 
 

@@ -18,6 +18,7 @@ Runs resume from RUN_DIR/last.pt automatically. Examples:
 """
 
 import argparse
+import contextlib
 import copy
 import json
 import math
@@ -75,6 +76,7 @@ DEFAULT_TRAIN = {
     "adam_betas": [0.9, 0.999],
     "adam_eps": 1.0e-8,
     "grad_clip": 10.0,
+    "ema_decay": None,           # e.g. 0.999: validation, export and diagnose use this moving average of the weights
     "checkpoint_minutes": 5.0,
     "log_every": 10,
     "val_every": 250,
@@ -424,11 +426,13 @@ def evaluate(model, val_sets):
 # ----------------------------------------------------------------------------------------------------------
 # checkpoints
 
-def save_checkpoint(path, model, optimizer, state, rng, cfg):
-    """Atomic write of everything a resume needs (weights, optimiser, step, RNG states, config)."""
+def save_checkpoint(path, model, optimizer, state, rng, cfg, ema=None):
+    """Atomic write of everything a resume needs (weights, their moving average, optimiser, step, RNG states,
+    config)."""
     path = Path(path)
     blob = {
         "model_state_dict": model.state_dict(),
+        **({"ema": ema} if ema is not None else {}),
         "optimizer": optimizer.state_dict(),
         "state": dict(state),
         "numpy_rng": json.dumps(rng.bit_generator.state),
@@ -442,6 +446,44 @@ def save_checkpoint(path, model, optimizer, state, rng, cfg):
 
 def load_checkpoint(path):
     return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def load_weights(model, blob):
+    """The checkpoint's weights into `model`: the moving average where the run keeps one (what validation,
+    export and diagnose evaluate), else the raw weights. Returns "ema" or "raw"."""
+    model.load_state_dict(blob["model_state_dict"])
+    if "ema" not in blob:
+        return "raw"
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            p.copy_(blob["ema"][name])
+    return "ema"
+
+
+def update_ema(ema, model, decay):
+    """ema <- decay * ema + (1 - decay) * weights, per parameter."""
+    with torch.no_grad():
+        for name, p in model.named_parameters():
+            ema[name].mul_(decay).add_(p.detach(), alpha=1.0 - decay)
+
+
+@contextlib.contextmanager
+def swapped_in(model, ema):
+    """Runs the block with the moving-average weights in `model` (if any), then restores the raw ones."""
+    if ema is None:
+        yield
+        return
+    params = dict(model.named_parameters())
+    raw = {name: p.detach().clone() for name, p in params.items()}
+    with torch.no_grad():
+        for name, p in params.items():
+            p.copy_(ema[name])
+    try:
+        yield
+    finally:
+        with torch.no_grad():
+            for name, p in params.items():
+                p.copy_(raw[name])
 
 
 def checkpoint_config(blob):
@@ -510,10 +552,13 @@ class Trainer:
         self.state = {"step": 0, "stage": 1, "elapsed_s": 0.0}
         self.optimizer = make_optimizer(self.model, self.tcfg, self.tcfg["lr"])
         self.ckpt = self.run_dir / "last.pt"
+        self.ema = None
         if self.ckpt.exists():
             self._resume(self.ckpt)
         elif init_from:
             self._init_from(Path(init_from))
+        if self.tcfg["ema_decay"] and self.ema is None:  # starts at the current weights
+            self.ema = {name: p.detach().clone() for name, p in self.model.named_parameters()}
         self.val_sets = validation_sets(self.tcfg, self.n_cloud, datasets) if "s1" in datasets else {}
         self.calib = None
         self.stop = False
@@ -527,6 +572,8 @@ class Trainer:
             self.model.load_state_dict(blob["model_state_dict"])
         except RuntimeError as e:  # a tensor the other model lacks or shapes it differently
             raise SystemExit(f"{path}: its weights do not fit this model config: {e}")
+        if self.tcfg["ema_decay"] and "ema" in blob:
+            self.ema = {name: t.clone() for name, t in blob["ema"].items()}
         self.state = dict(blob["state"])
         self.optimizer.load_state_dict(blob["optimizer"])
         self.rng.bit_generator.state = json.loads(blob["numpy_rng"])
@@ -552,7 +599,7 @@ class Trainer:
         self.save()
 
     def save(self):
-        save_checkpoint(self.ckpt, self.model, self.optimizer, self.state, self.rng, self.cfg)
+        save_checkpoint(self.ckpt, self.model, self.optimizer, self.state, self.rng, self.cfg, self.ema)
 
     def write_log(self, record):
         with open(self.run_dir / "log.jsonl", "a") as f:
@@ -583,6 +630,8 @@ class Trainer:
         if self.tcfg["grad_clip"]:
             torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.tcfg["grad_clip"])
         self.optimizer.step()
+        if self.ema is not None:
+            update_ema(self.ema, self.model, self.tcfg["ema_decay"])
         self.state["step"] += 1
         out = {"loss": loss.item()}
         out.update({k: v.item() for k, v in terms.items()})
@@ -593,9 +642,11 @@ class Trainer:
             return
         if self.calib is None:
             self.calib = calibration_batch(self.tcfg, self.n_cloud, self.datasets["train"])
-        calibrate_batchnorm(self.model, self.calib)
-        metrics = evaluate(self.model, self.val_sets)
+        with swapped_in(self.model, self.ema):
+            calibrate_batchnorm(self.model, self.calib)
+            metrics = evaluate(self.model, self.val_sets)
         record = {"kind": "val", "step": self.state["step"], "stage": self.state["stage"],
+                  "weights": "raw" if self.ema is None else "ema",
                   "elapsed_s": round(self.state["elapsed_s"], 1), **metrics}
         self.write_log(record)
         self.log("val " + " ".join(f"{k}={v:.5f}" for k, v in metrics.items() if not k.endswith("identity_l2")))
@@ -666,7 +717,7 @@ def bench(cfg, datasets, steps, stage):
     return result
 
 
-def trained_on(cfg, state):
+def trained_on(cfg, state, weights="raw"):
     t = cfg["train"]
     return (f"synthquad train split (tools/synthquad, data seed {t['data_seed']}); recipe tools/train.py, "
             f"config {cfg['name']}: stage 1 (separate backward/forward) {min(state['step'], t['stage1_steps'])} "
@@ -675,7 +726,8 @@ def trained_on(cfg, state):
             + (f" + {t['n_handle_queries']} handle vertices (weight {t['w_handle']:g})" if t["n_handle_queries"] else "")
             + f", handles {t['release_handle_prob']:g} "
             f"release set else random regions+patches; {state['elapsed_s'] / 3600:.2f} h on 2 CPU cores; "
-            f"BatchNorm statistics recalibrated on {t['calib_pairs']} training pairs")
+            f"BatchNorm statistics recalibrated on {t['calib_pairs']} training pairs"
+            + (f"; weights: moving average (decay {t['ema_decay']:g})" if weights == "ema" else ""))
 
 
 def export(run_dir, out_path, train_dataset=None, model_factory=build_model):
@@ -684,7 +736,7 @@ def export(run_dir, out_path, train_dataset=None, model_factory=build_model):
     blob = load_checkpoint(Path(run_dir) / "last.pt")
     cfg = checkpoint_config(blob)
     model = model_factory(cfg)
-    model.load_state_dict(blob["model_state_dict"])
+    weights = load_weights(model, blob)
     if train_dataset is None:
         train_dataset = open_dataset("train", cfg["train"])
     n_cloud = cfg["model"]["encoder_kwargs"]["npoints_per_layer"][0]
@@ -695,7 +747,7 @@ def export(run_dir, out_path, train_dataset=None, model_factory=build_model):
         config = Path(tmp) / "config.yaml"
         config.write_text(yaml.safe_dump({"model": cfg["model"]}))
         cmd = [sys.executable, str(TOOLS / "export_weights.py"), str(ckpt), "--config", str(config),
-               "-o", str(out_path), "--trained-on", trained_on(cfg, blob["state"])]
+               "-o", str(out_path), "--trained-on", trained_on(cfg, blob["state"], weights)]
         subprocess.run(cmd, check=True)
     print(f"exported step {blob['state']['step']} of {run_dir} to {out_path}")
 

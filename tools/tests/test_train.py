@@ -401,6 +401,32 @@ def test_export_writes_a_model_file_naming_data_recipe_and_steps(tmp_path):
         assert torch.equal(tensor, state[name]), name
 
 
+def test_moving_average_of_the_weights_is_kept_resumed_validated_and_exported(tmp_path):
+    modelfile = pytest.importorskip("nsdp_ref.modelfile")
+    cfg = tiny_config(stage1_steps=1, ema_decay=0.5, val_every=1000)
+    trainer = train.Trainer(cfg, tmp_path / "run", fake_datasets(), log=lambda *_: None)
+    start = {n: p.detach().clone() for n, p in trainer.model.named_parameters()}
+    trainer.step()
+    after_one = {n: p.detach().clone() for n, p in trainer.model.named_parameters()}
+    for n in start:  # ema = 0.5 * initial weights + 0.5 * weights after the step
+        assert torch.allclose(trainer.ema[n], 0.5 * start[n] + 0.5 * after_one[n]), n
+    trainer.step()
+    raw = {n: p.detach().clone() for n, p in trainer.model.named_parameters()}
+    trainer.validate()  # evaluates the average, then puts the raw weights back
+    assert all(torch.equal(p, raw[n]) for n, p in trainer.model.named_parameters())
+    assert json.loads((tmp_path / "run" / "log.jsonl").read_text().splitlines()[-1])["weights"] == "ema"
+    trainer.save()
+    resumed = train.Trainer(cfg, tmp_path / "run", fake_datasets(), log=lambda *_: None)
+    assert all(torch.equal(resumed.ema[n], trainer.ema[n]) for n in raw)
+    out = tmp_path / "m.safetensors"
+    train.export(tmp_path / "run", out, train_dataset=FakeDataset())
+    model, meta = modelfile.load_model(str(out))
+    assert "moving average (decay 0.5)" in meta["nsdp.trained_on"]
+    exported = model.state_dict()
+    assert all(torch.equal(exported[n], trainer.ema[n]) for n in raw)
+    assert any(not torch.equal(trainer.ema[n], raw[n]) for n in raw)
+
+
 def test_calibrated_batchnorm_makes_eval_mode_match_train_mode_on_the_calibration_batch():
     pytest.importorskip("nsdp_ref")
     cfg = tiny_config(calib_pairs=6)

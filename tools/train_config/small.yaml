@@ -14,7 +14,8 @@ model:
 # 0.32x to 0.19x of no deformation. So each pair adds 256 handle vertices as queries (weight 1, on top of the
 # area-weighted surface samples), and the lr restarts at 1e-4 (it had halved to 6.25e-5 with val l2 flat).
 train: {batch_size: 4, n_surface: 512, n_space: 512, stage1_steps: 5220, lr_halve_every: 3000, lr_stage2: 1.25e-4,
-        n_handle_queries: 256, w_handle: 1.0, lr_restart: [11000, 1.0e-4], articulate: true}
+        n_handle_queries: 256, w_handle: 1.0, lr_restart: [11000, 1.0e-4], articulate: true,
+        ema_decay: 0.999}
 # Step 11267: 96 anchors instead of 64 (npoints_per_layer sets no tensor shape, so the weights carry over:
 # tools/train.py --init-from). With no retraining, 96 anchors cut the forward net's handle-vertex error by 10-19 %
 # on 8 S1/S2 pairs (a throwaway loop over tools/diagnose.py pair_errors); a step costs 1.38x (--bench 12, stage 2).
@@ -22,3 +23,6 @@ train: {batch_size: 4, n_surface: 512, n_space: 512, stage1_steps: 5220, lr_halv
 # group on its own slow random curve within the ranges of the TRAINING families; 1 of 12 families). The
 # backward net is S1's bottleneck: end to end it doubles the forward net's handle error on held-out motions
 # (9.1 against 4.4e-3 on 8 S1 pairs at step 11000) but not on S2 (4.0 against 3.8e-3).
+# From step 12201 the run keeps a moving average of the weights (decay 0.999, a ~1,000-step horizon), and
+# validation and export use it: between validations 250 steps apart the 8-pair S2 l2 jumped 2.37 -> 3.56e-3
+# (steps 11750 -> 12000), so which step gets exported was a lottery at lr 1e-4.
