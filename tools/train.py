@@ -18,10 +18,12 @@ Runs resume from RUN_DIR/last.pt automatically. Examples:
 """
 
 import argparse
+import collections
 import contextlib
 import copy
 import json
 import math
+import multiprocessing
 import os
 import signal
 import subprocess
@@ -51,6 +53,7 @@ DEFAULT_TRAIN = {
     "articulate": False,         # add synthquad's random-articulation sequences to the train split
     "seed": 0,                   # sampling, handles, init
     "threads": 2,
+    "data_workers": 0,           # >0: worker processes make batches ahead, batch k from seed [seed, k] (GPU runs)
     "batch_size": 4,
     "n_surface": 1024,           # surface query samples per pair
     "n_space": 1024,             # space query samples per pair, half per sigma
@@ -91,9 +94,17 @@ REGION_NAMES = ["head", "tail", "front-left-foot", "front-right-foot", "back-lef
 # configuration
 
 def load_config(path):
-    """Reads a YAML/JSON config: `model: {encoder_kwargs, decoder_kwargs}` (release layout) and `train: {...}`."""
+    """Reads a YAML/JSON config: `model: {encoder_kwargs, decoder_kwargs}` (release layout) and `train: {...}`.
+    `base: OTHER.yaml` (beside it) takes that file's config, then this file's `train` keys over it, so a variant
+    (say, for a GPU) cannot drift from the model it continues."""
     with open(path) as f:
         raw = yaml.safe_load(f)
+    if raw.get("base"):
+        if set(raw) - {"base", "train", "name"}:
+            raise ValueError(f"{path}: a config with `base` may set only name and train")
+        base = yaml.safe_load((Path(path).parent / raw["base"]).read_text())
+        raw = {"name": raw.get("name", base.get("name")), "model": base["model"],
+               "train": {**(base.get("train") or {}), **(raw.get("train") or {})}}
     return complete_config(raw, name=Path(path).stem)
 
 
@@ -231,6 +242,11 @@ def make_example(pair, rng, tcfg, n_cloud, handle_mask=None):
 
 def collate(examples, rng):
     """Stacks examples into tensors; clouds are padded to the longest by repeating the example's own points."""
+    return to_tensors(collate_arrays(examples, rng))
+
+
+def collate_arrays(examples, rng):
+    """collate's numpy half (what data workers return: they never touch torch)."""
     longest = max(len(e["cloud_mask"]) for e in examples)
     cloud_keys = ["cloud_source", "cloud_canonical", "cloud_target", "cloud_mask"]
     batch = {k: [] for k in cloud_keys}
@@ -239,13 +255,68 @@ def collate(examples, rng):
         idx = np.concatenate([np.arange(n), rng.integers(0, n, size=longest - n)])
         for k in cloud_keys:
             batch[k].append(e[k][idx])
-    out = {k: torch.from_numpy(np.stack(v)) for k, v in batch.items()}
-    out["cloud_mask"] = out["cloud_mask"].to(torch.float32).unsqueeze(-1)
+    out = {k: np.stack(v) for k, v in batch.items()}
     for k in ["query_source", "query_canonical", "query_target"]:
-        out[k] = torch.from_numpy(np.stack([e[k] for e in examples]))
+        out[k] = np.stack([e[k] for e in examples])
     out["n_surface"] = examples[0]["n_surface"]
     out["n_handle"] = examples[0].get("n_handle", 0)
     return out
+
+
+def to_tensors(arrays):
+    """collate_arrays' output as tensors; the mask becomes float32 [B, N, 1]."""
+    out = {k: torch.from_numpy(v) if isinstance(v, np.ndarray) else v for k, v in arrays.items()}
+    out["cloud_mask"] = out["cloud_mask"].to(torch.float32).unsqueeze(-1)
+    return out
+
+
+def to_device(batch, device):
+    return {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
+
+
+def batch_arrays_for_step(dataset, tcfg, n_cloud, step):
+    """Training batch number `step` when data_workers > 0: a function of (seed, step) alone."""
+    rng = np.random.default_rng([tcfg["seed"], 1, step])
+    pairs = [dataset.sample_pair(rng) for _ in range(tcfg["batch_size"])]
+    return collate_arrays([make_example(p, rng, tcfg, n_cloud) for p in pairs], rng)
+
+
+_WORKER = None
+
+
+def _worker_init(dataset, tcfg, n_cloud):
+    global _WORKER
+    _WORKER = (dataset, tcfg, n_cloud)
+    # a fork inherits main's save-and-stop handler; workers just end (SIGTERM) and leave Ctrl-C to main
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _worker_batch(step):
+    return batch_arrays_for_step(*_WORKER, step)
+
+
+class Prefetcher:
+    """Batches start, start+1, ... made ahead by forked worker processes (numpy only), handed out in order."""
+
+    def __init__(self, dataset, tcfg, n_cloud, workers, start):
+        self.pool = multiprocessing.get_context("fork").Pool(workers, _worker_init, (dataset, tcfg, n_cloud))
+        self.ahead, self.next_step, self.pending = 2 * workers, start, collections.deque()
+        self._fill()
+
+    def _fill(self):
+        while len(self.pending) < self.ahead:
+            self.pending.append(self.pool.apply_async(_worker_batch, (self.next_step,)))
+            self.next_step += 1
+
+    def get(self):
+        arrays = self.pending.popleft().get()
+        self._fill()
+        return to_tensors(arrays)
+
+    def close(self):
+        self.pool.terminate()
+        self.pool.join()
 
 
 def forward_input(cloud_canonical, cloud_target, mask):
@@ -537,7 +608,7 @@ class Trainer:
     """One run: model, optimiser, data and the loop; resumable from `run_dir/last.pt`."""
 
     def __init__(self, cfg, run_dir, datasets, model_factory=build_model, forced_stage=None, log=print,
-                 init_from=None):
+                 init_from=None, device="cpu"):
         self.cfg, self.tcfg = cfg, cfg["train"]
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -546,8 +617,10 @@ class Trainer:
         self.log = log
         self.n_cloud = cfg["model"]["encoder_kwargs"]["npoints_per_layer"][0]
         torch.manual_seed(self.tcfg["seed"])
-        self.model = model_factory(cfg)
+        self.device = torch.device(device)
+        self.model = model_factory(cfg).to(self.device)
         self.model.train()
+        self.prefetch = None
         self.rng = np.random.default_rng(self.tcfg["seed"])
         self.state = {"step": 0, "stage": 1, "elapsed_s": 0.0}
         self.optimizer = make_optimizer(self.model, self.tcfg, self.tcfg["lr"])
@@ -560,6 +633,7 @@ class Trainer:
         if self.tcfg["ema_decay"] and self.ema is None:  # starts at the current weights
             self.ema = {name: p.detach().clone() for name, p in self.model.named_parameters()}
         self.val_sets = validation_sets(self.tcfg, self.n_cloud, datasets) if "s1" in datasets else {}
+        self.val_sets = {name: to_device(b, self.device) for name, b in self.val_sets.items()}
         self.calib = None
         self.stop = False
 
@@ -573,7 +647,7 @@ class Trainer:
         except RuntimeError as e:  # a tensor the other model lacks or shapes it differently
             raise SystemExit(f"{path}: its weights do not fit this model config: {e}")
         if self.tcfg["ema_decay"] and "ema" in blob:
-            self.ema = {name: t.clone() for name, t in blob["ema"].items()}
+            self.ema = {name: t.to(self.device, copy=True) for name, t in blob["ema"].items()}
         self.state = dict(blob["state"])
         self.optimizer.load_state_dict(blob["optimizer"])
         self.rng.bit_generator.state = json.loads(blob["numpy_rng"])
@@ -606,6 +680,11 @@ class Trainer:
             f.write(json.dumps(record) + "\n")
 
     def next_batch(self):
+        if self.tcfg["data_workers"]:
+            if self.prefetch is None:
+                self.prefetch = Prefetcher(self.datasets["train"], self.tcfg, self.n_cloud,
+                                           self.tcfg["data_workers"], self.state["step"])
+            return self.prefetch.get()
         pairs = [self.datasets["train"].sample_pair(self.rng) for _ in range(self.tcfg["batch_size"])]
         return collate([make_example(p, self.rng, self.tcfg, self.n_cloud) for p in pairs], self.rng)
 
@@ -622,7 +701,7 @@ class Trainer:
             self.log(f"step {self.state['step']}: BatchNorm frozen (running statistics) from here on")
             self.state["bn_frozen"] = True
         set_train_mode(self.model, freeze)
-        batch = self.next_batch()
+        batch = to_device(self.next_batch(), self.device)
         losses_fn = stage1_losses if stage == 1 else stage2_losses
         loss, terms = losses_fn(self.model, batch, self.tcfg)
         self.optimizer.zero_grad(set_to_none=True)
@@ -641,7 +720,7 @@ class Trainer:
         if not self.val_sets:
             return
         if self.calib is None:
-            self.calib = calibration_batch(self.tcfg, self.n_cloud, self.datasets["train"])
+            self.calib = to_device(calibration_batch(self.tcfg, self.n_cloud, self.datasets["train"]), self.device)
         with swapped_in(self.model, self.ema):
             calibrate_batchnorm(self.model, self.calib)
             metrics = evaluate(self.model, self.val_sets)
@@ -667,6 +746,8 @@ class Trainer:
             terms = self.step()
             dt = time.time() - t0
             self.state["elapsed_s"] += dt
+            if self.device.type != "cpu":
+                self.state["gpu_s"] = self.state.get("gpu_s", 0.0) + dt
             window.append((terms, dt))
             step = self.state["step"]
             if step % self.tcfg["log_every"] == 0:
@@ -684,6 +765,9 @@ class Trainer:
                 self.save()
                 last_ckpt = time.time()
         self.save()
+        if self.prefetch is not None:
+            self.prefetch.close()
+            self.prefetch = None
         self.log(f"saved {self.ckpt} at step {self.state['step']}")
 
 
@@ -725,8 +809,10 @@ def trained_on(cfg, state, weights="raw"):
             f"{t['batch_size']}, {t['n_surface']}+{t['n_space']} queries/pair"
             + (f" + {t['n_handle_queries']} handle vertices (weight {t['w_handle']:g})" if t["n_handle_queries"] else "")
             + f", handles {t['release_handle_prob']:g} "
-            f"release set else random regions+patches; {state['elapsed_s'] / 3600:.2f} h on 2 CPU cores; "
-            f"BatchNorm statistics recalibrated on {t['calib_pairs']} training pairs"
+            f"release set else random regions+patches; {state['elapsed_s'] / 3600:.2f} h of training steps"
+            + (f" ({state['gpu_s'] / 3600:.2f} h of them on a GPU, the rest on 2 CPU cores); " if state.get("gpu_s")
+               else " on 2 CPU cores; ")
+            + f"BatchNorm statistics recalibrated on {t['calib_pairs']} training pairs"
             + (f"; weights: moving average (decay {t['ema_decay']:g})" if weights == "ema" else ""))
 
 
@@ -791,6 +877,7 @@ def parse_args(argv=None):
                    help="auto: stage 1 for train.stage1_steps steps, then stage 2; 1/2: force a stage")
     p.add_argument("--init-from", metavar="CKPT",
                    help="start a new --run-dir from another run's checkpoint (same weights, other config)")
+    p.add_argument("--device", default="cpu", help="torch device to train on (cpu, cuda); default cpu")
     p.add_argument("--bench", type=int, metavar="STEPS", help="time STEPS steps of --config and exit")
     p.add_argument("--export", metavar="OUT", help="export --run-dir's last.pt to an nsdp model file and exit")
     p.add_argument("--summary", action="store_true", help="print --run-dir's progress as Markdown and exit")
@@ -823,7 +910,7 @@ def main(argv=None):
         raise SystemExit("need --run-dir")
     datasets = {s: open_dataset(s, cfg["train"]) for s in ["train", "s1", "s2"]}
     trainer = Trainer(cfg, args.run_dir, datasets, forced_stage=forced, log=lambda m: print(m, flush=True),
-                      init_from=args.init_from)
+                      init_from=args.init_from, device=args.device)
     (Path(args.run_dir) / "config.json").write_text(json.dumps(cfg, indent=1))
 
     def request_stop(signum, _frame):

@@ -52,11 +52,12 @@ def farthest_point_sampling(xyz: torch.Tensor, npoint: int) -> torch.Tensor:
     batch, n, _ = xyz.shape
     x, y, z = xyz[..., 0], xyz[..., 1], xyz[..., 2]
     eligible = (x * x + y * y) + z * z > FPS_MIN_SQUARED_NORM
-    distance = torch.full((batch, n), FPS_INITIAL_DISTANCE, dtype=torch.float32)
+    dev = xyz.device  # training may run on a GPU (tools/train.py --device)
+    distance = torch.full((batch, n), FPS_INITIAL_DISTANCE, dtype=torch.float32, device=dev)
     never = torch.full_like(distance, -1.0)
-    rows = torch.arange(batch)
-    chosen = torch.zeros(batch, npoint, dtype=torch.int64)
-    last = torch.zeros(batch, dtype=torch.int64)
+    rows = torch.arange(batch, device=dev)
+    chosen = torch.zeros(batch, npoint, dtype=torch.int64, device=dev)
+    last = torch.zeros(batch, dtype=torch.int64, device=dev)
     for step in range(1, npoint):
         centre = xyz[rows, last]
         d = xyz - centre[:, None, :]

@@ -173,6 +173,16 @@ def test_at_least_half_of_pairs_use_release_handles_and_the_rest_vary():
     assert len(masks) > 50
 
 
+def test_a_config_with_a_base_keeps_its_model_and_overrides_train_keys(tmp_path):
+    small = train.load_config(train.TOOLS / "train_config" / "small.yaml")
+    gpu = train.load_config(train.TOOLS / "train_config" / "small-gpu.yaml")
+    assert gpu["model"] == small["model"] and gpu["name"] == small["name"]
+    assert gpu["train"]["data_workers"] > 0 and gpu["train"]["lr_restart"] == small["train"]["lr_restart"]
+    (tmp_path / "bad.yaml").write_text("base: ../x.yaml\nmodel: {}\n")
+    with pytest.raises(ValueError, match="only name and train"):
+        train.load_config(tmp_path / "bad.yaml")
+
+
 def test_config_refuses_less_than_half_release_handles_and_unknown_keys():
     with pytest.raises(ValueError):
         tiny_config(release_handle_prob=0.3)
@@ -284,6 +294,31 @@ def test_init_from_continues_another_run_under_a_new_config(tmp_path):
     with pytest.raises(SystemExit, match="do not fit"):
         train.Trainer(wider, tmp_path / "wider", fake_datasets(), log=lambda *_: None,
                       init_from=tmp_path / "old" / "last.pt")
+
+
+def test_data_workers_hand_out_the_batches_of_their_steps_in_order():
+    tcfg = tiny_config(data_workers=2)["train"]
+    prefetch = train.Prefetcher(FakeDataset(), tcfg, 64, 2, start=5)
+    try:
+        got = [prefetch.get() for _ in range(3)]
+    finally:
+        prefetch.close()
+    for step, batch in zip([5, 6, 7], got):
+        want = train.to_tensors(train.batch_arrays_for_step(FakeDataset(), tcfg, 64, step))
+        assert batch.keys() == want.keys()
+        for k, v in want.items():
+            assert torch.equal(batch[k], v) if torch.is_tensor(v) else batch[k] == v, (step, k)
+    a, b = (train.batch_arrays_for_step(FakeDataset(), tcfg, 64, k)["cloud_source"] for k in (5, 6))
+    assert not np.array_equal(a, b)
+
+
+def test_a_run_with_data_workers_resumes_on_the_batch_of_its_step(tmp_path):
+    cfg = tiny_config(data_workers=2, val_every=1000)
+    straight = run_trainer(tmp_path, "straight", 4, cfg)
+    run_trainer(tmp_path, "split", 2, cfg)
+    resumed = run_trainer(tmp_path, "split", 4, cfg)
+    assert train_losses(tmp_path / "straight") == train_losses(tmp_path / "split")
+    assert resumed.prefetch is None  # the pool is closed when the run stops
 
 
 def test_checkpoint_holds_model_optimizer_step_rng_and_config(tmp_path):
