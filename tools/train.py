@@ -525,10 +525,15 @@ def load_weights(model, blob):
     model.load_state_dict(blob["model_state_dict"])
     if "ema" not in blob:
         return "raw"
+    assign_parameters(model, blob["ema"])
+    return "ema"
+
+
+def assign_parameters(model, tensors):
+    """Copies tensors[name] into every parameter of `model`."""
     with torch.no_grad():
         for name, p in model.named_parameters():
-            p.copy_(blob["ema"][name])
-    return "ema"
+            p.copy_(tensors[name])
 
 
 def update_ema(ema, model, decay):
@@ -544,17 +549,12 @@ def swapped_in(model, ema):
     if ema is None:
         yield
         return
-    params = dict(model.named_parameters())
-    raw = {name: p.detach().clone() for name, p in params.items()}
-    with torch.no_grad():
-        for name, p in params.items():
-            p.copy_(ema[name])
+    raw = {name: p.detach().clone() for name, p in model.named_parameters()}
+    assign_parameters(model, ema)
     try:
         yield
     finally:
-        with torch.no_grad():
-            for name, p in params.items():
-                p.copy_(raw[name])
+        assign_parameters(model, raw)
 
 
 def checkpoint_config(blob):
