@@ -274,11 +274,15 @@ def to_device(batch, device):
     return {k: v.to(device) if torch.is_tensor(v) else v for k, v in batch.items()}
 
 
-def batch_arrays_for_step(dataset, tcfg, n_cloud, step):
-    """Training batch number `step` when data_workers > 0: a function of (seed, step) alone."""
-    rng = np.random.default_rng([tcfg["seed"], 1, step])
+def batch_arrays(dataset, rng, tcfg, n_cloud):
+    """One training batch (numpy): batch_size pairs drawn from `rng`, then their examples."""
     pairs = [dataset.sample_pair(rng) for _ in range(tcfg["batch_size"])]
     return collate_arrays([make_example(p, rng, tcfg, n_cloud) for p in pairs], rng)
+
+
+def batch_arrays_for_step(dataset, tcfg, n_cloud, step):
+    """Training batch number `step` when data_workers > 0: a function of (seed, step) alone."""
+    return batch_arrays(dataset, np.random.default_rng([tcfg["seed"], 1, step]), tcfg, n_cloud)
 
 
 _WORKER = None
@@ -529,6 +533,11 @@ def load_weights(model, blob):
     return "ema"
 
 
+def parameter_copy(model):
+    """A detached copy of every parameter, by name."""
+    return {name: p.detach().clone() for name, p in model.named_parameters()}
+
+
 def assign_parameters(model, tensors):
     """Copies tensors[name] into every parameter of `model`."""
     with torch.no_grad():
@@ -549,7 +558,7 @@ def swapped_in(model, ema):
     if ema is None:
         yield
         return
-    raw = {name: p.detach().clone() for name, p in model.named_parameters()}
+    raw = parameter_copy(model)
     assign_parameters(model, ema)
     try:
         yield
@@ -631,7 +640,7 @@ class Trainer:
         elif init_from:
             self._init_from(Path(init_from))
         if self.tcfg["ema_decay"] and self.ema is None:  # starts at the current weights
-            self.ema = {name: p.detach().clone() for name, p in self.model.named_parameters()}
+            self.ema = parameter_copy(self.model)
         self.val_sets = validation_sets(self.tcfg, self.n_cloud, datasets) if "s1" in datasets else {}
         self.val_sets = {name: to_device(b, self.device) for name, b in self.val_sets.items()}
         self.calib = None
@@ -685,8 +694,7 @@ class Trainer:
                 self.prefetch = Prefetcher(self.datasets["train"], self.tcfg, self.n_cloud,
                                            self.tcfg["data_workers"], self.state["step"])
             return self.prefetch.get()
-        pairs = [self.datasets["train"].sample_pair(self.rng) for _ in range(self.tcfg["batch_size"])]
-        return collate([make_example(p, self.rng, self.tcfg, self.n_cloud) for p in pairs], self.rng)
+        return to_tensors(batch_arrays(self.datasets["train"], self.rng, self.tcfg, self.n_cloud))
 
     def step(self):
         """One optimiser step; returns the loss terms as floats."""
