@@ -50,7 +50,8 @@ if str(TOOLS) not in sys.path:
 DEFAULT_TRAIN = {
     "data_root": "data/synthquad",
     "data_seed": 0,              # synthquad Dataset seed (identities, splits)
-    "articulate": False,         # add synthquad's random-articulation sequences to the train split
+    "articulate": False,         # add synthquad's random-articulation sequences to the train split: true = as
+                                 # one more family, a float = that share of the training sequences
     "seed": 0,                   # sampling, handles, init
     "threads": 2,
     "data_workers": 0,           # >0: worker processes make batches ahead, batch k from seed [seed, k] (GPU runs)
@@ -71,7 +72,8 @@ DEFAULT_TRAIN = {
     "lr": 5.0e-4,
     "lr_stage2": 1.0e-4,
     "lr_halve_every": 0,         # steps; 0 = constant lr within a stage
-    "lr_restart": None,          # [step, lr]: from that step the lr is `lr`, halving counted from there
+    "lr_restart": None,          # [step, lr] or a list of them: from each step the lr is `lr`, halving counted
+                                 # from there (the latest restart reached applies)
     "freeze_bn_step": None,      # from this step on BatchNorm runs on its running statistics (docs/MODEL.md)
     "calib_pairs": 32,           # training pairs whose joint batch statistics become BatchNorm's running stats
     "calib_seed": 4321,
@@ -588,11 +590,20 @@ def learning_rate(step, stage, tcfg):
     or from `lr_restart`'s step once it is reached)."""
     base = tcfg["lr"] if stage == 1 else tcfg["lr_stage2"]
     start = 0 if stage == 1 else tcfg["stage1_steps"]
-    if tcfg["lr_restart"] and step >= tcfg["lr_restart"][0]:
-        start, base = tcfg["lr_restart"]
+    for restart_step, restart_lr in lr_restarts(tcfg):
+        if step >= restart_step:
+            start, base = restart_step, restart_lr
     if not tcfg["lr_halve_every"]:
         return base
     return base * 0.5 ** (max(0, step - start) // tcfg["lr_halve_every"])
+
+
+def lr_restarts(tcfg):
+    """`lr_restart` as a list of (step, lr) in step order; one [step, lr] pair is a list of one."""
+    value = tcfg["lr_restart"] or []
+    if len(value) == 2 and not isinstance(value[0], (list, tuple)):
+        value = [value]
+    return sorted((int(step), float(lr)) for step, lr in value)
 
 
 def set_train_mode(model, freeze_bn):
@@ -809,6 +820,11 @@ def bench(cfg, datasets, steps, stage):
     return result
 
 
+def articulation_share(t):
+    share = t["articulate"]
+    return "one family of the train split's" if share is True else f"{share:g} of the training sequences"
+
+
 def trained_on(cfg, state, weights="raw"):
     t = cfg["train"]
     return (f"synthquad train split (tools/synthquad, data seed {t['data_seed']}); recipe tools/train.py, "
@@ -816,8 +832,9 @@ def trained_on(cfg, state, weights="raw"):
             f"steps, stage 2 (end to end) {max(0, state['step'] - t['stage1_steps'])} steps, batch "
             f"{t['batch_size']}, {t['n_surface']}+{t['n_space']} queries/pair"
             + (f" + {t['n_handle_queries']} handle vertices (weight {t['w_handle']:g})" if t["n_handle_queries"] else "")
-            + f", handles {t['release_handle_prob']:g} "
-            f"release set else random regions+patches; {state['elapsed_s'] / 3600:.2f} h of training steps"
+            + f", handles {t['release_handle_prob']:g} release set else random regions+patches"
+            + (f", plus random articulation ({articulation_share(t)})" if t["articulate"] else "")
+            + f"; {state['elapsed_s'] / 3600:.2f} h of training steps"
             + (f" ({state['gpu_s'] / 3600:.2f} h of them on a GPU, the rest on 2 CPU cores); " if state.get("gpu_s")
                else " on 2 CPU cores; ")
             + f"BatchNorm statistics recalibrated on {t['calib_pairs']} training pairs"

@@ -93,10 +93,18 @@ class Dataset:
     """Identities and motions of one split; identities are built once and cached under `root`."""
 
     def __init__(self, split: str = "train", root: str | Path = "data/synthquad", seed: int = 0,
-                 lazy: bool = False, progress: bool = True, augment: bool = False):
+                 lazy: bool = False, progress: bool = True, augment: bool | float = False):
+        """`augment`: True adds TRAIN_ONLY_MOTIONS to the train split as families like the others (each drawn
+        as often as any); a float in (0, 1) draws them for that share of the sequences instead."""
         self.split = split
         self.identities = split_identities(split)
-        self.motions = split_motions(split, augment)
+        self.motions = split_motions(split, bool(augment))
+        self.augment_share = None
+        if not isinstance(augment, bool):
+            if not 0.0 < float(augment) < 1.0:
+                raise ValueError(f"augment: a share must lie in (0, 1), got {augment}")
+            if split == "train":
+                self.augment_share = float(augment)
         self.seed = seed
         self.cache = Path(root) / f"seed{seed}-v{GENERATOR_VERSION}"
         self.progress = progress
@@ -151,9 +159,16 @@ class Dataset:
                         motion: str | None = None) -> Sequence:
         """A random sequence of this split (or of the given identity / motion family)."""
         name = identity if identity is not None else self.identities[int(rng.integers(len(self.identities)))]
-        family = motion if motion is not None else self.motions[int(rng.integers(len(self.motions)))]
+        family = motion if motion is not None else self._sample_motion(rng)
         ident = self.identity(name)
         return Sequence(ident, mo.sample_params(family, ident.params, rng, ident.rig.n))
+
+    def _sample_motion(self, rng: np.random.Generator) -> str:
+        if self.augment_share is None:
+            return self.motions[int(rng.integers(len(self.motions)))]
+        extra = [m for m in self.motions if m in TRAIN_ONLY_MOTIONS]
+        pool = extra if rng.random() < self.augment_share else [m for m in self.motions if m not in extra]
+        return pool[int(rng.integers(len(pool)))]
 
     def sample_pair(self, rng: np.random.Generator) -> Pair:
         """Random identity, motion sequence and two frames of it, in model space (SPEC 4)."""

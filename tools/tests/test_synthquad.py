@@ -155,6 +155,24 @@ def test_random_articulation_is_added_to_the_train_split_only_when_asked():
         assert split_motions(split, augment=True) == split_motions(split)
 
 
+def test_random_articulation_share_sets_how_often_the_train_split_draws_it(tmp_path):
+    rng = np.random.default_rng(0)
+    train = Dataset(split="train", root=tmp_path, lazy=True, augment=0.3)
+    drawn = [train._sample_motion(rng) for _ in range(4000)]
+    assert abs(drawn.count("articulate") / len(drawn) - 0.3) < 0.03
+    assert set(drawn) == set(split_motions("train", augment=True))
+    for split in ("s1", "s2"):                        # held-out splits never draw it, whatever the share
+        held = Dataset(split=split, root=tmp_path, lazy=True, augment=0.3)
+        assert {held._sample_motion(rng) for _ in range(300)} == set(split_motions(split))
+    for bad in (0.0, 1.0, 1.5):
+        with pytest.raises(ValueError, match="share"):
+            Dataset(split="train", root=tmp_path, lazy=True, augment=bad)
+    # True keeps the uniform draw over the families, so runs configured with it draw what they drew before.
+    plain = Dataset(split="train", root=tmp_path, lazy=True, augment=True)
+    a, b = np.random.default_rng(5), np.random.default_rng(5)
+    assert [plain._sample_motion(a) for _ in range(20)] == [plain.motions[int(b.integers(12))] for _ in range(20)]
+
+
 def test_random_articulation_is_one_smooth_sequence_per_seed(pig):
     params = mo.sample_params("articulate", pig.params, np.random.default_rng(1), pig.rig.n)
     a, b, c = (mo.pose_at(pig.rig, params, t).local for t in (0.3, 0.3, 0.301))

@@ -350,6 +350,9 @@ def test_learning_rate_is_constant_by_default_and_halves_when_asked():
     t = tiny_config(stage1_steps=100, lr_halve_every=40, lr_restart=[200, 1e-3])["train"]
     assert train.learning_rate(199, 2, t) == t["lr_stage2"] / 4
     assert [train.learning_rate(s, 2, t) for s in [200, 239, 240]] == [1e-3, 1e-3, 5e-4]
+    t = tiny_config(stage1_steps=100, lr_halve_every=40, lr_restart=[[300, 2e-3], [200, 1e-3]])["train"]
+    assert [train.learning_rate(s, 2, t) for s in [199, 200, 240, 299, 300, 340]] == \
+        [t["lr_stage2"] / 4, 1e-3, 5e-4, 2.5e-4, 2e-3, 1e-3]
 
 
 def test_frozen_batchnorm_trains_the_inference_function(tmp_path):

@@ -14,7 +14,7 @@ model:
 # 0.32x to 0.19x of no deformation. So each pair adds 256 handle vertices as queries (weight 1, on top of the
 # area-weighted surface samples), and the lr restarts at 1e-4 (it had halved to 6.25e-5 with val l2 flat).
 train: {batch_size: 4, n_surface: 512, n_space: 512, stage1_steps: 5220, lr_halve_every: 3000, lr_stage2: 1.25e-4,
-        n_handle_queries: 256, w_handle: 1.0, lr_restart: [11000, 1.0e-4], articulate: true,
+        n_handle_queries: 256, w_handle: 1.0, lr_restart: [[11000, 1.0e-4], [15765, 1.0e-4]], articulate: 0.3,
         ema_decay: 0.999}
 # Step 11267: 96 anchors instead of 64 (npoints_per_layer sets no tensor shape, so the weights carry over:
 # tools/train.py --init-from). With no retraining, 96 anchors cut the forward net's handle-vertex error by 10-19 %
@@ -26,3 +26,9 @@ train: {batch_size: 4, n_surface: 512, n_space: 512, stage1_steps: 5220, lr_halv
 # From step 12201 the run keeps a moving average of the weights (decay 0.999, a ~1,000-step horizon), and
 # validation and export use it: between validations 250 steps apart the 8-pair S2 l2 jumped 2.37 -> 3.56e-3
 # (steps 11750 -> 12000), so which step gets exported was a lottery at lr 1e-4.
+# Session 4 (step 15765): on the 300 S1 pairs of docs/MODEL.md the mean l2 is carried by a few trot pairs of
+# long-legged identities (5 pairs = 12 % of the S1 sum, handle l2 48-74e-3), and there the FORWARD net already
+# misses the feet on the true canonical pose (diagnose pair_errors: 19-36e-3): trot swings the diagonal legs
+# against each other, which no training family does at that amplitude (walk: four phases, smaller; gallop: the
+# two front legs together). Random articulation moves every leg on its own curve, but was 1 of 12 families; from
+# here it is 0.3 of the training sequences, and the lr restarts at 1e-4 (it had halved to 5e-5, val flat).
