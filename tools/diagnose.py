@@ -12,7 +12,12 @@ vertices and free vertices:
 BatchNorm is calibrated as for export (tools/train.py calibrate_batchnorm), so the numbers are those of the
 exported eval-mode network.
 
+--legs NAME[,NAME...] instead runs controlled leg edits on those identities: the source is the rest pose, the
+target the rest pose with some legs swung (LEG_EDITS), the handles the release set of the source (all four feet,
+head, tail), so a leg that is dragged apart from its pinned partner shows whether the network can move it alone.
+
   python3 tools/diagnose.py --run-dir runs/small --pairs 16 --split s2
+  python3 tools/diagnose.py --run-dir runs/small --legs deer_01,dog_02
 """
 
 from __future__ import annotations
@@ -31,6 +36,14 @@ if str(TOOLS) not in sys.path:
 import train as T  # noqa: E402  (tools/ on the path first)
 
 ROWS = ("forward only", "end to end", "canonical", "none")
+# Leg swings in degrees (+ moves the foot backward) from the rest pose; the other legs stay where they are.
+LEG_EDITS = {
+    "one hind foot back 30": {"hl": 30},
+    "both hind feet back 30": {"hl": 30, "hr": 30},
+    "hind feet apart +-30": {"hl": 30, "hr": -30},
+    "diagonal pairs +-20": {"fl": 20, "hr": 20, "fr": -20, "hl": -20},
+    "front/hind apart +-30": {"fl": -30, "fr": -30, "hl": 30, "hr": 30},
+}
 
 
 def load(run_dir):
@@ -61,12 +74,43 @@ def pair_errors(model, pair, example):
     return [(err(a, b, handles), err(a, b, ~handles)) for a, b in predicted]
 
 
+def leg_edit_pair(dataset, name, swings):
+    """A Pair whose source is identity `name`'s rest pose and whose target swings the legs of `swings`."""
+    from synthquad import motion as mo
+    from synthquad.dataset import Pair
+    from synthquad.rig import forward_kinematics, skin
+    from synthquad.space import model_scale, regions, to_model
+    ident = dataset.identity(name)
+    world = lambda pose: skin(ident.verts, ident.skinning, *forward_kinematics(ident.skel, pose), ident.skel.rest)
+    rest = world(mo.legs_swung(ident.rig, {}))
+    scale = model_scale(rest, ident.faces)
+    source, target = to_model(rest, ident.faces, scale), to_model(world(mo.legs_swung(ident.rig, swings)),
+                                                                    ident.faces, scale)
+    return Pair(ident.faces, source, dataset.canonical(name), target, regions(source), name, ident.body_type,
+                "leg edit", (0.0, 0.0), dataset._identity_derived(ident)[1])
+
+
+def leg_edit_table(model, dataset, names, tcfg, n_cloud):
+    """Handle-vertex l2 (x1e-3) of forward only / end to end / none for each LEG_EDITS row, mean over `names`."""
+    rows = []
+    for label, swings in LEG_EDITS.items():
+        errors = []
+        for name in names:
+            pair = leg_edit_pair(dataset, name, swings)
+            example = T.make_example(pair, np.random.default_rng(0), tcfg, n_cloud, T.release_handles(pair.regions))
+            errors.append(pair_errors(model, pair, example))
+        mean = np.mean(errors, axis=0) * 1e3
+        rows.append((label, mean[0][0], mean[1][0], mean[3][0]))
+    return rows
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--run-dir", default="runs/small", help="run folder holding last.pt (default runs/small)")
     p.add_argument("--pairs", type=int, default=16, help="pairs (default 16)")
     p.add_argument("--split", default="s2", choices=["train", "s1", "s2"], help="split (default s2)")
     p.add_argument("--seed", type=int, default=7, help="pair seed (default 7)")
+    p.add_argument("--legs", metavar="NAMES", help="comma-separated identities: controlled leg edits instead")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     model, cfg, state = load(args.run_dir)
@@ -75,6 +119,18 @@ def main(argv=None):
     datasets = {s: T.open_dataset(s, tcfg) for s in {"train", args.split}}
     T.calibrate_batchnorm(model, T.calibration_batch(tcfg, n_cloud, datasets["train"]))
     model.eval()
+    if args.legs:
+        names = args.legs.split(",")
+        from synthquad.identity import catalogue
+        unknown = [n for n in names if n not in {spec.name for spec in catalogue()}]
+        if unknown:
+            raise SystemExit(f"--legs: unknown identities {unknown} (e.g. {datasets['train'].identities[0]})")
+        print(f"{args.run_dir} step {state['step']} (stage {state['stage']}): leg edits of the rest pose on "
+              f"{', '.join(names)}, release handles, handle-vertex l2 x1e-3")
+        print(f"{'':24} {'forward':>8} {'e2e':>8} {'none':>8}")
+        for label, fwd, e2e, none in leg_edit_table(model, datasets["train"], names, tcfg, n_cloud):
+            print(f"{label:24} {fwd:8.2f} {e2e:8.2f} {none:8.2f}")
+        return
     rng = np.random.default_rng(args.seed)
     errors = []
     for _ in range(args.pairs):

@@ -252,6 +252,15 @@ def articulate(b, t):
     b.rot(rig.jaw, X, max(0.0, curve(-12, 12)))
 
 
+def legs_swung(rig: Rig, swings_deg: dict) -> Pose:
+    """The rest pose with each named leg ("fl", "fr", "hl", "hr") swung by its angle in degrees (+ moves the
+    foot backward), nothing else moved: the controlled edits of tools/diagnose.py --legs."""
+    b = _Builder(rig, {})
+    for leg, angle in swings_deg.items():
+        b.leg(leg, swing=angle * DEG)
+    return b.pose
+
+
 FAMILIES = {
     "walk": walk, "trot": trot, "gallop": gallop, "jump": jump, "lie_down": lie_down, "sit": sit,
     "rear_up": rear_up, "turn_head": turn_head, "graze": graze, "wag_tail": wag_tail, "scratch": scratch,

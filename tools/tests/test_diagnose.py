@@ -10,7 +10,7 @@ TOOLS = Path(__file__).resolve().parents[1]
 def test_help_names_every_row():
     out = subprocess.run([sys.executable, str(TOOLS / "diagnose.py"), "--help"], capture_output=True, text=True)
     assert out.returncode == 0
-    for row in ("forward only", "end to end", "canonical", "--run-dir"):
+    for row in ("forward only", "end to end", "canonical", "--run-dir", "--legs"):
         assert row in out.stdout
 
 

@@ -182,6 +182,20 @@ def test_random_articulation_is_one_smooth_sequence_per_seed(pig):
     assert not np.allclose(mo.pose_at(pig.rig, other, 0.3).local, a)
 
 
+def test_legs_swung_moves_only_the_named_leg(pig):
+    rest = mo.legs_swung(pig.rig, {})
+    assert not rest.local.any()
+    swung = mo.legs_swung(pig.rig, {"hl": 30})
+    moved = set(np.flatnonzero(np.abs(swung.local).sum(axis=1)))
+    assert moved and moved <= set(pig.rig.legs["hl"])
+    world = lambda pose: skin(pig.verts, pig.skinning, *forward_kinematics(pig.skel, pose), pig.skel.rest)
+    a, b = world(rest), world(swung)
+    toe = lambda leg: pig.rig.legs[leg][-1]
+    weight = lambda leg: np.asarray(pig.skinning[:, toe(leg)].todense()).ravel() > 0.5
+    assert (b - a)[weight("hl"), 1].mean() > 0.02                      # + swing: that foot moves backward (+y)
+    assert np.abs(b - a)[weight("hr") | weight("fl") | weight("fr")].max() < 1e-9
+
+
 def test_obj_round_trip(tmp_path, pig):
     write_obj(tmp_path / "a.obj", pig.verts, pig.faces)
     v, f = read_obj(tmp_path / "a.obj")
