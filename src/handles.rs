@@ -141,6 +141,30 @@ impl VertexHandles {
     pub fn count(&self) -> usize {
         self.targets.iter().filter(|t| t.is_some()).count()
     }
+
+    /// How far `vertices` (model space, one per mesh vertex) are from the handle targets.
+    pub fn miss(&self, vertices: &[Point3]) -> HandleMiss {
+        let (mut sum, mut max, mut count) = (0.0f64, 0.0f32, 0usize);
+        for (t, v) in self.targets.iter().zip(vertices) {
+            if let Some(t) = t {
+                let d2 = nsdp_geom::squared_distance(*t, *v);
+                sum += d2 as f64;
+                max = max.max(d2);
+                count += 1;
+            }
+        }
+        let rms = if count == 0 { 0.0 } else { (sum / count as f64).sqrt() as f32 };
+        HandleMiss { rms, max: max.sqrt() }
+    }
+}
+
+/// Distances of a deformation's handle vertices to their targets, in model units ([`VertexHandles::miss`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HandleMiss {
+    /// Root mean square over the handle vertices.
+    pub rms: f32,
+    /// The largest.
+    pub max: f32,
 }
 
 /// The encoder input of the forward network besides the canonicalised points: per point a 0/1 handle mask
@@ -445,6 +469,14 @@ fn kind(v: &Value) -> &'static str {
 mod tests {
     use super::*;
     use nsdp_geom::UpAxis;
+
+    #[test]
+    fn miss_is_rms_and_max_over_the_handle_vertices_only() {
+        let handles = VertexHandles { targets: vec![Some([0.0, 0.0, 0.0]), None, Some([1.0, 0.0, 0.0])] };
+        let miss = handles.miss(&[[0.0, 3.0, 0.0], [9.0, 9.0, 9.0], [1.0, 0.0, 4.0]]);
+        assert!((miss.rms - 12.5f32.sqrt()).abs() < 1e-6 && miss.max == 4.0, "{miss:?}");
+        assert_eq!(VertexHandles { targets: vec![None] }.miss(&[[1.0; 3]]), HandleMiss { rms: 0.0, max: 0.0 });
+    }
 
     /// 5×5×5 grid over [-0.5, 0.5]³ (spacing 0.25), vertex i = (x, y, z) with x slowest; faces are one strip.
     fn grid_mesh() -> Mesh {

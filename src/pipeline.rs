@@ -216,8 +216,7 @@ impl Deformer {
         let targets = &input.handles.targets;
         let residual: Vec<Option<Point3>> =
             targets.iter().zip(&vertices).map(|(t, v)| t.map(|t| [t[0] - v[0], t[1] - v[1], t[2] - v[2]])).collect();
-        let max_residual =
-            residual.iter().flatten().map(|r| nsdp_geom::squared_distance(*r, [0.0; 3])).fold(0.0, f32::max);
+        let max_residual = input.handles.miss(&vertices).max;
         let extension = harmonic_extension(&canonical.source, &residual);
         let mut corrected = 0;
         for ((v, t), d) in vertices.iter_mut().zip(targets).zip(&extension.values) {
@@ -230,12 +229,8 @@ impl Deformer {
                 None => {}
             }
         }
-        let fit = HandleFit {
-            max_residual: max_residual.sqrt(),
-            corrected,
-            iterations: extension.iterations,
-            converged: extension.converged,
-        };
+        let fit =
+            HandleFit { max_residual, corrected, iterations: extension.iterations, converged: extension.converged };
         Ok((to_source_units(canonical, vertices), fit))
     }
 

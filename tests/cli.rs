@@ -253,3 +253,39 @@ fn exact_handles_put_handles_on_their_targets_and_move_the_rest_smoothly() {
     );
     assert_eq!(std::fs::read(&exact).unwrap(), std::fs::read(&again).unwrap(), "deterministic");
 }
+
+#[test]
+fn deform_reports_how_far_the_handles_are_from_their_targets() {
+    let dir = temp_dir("miss");
+    let mesh_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/fox_pose.obj");
+    let mesh = nsdp_geom::Mesh::read_obj(&mesh_path).unwrap();
+    let handles = dir.join("handles.json");
+    let doc = serde_json::json!({ "space": "model", "handles": [
+        { "vertices": (0..40).collect::<Vec<_>>(), "offset": [0.0, 0.0, 0.05] }, { "vertices": [3000] } ] });
+    std::fs::write(&handles, doc.to_string()).unwrap();
+    let out = dir.join("out.obj");
+    // In model space (--normalize none) the printed distances are distances between the OBJs' coordinates.
+    let run = deform(&mesh_path, &handles, &out, &["--normalize", "none"]);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{stderr}");
+    let numbers: Vec<f32> = stderr
+        .split("the 41 handle vertices miss their targets by ")
+        .nth(1)
+        .unwrap_or_else(|| panic!("no handle miss in {stderr}"))
+        .split([' ', ','])
+        .filter_map(|w| w.parse().ok())
+        .take(2)
+        .collect();
+    let got = nsdp_geom::Mesh::read_obj(&out).unwrap().vertices;
+    let d2: Vec<f32> = (0..40)
+        .map(|i| {
+            let t = [mesh.vertices[i][0], mesh.vertices[i][1], mesh.vertices[i][2] + 0.05];
+            nsdp_geom::squared_distance(t, got[i])
+        })
+        .chain([nsdp_geom::squared_distance(mesh.vertices[3000], got[3000])])
+        .collect();
+    let rms = (d2.iter().sum::<f32>() / 41.0).sqrt();
+    let max = d2.iter().cloned().fold(0.0, f32::max).sqrt();
+    assert!(rms > 1e-3, "the small random model should miss: {rms}");
+    assert!((numbers[0] - rms).abs() < 1e-4 && (numbers[1] - max).abs() < 1e-4, "{numbers:?} vs {rms} {max}");
+}
