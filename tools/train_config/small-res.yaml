@@ -2,7 +2,8 @@
 # and 128 anchors (npoints_per_layer sets no tensor shape). tools/diagnose.py --legs showed the forward net averaging
 # the targets of the two feet of a pair (a foot dragged 30 deg back moves ~35 % of the way while its partner is pinned,
 # ~100 % when the partner is no handle); the feet of a pair are ~0.15 apart in the canonical pose, about the spacing
-# of 96 anchors. Does more resolution where the handle targets are pooled let it learn them apart?
+# of 96 anchors. Does more resolution where the handle targets are pooled let it learn them apart? Session 4 ran it
+# for 1,685 steps (to step 19,623): barely (docs/MODEL.md, "What limits the model"); the run folder was not kept.
 name: small-res
 model:
   encoder_kwargs: {npoints_per_layer: [1024, 384, 128], nneighbor: 16, nneighbor_reduced: 10, nfinal_transformers: 2,
