@@ -87,7 +87,7 @@ def leg_edit_pair(dataset, name, swings):
     source, target = to_model(rest, ident.faces, scale), to_model(world(mo.legs_swung(ident.rig, swings)),
                                                                     ident.faces, scale)
     return Pair(ident.faces, source, dataset.canonical(name), target, regions(source), name, ident.body_type,
-                "leg edit", (0.0, 0.0), dataset._identity_derived(ident)[1])
+                "leg edit", (0.0, 0.0), dataset.adjacency(name))
 
 
 def leg_edit_table(model, dataset, names, tcfg, n_cloud):
@@ -112,6 +112,12 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=7, help="pair seed (default 7)")
     p.add_argument("--legs", metavar="NAMES", help="comma-separated identities: controlled leg edits instead")
     args = p.parse_args(argv)
+    names = args.legs.split(",") if args.legs else []
+    from synthquad.identity import catalogue  # noqa: E402  (tools/ is on the path through train)
+    known = [spec.name for spec in catalogue()]
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        raise SystemExit(f"--legs: unknown identities {unknown} (e.g. {known[0]})")
     torch.set_num_threads(1)
     model, cfg, state = load(args.run_dir)
     tcfg = dict(cfg["train"], n_handle_queries=0)
@@ -120,11 +126,6 @@ def main(argv=None):
     T.calibrate_batchnorm(model, T.calibration_batch(tcfg, n_cloud, datasets["train"]))
     model.eval()
     if args.legs:
-        names = args.legs.split(",")
-        from synthquad.identity import catalogue
-        unknown = [n for n in names if n not in {spec.name for spec in catalogue()}]
-        if unknown:
-            raise SystemExit(f"--legs: unknown identities {unknown} (e.g. {datasets['train'].identities[0]})")
         print(f"{args.run_dir} step {state['step']} (stage {state['stage']}): leg edits of the rest pose on "
               f"{', '.join(names)}, release handles, handle-vertex l2 x1e-3")
         print(f"{'':24} {'forward':>8} {'e2e':>8} {'none':>8}")

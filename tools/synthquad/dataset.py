@@ -155,6 +155,10 @@ class Dataset:
         """Rest (= canonical) pose of identity `name` in model space, float32 [V,3]."""
         return self._identity_derived(self.identity(name))[0]
 
+    def adjacency(self, name: str):
+        """Vertex adjacency of identity `name`'s mesh (skin.vertex_adjacency), as a Pair carries it."""
+        return self._identity_derived(self.identity(name))[1]
+
     def sample_sequence(self, rng: np.random.Generator, identity: str | None = None,
                         motion: str | None = None) -> Sequence:
         """A random sequence of this split (or of the given identity / motion family)."""
