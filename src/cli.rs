@@ -145,7 +145,7 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
     let deformer = Deformer::new(nsdp::load_model(args.model.as_deref())?);
     let options = Options { points: args.points, normalize: normalize_option(&args)?, seed: args.seed };
     // Every input is checked before the networks run: bad handles fail in milliseconds.
-    let resolved = handles.resolve(&mesh, &options.to_model(&mesh))?;
+    handles.resolve(&mesh, &options.to_model(&mesh))?;
     say(format!(
         "{}: {} vertices, {} faces; model {}",
         args.mesh.display(),
@@ -172,14 +172,12 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
         }
         vertices
     } else {
-        let vertices = deformer.deform_vertices(&canonical, &handles)?;
-        let model_space: Vec<_> = vertices.iter().map(|&v| canonical.to_model().apply(v)).collect();
-        let miss = resolved.miss(&model_space);
+        let (vertices, miss) = deformer.deform_vertices(&canonical, &handles)?;
         say(format!(
             "deformed in {:.3} s; the {} handle vertices miss their targets by {:.4} RMS, {:.4} at most (model \
              units; --exact-handles puts them there)",
             t.elapsed().as_secs_f64(),
-            resolved.count(),
+            miss.count,
             miss.rms,
             miss.max
         ));

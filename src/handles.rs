@@ -154,13 +154,15 @@ impl VertexHandles {
             }
         }
         let rms = if count == 0 { 0.0 } else { (sum / count as f64).sqrt() as f32 };
-        HandleMiss { rms, max: max.sqrt() }
+        HandleMiss { count, rms, max: max.sqrt() }
     }
 }
 
 /// Distances of a deformation's handle vertices to their targets, in model units ([`VertexHandles::miss`]).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct HandleMiss {
+    /// Handle vertices (pinned ones included).
+    pub count: usize,
     /// Root mean square over the handle vertices.
     pub rms: f32,
     /// The largest.
@@ -474,8 +476,9 @@ mod tests {
     fn miss_is_rms_and_max_over_the_handle_vertices_only() {
         let handles = VertexHandles { targets: vec![Some([0.0, 0.0, 0.0]), None, Some([1.0, 0.0, 0.0])] };
         let miss = handles.miss(&[[0.0, 3.0, 0.0], [9.0, 9.0, 9.0], [1.0, 0.0, 4.0]]);
-        assert!((miss.rms - 12.5f32.sqrt()).abs() < 1e-6 && miss.max == 4.0, "{miss:?}");
-        assert_eq!(VertexHandles { targets: vec![None] }.miss(&[[1.0; 3]]), HandleMiss { rms: 0.0, max: 0.0 });
+        assert!((miss.rms - 12.5f32.sqrt()).abs() < 1e-6 && miss.max == 4.0 && miss.count == 2, "{miss:?}");
+        let none = HandleMiss { count: 0, rms: 0.0, max: 0.0 };
+        assert_eq!(VertexHandles { targets: vec![None] }.miss(&[[1.0; 3]]), none);
     }
 
     /// 5×5×5 grid over [-0.5, 0.5]³ (spacing 0.25), vertex i = (x, y, z) with x slowest; faces are one strip.

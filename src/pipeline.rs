@@ -11,7 +11,7 @@ use nsdp_geom::{
 use nsdp_nn::{Model, TdNet};
 
 use crate::error::Error;
-use crate::handles::{transfer_to_samples, vertex_cloud, EncoderCloud, HandleFile, VertexHandles};
+use crate::handles::{transfer_to_samples, vertex_cloud, EncoderCloud, HandleFile, HandleMiss, VertexHandles};
 
 /// What the encoders see of the source mesh.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -191,14 +191,20 @@ impl Deformer {
 
     /// Deforms a canonicalised source with `handles`: the output mesh, in the source's units.
     pub fn deform(&self, canonical: &Canonical, handles: &HandleFile) -> Result<Mesh, Error> {
-        Ok(Mesh { vertices: self.deform_vertices(canonical, handles)?, faces: canonical.source.faces.clone() })
+        Ok(Mesh { vertices: self.deform_vertices(canonical, handles)?.0, faces: canonical.source.faces.clone() })
     }
 
-    /// The deformed vertex positions, in the source's units (the faces are the source's).
-    pub fn deform_vertices(&self, canonical: &Canonical, handles: &HandleFile) -> Result<Vec<Point3>, Error> {
+    /// The deformed vertex positions, in the source's units (the faces are the source's), and how far the
+    /// handle vertices are from their targets (model units).
+    pub fn deform_vertices(
+        &self,
+        canonical: &Canonical,
+        handles: &HandleFile,
+    ) -> Result<(Vec<Point3>, HandleMiss), Error> {
         let input = self.forward_input(canonical, handles)?;
         let vertices = self.deform_model_space(&input, &canonical.canonical_vertices);
-        Ok(to_source_units(canonical, vertices))
+        let miss = input.handles.miss(&vertices);
+        Ok((to_source_units(canonical, vertices), miss))
     }
 
     /// As [`Deformer::deform_vertices`], then the handles are made hard constraints (`--exact-handles`, not
