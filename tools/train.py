@@ -628,7 +628,7 @@ class Trainer:
     """One run: model, optimiser, data and the loop; resumable from `run_dir/last.pt`."""
 
     def __init__(self, cfg, run_dir, datasets, model_factory=build_model, forced_stage=None, log=print,
-                 init_from=None, device="cpu"):
+                 init_from=None, widen=False, device="cpu"):
         self.cfg, self.tcfg = cfg, cfg["train"]
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -649,7 +649,7 @@ class Trainer:
         if self.ckpt.exists():
             self._resume(self.ckpt)
         elif init_from:
-            self._init_from(Path(init_from))
+            self._init_from(Path(init_from), widen)
         if self.tcfg["ema_decay"] and self.ema is None:  # starts at the current weights
             self.ema = parameter_copy(self.model)
         self.val_sets = validation_sets(self.tcfg, self.n_cloud, datasets) if "s1" in datasets else {}
@@ -657,11 +657,17 @@ class Trainer:
         self.calib = None
         self.stop = False
 
-    def _resume(self, path, same_model=True):
+    def _resume(self, path, same_model=True, widen=False):
         blob = load_checkpoint(path)
         saved = json.loads(blob["config"])
         if same_model and saved["model"] != self.cfg["model"]:
             raise SystemExit(f"{path}: its model config differs from the one given; use another --run-dir")
+        if widen:
+            import widen as widening
+            try:
+                blob = widening.widen_checkpoint(blob, self.model)
+            except ValueError as e:
+                raise SystemExit(f"--widen {path}: {e}")
         try:
             self.model.load_state_dict(blob["model_state_dict"])
         except RuntimeError as e:  # a tensor the other model lacks or shapes it differently
@@ -676,20 +682,24 @@ class Trainer:
                  f"{self.state['elapsed_s'] / 3600:.2f} h trained)")
         return saved
 
-    def _init_from(self, path):
+    def _init_from(self, path, widen=False):
         """A new run that continues another run's checkpoint under a model config with the same weights (for
-        example more anchors: npoints_per_layer sets no tensor shape): weights, optimiser, step, elapsed time
+        example more anchors: npoints_per_layer sets no tensor shape), or with `widen` under one with more
+        channels (tools/widen.py: the same function to start with): weights, optimiser, step, elapsed time
         and RNG carry over, and so does the other run's log up to that step, so the history stays whole."""
         if not path.is_file():
             raise SystemExit(f"--init-from {path}: no such checkpoint")
-        saved = self._resume(path, same_model=False)
+        saved = self._resume(path, same_model=False, widen=widen)
         log = path.parent / "log.jsonl"
         if log.is_file():
             records = [l for l in log.read_text().splitlines() if l.strip()]
             kept = [l for l in records if json.loads(l)["step"] <= self.state["step"]]
             (self.run_dir / "log.jsonl").write_text("".join(l + "\n" for l in kept))
-        self.write_log({"kind": "init", "step": self.state["step"], "from": str(path),
+        self.write_log({"kind": "init", "step": self.state["step"], "from": str(path), "widened": widen,
                         "from_model": saved["model"], "model": self.cfg["model"]})
+        if widen:
+            self.state["widened_at"] = self.state["step"]
+            self.state["widened_from"] = widths(saved["model"])
         self.save()
 
     def save(self):
@@ -820,6 +830,13 @@ def bench(cfg, datasets, steps, stage):
     return result
 
 
+def widths(model_cfg):
+    """The channel widths of a model config, in words (trained_on names the config a run was widened from)."""
+    e, d = model_cfg["encoder_kwargs"], model_cfg["decoder_kwargs"]
+    return (f"encoder {e['d_reduced']}/{e['d_transformer']}, decoder {d['dim_inp']}/{d['dim']}/"
+            f"{d['hidden_dim']}")
+
+
 def articulation_share(t):
     share = t["articulate"]
     return "one family of the train split's" if share is True else f"{share:g} of the training sequences"
@@ -834,6 +851,8 @@ def trained_on(cfg, state, weights="raw"):
             + (f" + {t['n_handle_queries']} handle vertices (weight {t['w_handle']:g})" if t["n_handle_queries"] else "")
             + f", handles {t['release_handle_prob']:g} release set else random regions+patches"
             + (f", plus random articulation ({articulation_share(t)})" if t["articulate"] else "")
+            + (f"; widened at step {state['widened_at']} from {state['widened_from']} (tools/widen.py)"
+               if state.get("widened_at") is not None else "")
             + f"; {state['elapsed_s'] / 3600:.2f} h of training steps"
             + (f" ({state['gpu_s'] / 3600:.2f} h of them on a GPU, the rest on 2 CPU cores); " if state.get("gpu_s")
                else " on 2 CPU cores; ")
@@ -902,6 +921,9 @@ def parse_args(argv=None):
                    help="auto: stage 1 for train.stage1_steps steps, then stage 2; 1/2: force a stage")
     p.add_argument("--init-from", metavar="CKPT",
                    help="start a new --run-dir from another run's checkpoint (same weights, other config)")
+    p.add_argument("--widen", action="store_true",
+                   help="with --init-from: the config has more channels; start from the checkpoint's function "
+                        "(tools/widen.py)")
     p.add_argument("--device", default="cpu", help="torch device to train on (cpu, cuda); default cpu")
     p.add_argument("--bench", type=int, metavar="STEPS", help="time STEPS steps of --config and exit")
     p.add_argument("--export", metavar="OUT", help="export --run-dir's last.pt to an nsdp model file and exit")
@@ -933,9 +955,11 @@ def main(argv=None):
         return
     if not args.run_dir:
         raise SystemExit("need --run-dir")
+    if args.widen and not args.init_from:
+        raise SystemExit("--widen needs --init-from")
     datasets = {s: open_dataset(s, cfg["train"]) for s in ["train", "s1", "s2"]}
     trainer = Trainer(cfg, args.run_dir, datasets, forced_stage=forced, log=lambda m: print(m, flush=True),
-                      init_from=args.init_from, device=args.device)
+                      init_from=args.init_from, widen=args.widen, device=args.device)
     (Path(args.run_dir) / "config.json").write_text(json.dumps(cfg, indent=1))
 
     def request_stop(signum, _frame):

@@ -296,6 +296,51 @@ def test_init_from_continues_another_run_under_a_new_config(tmp_path):
                       init_from=tmp_path / "old" / "last.pt")
 
 
+def wider_tiny_config():
+    cfg = tiny_config()
+    cfg["model"]["encoder_kwargs"].update(d_transformer=24, d_reduced=12)
+    cfg["model"]["decoder_kwargs"].update(dim_inp=24, dim=20, hidden_dim=28)
+    return cfg
+
+
+def test_widen_starts_from_the_same_function_and_then_trains(tmp_path):
+    """--init-from with --widen: more channels everywhere, the same outputs (BatchNorm on batch statistics
+    and on running ones), Adam moments of the new shapes, and training goes on from the same step."""
+    pytest.importorskip("nsdp_ref")
+    first = train.Trainer(tiny_config(), tmp_path / "old", fake_datasets(), log=lambda *_: None)
+    first.run(max_steps=4)  # into stage 2, so BatchNorm statistics and Adam moments are not the initial ones
+    wide = train.Trainer(wider_tiny_config(), tmp_path / "wide", fake_datasets(), log=lambda *_: None,
+                         init_from=tmp_path / "old" / "last.pt", widen=True)
+    assert wide.state["step"] == 4 and wide.state["widened_at"] == 4
+    assert "encoder 8/16, decoder 16/16/16" in train.trained_on(wide.cfg, wide.state)
+    old_shape = first.model.state_dict()["model_deform.decoder.fc_out.weight"].shape
+    assert wide.model.state_dict()["model_deform.decoder.fc_out.weight"].shape[1] > old_shape[1]
+    batch = train.to_tensors(train.batch_arrays(FakeDataset(), np.random.default_rng(3), wide.tcfg, 64))
+    for mode in ["eval", "train"]:
+        for m in (first.model, wide.model):
+            getattr(m, mode)()
+        for a, b in zip(train.end_to_end(first.model, batch), train.end_to_end(wide.model, batch)):
+            assert a.abs().max() > 0.01
+            torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-5)
+    with train.swapped_in(first.model, first.ema), train.swapped_in(wide.model, wide.ema):
+        first.model.eval(), wide.model.eval()
+        torch.testing.assert_close(train.end_to_end(wide.model, batch)[1], train.end_to_end(first.model, batch)[1],
+                                   rtol=1e-5, atol=1e-5)
+    with_moments = [p for p in wide.model.parameters() if "exp_avg_sq" in wide.optimizer.state[p]]
+    assert len(with_moments) > 50
+    assert all(wide.optimizer.state[p]["exp_avg_sq"].shape == p.shape for p in with_moments)
+    wide.run(max_steps=6)
+    assert wide.state["step"] == 6
+    assert np.isfinite([r["loss"] for r in map(json.loads, (tmp_path / "wide" / "log.jsonl").read_text().splitlines())
+                        if r["kind"] == "train"]).all()
+    # the zero block has moved: new channels now feed old ones
+    w = wide.model.state_dict()["model_deform.decoder.fc_out.weight"]
+    assert w[:, old_shape[1]:].abs().max() > 0
+    with pytest.raises(SystemExit, match="cannot widen"):
+        train.Trainer(tiny_config(), tmp_path / "narrow", fake_datasets(), log=lambda *_: None,
+                      init_from=tmp_path / "wide" / "last.pt", widen=True)
+
+
 def test_data_workers_hand_out_the_batches_of_their_steps_in_order():
     tcfg = tiny_config(data_workers=2)["train"]
     prefetch = train.Prefetcher(FakeDataset(), tcfg, 64, 2, start=5)
