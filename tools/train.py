@@ -78,6 +78,7 @@ DEFAULT_TRAIN = {
     "calib_pairs": 32,           # training pairs whose joint batch statistics become BatchNorm's running stats
     "calib_seed": 4321,
     "w_canonical_stage2": 1.0,   # stage 2 keeps the canonical pose anchored with this weight
+    "lr_mult": None,             # {parameter-name suffix: factor}: those parameters train at factor x the lr
     "adam_betas": [0.9, 0.999],
     "adam_eps": 1.0e-8,
     "grad_clip": 10.0,
@@ -575,8 +576,46 @@ def checkpoint_config(blob):
     return cfg
 
 
+def param_groups(model, tcfg):
+    """model.parameters() in groups by `lr_mult` factor, in order of first appearance (one group without it)."""
+    mult = tcfg["lr_mult"] or {}
+    groups = {}
+    for name, p in model.named_parameters():
+        factor = next((float(f) for suffix, f in mult.items() if name.endswith(suffix)), 1.0)
+        groups.setdefault(factor, []).append(p)
+    names = [name for name, _ in model.named_parameters()]
+    unmatched = [suffix for suffix in mult if not any(name.endswith(suffix) for name in names)]
+    if unmatched:
+        raise SystemExit(f"train.lr_mult: no parameter name ends with {unmatched}")
+    return [{"params": params, "lr_mult": factor} for factor, params in groups.items()]
+
+
 def make_optimizer(model, tcfg, lr):
-    return torch.optim.Adam(model.parameters(), lr=lr, betas=tuple(tcfg["adam_betas"]), eps=tcfg["adam_eps"])
+    return torch.optim.Adam(param_groups(model, tcfg), lr=lr, betas=tuple(tcfg["adam_betas"]), eps=tcfg["adam_eps"])
+
+
+def regrouped_optimizer_state(saved, optimizer, model):
+    """`saved` (an Adam state_dict) for `optimizer`'s parameter groups. A state saved with one group (without
+    `lr_mult`) is renumbered parameter by parameter for the groups of `lr_mult`: Adam numbers parameters group
+    after group, so one group numbers them in model.parameters() order."""
+    sizes = lambda groups: [len(g["params"]) for g in groups]
+    if sizes(saved["param_groups"]) == sizes(optimizer.param_groups):
+        return saved
+    if len(saved["param_groups"]) != 1:
+        raise SystemExit("the checkpoint's optimiser groups parameters by another lr_mult; resume under that one")
+    old_index = saved["param_groups"][0]["params"]  # position in model order -> number
+    position = {id(p): k for k, p in enumerate(model.parameters())}
+    state, groups, number = {}, [], 0
+    for group in optimizer.param_groups:
+        ids = []
+        for p in group["params"]:
+            old = old_index[position[id(p)]]
+            if old in saved["state"]:
+                state[number] = saved["state"][old]
+            ids.append(number)
+            number += 1
+        groups.append({**saved["param_groups"][0], "lr_mult": group["lr_mult"], "params": ids})
+    return {"state": state, "param_groups": groups}
 
 
 def stage_for(step, forced, tcfg):
@@ -618,7 +657,7 @@ def set_train_mode(model, freeze_bn):
 
 def set_lr(optimizer, lr):
     for g in optimizer.param_groups:
-        g["lr"] = lr
+        g["lr"] = lr * g.get("lr_mult", 1.0)
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -675,7 +714,7 @@ class Trainer:
         if self.tcfg["ema_decay"] and "ema" in blob:
             self.ema = {name: t.to(self.device, copy=True) for name, t in blob["ema"].items()}
         self.state = dict(blob["state"])
-        self.optimizer.load_state_dict(blob["optimizer"])
+        self.optimizer.load_state_dict(regrouped_optimizer_state(blob["optimizer"], self.optimizer, self.model))
         self.rng.bit_generator.state = json.loads(blob["numpy_rng"])
         torch.set_rng_state(blob["torch_rng"])
         self.log(f"resumed {path} at step {self.state['step']} (stage {self.state['stage']}, "

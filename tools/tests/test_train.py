@@ -341,6 +341,31 @@ def test_widen_starts_from_the_same_function_and_then_trains(tmp_path):
                       init_from=tmp_path / "wide" / "last.pt", widen=True)
 
 
+def test_lr_mult_trains_named_parameters_faster_and_takes_over_a_one_group_checkpoint(tmp_path):
+    pytest.importorskip("nsdp_ref")
+    first = train.Trainer(tiny_config(), tmp_path / "old", fake_datasets(), log=lambda *_: None)
+    first.run(max_steps=4)
+    suffix = "decoder.ct1.fc_delta.0.weight"
+    boosted = tiny_config(lr_mult={suffix: 10.0})
+    second = train.Trainer(boosted, tmp_path / "new", fake_datasets(), log=lambda *_: None,
+                           init_from=tmp_path / "old" / "last.pt")
+    assert [len(g["params"]) for g in second.optimizer.param_groups][1] == 2  # one per network
+    old_params, new_params = dict(first.model.named_parameters()), dict(second.model.named_parameters())
+    for name, p in new_params.items():
+        old = first.optimizer.state[old_params[name]]
+        if "exp_avg" in old:
+            assert torch.equal(second.optimizer.state[p]["exp_avg"], old["exp_avg"]), name
+    second.step()
+    normal, fast = second.optimizer.param_groups
+    assert fast["lr"] == pytest.approx(10.0 * normal["lr"]) and normal["lr"] > 0
+    second.save()
+    again = train.Trainer(boosted, tmp_path / "new", fake_datasets(), log=lambda *_: None)  # its own groups
+    assert again.state["step"] == 5
+    with pytest.raises(SystemExit, match="no parameter name ends with"):
+        train.Trainer(tiny_config(lr_mult={"nonesuch.weight": 2.0}), tmp_path / "bad", fake_datasets(),
+                      log=lambda *_: None)
+
+
 def test_data_workers_hand_out_the_batches_of_their_steps_in_order():
     tcfg = tiny_config(data_workers=2)["train"]
     prefetch = train.Prefetcher(FakeDataset(), tcfg, 64, 2, start=5)
