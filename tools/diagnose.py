@@ -18,11 +18,13 @@ head, tail), so a leg that is dragged apart from its pinned partner shows whethe
 
   python3 tools/diagnose.py --run-dir runs/small --pairs 16 --split s2
   python3 tools/diagnose.py --run-dir runs/small --legs deer_01,dog_02
+  python3 tools/diagnose.py --run-dir runs/small --legs deer_01,dog_02 --attention
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import sys
 from pathlib import Path
 
@@ -104,6 +106,53 @@ def leg_edit_table(model, dataset, names, tcfg, n_cloud):
     return rows
 
 
+@contextlib.contextmanager
+def recorded_attention():
+    """Collects the softmax weights of every vector attention run in the block (nsdp_ref.layers.attend)."""
+    import nsdp_ref.layers as layers
+    original, record = layers.attend, []
+
+    def attend(logits, values):
+        record.append(torch.softmax(logits, dim=-2))
+        return original(logits, values)
+    layers.attend = attend
+    try:
+        yield record
+    finally:
+        layers.attend = original
+
+
+@torch.no_grad()
+def decoder_attention(model, dataset, name, tcfg, n_cloud, foot="back-left-foot", partner="back-right-foot"):
+    """The forward decoder on the vertices of `foot` under "one hind foot back 30": the mean softmax weight of
+    each of its tokens (neighbour anchors nearest first, then the global token) and those anchors' mean
+    distance; then how far `foot` and `partner` move (mean displacement along the dragged foot's offset, as
+    a fraction of it) under "one hind foot back 30" and "both hind feet back 30"."""
+    deform = model.model_deform
+    encodings = {}
+    for label in ("rest", "one hind foot back 30", "both hind feet back 30"):
+        pair = leg_edit_pair(dataset, name, LEG_EDITS.get(label, {}))
+        example = T.make_example(pair, np.random.default_rng(0), tcfg, n_cloud, T.release_handles(pair.regions))
+        batch = T.collate([example], np.random.default_rng(0))
+        encodings[label] = (pair, deform.encode(T.forward_input(batch["cloud_canonical"], batch["cloud_target"],
+                                                                batch["cloud_mask"])))
+    pair, enc = encodings["one hind foot back 30"]
+    canonical = torch.tensor(np.asarray(pair.canonical), dtype=torch.float32)[None]
+    queries = canonical[:, pair.regions[foot]]
+    with recorded_attention() as record:
+        deform.decode(enc, queries)
+    weights = record[-1][0].mean(dim=(0, 2)).numpy()
+    nearest = T.fast_knn(queries, enc.anchors, len(weights) - 1)[0]
+    distances = (queries[0, :, None] - enc.anchors[0, nearest]).norm(dim=-1).mean(0).numpy()
+    offset = (np.asarray(pair.target) - np.asarray(pair.source))[pair.regions[foot]].mean(0)
+    rest = deform.decode(encodings["rest"][1], canonical)[0].numpy()
+    moved = {}
+    for label in ("one hind foot back 30", "both hind feet back 30"):
+        shift = deform.decode(encodings[label][1], canonical)[0].numpy() - rest
+        moved[label] = [float(shift[pair.regions[r]].mean(0) @ offset / (offset @ offset)) for r in (foot, partner)]
+    return weights, distances, moved
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--run-dir", default="runs/small", help="run folder holding last.pt (default runs/small)")
@@ -111,6 +160,9 @@ def main(argv=None):
     p.add_argument("--split", default="s2", choices=["train", "s1", "s2"], help="split (default s2)")
     p.add_argument("--seed", type=int, default=7, help="pair seed (default 7)")
     p.add_argument("--legs", metavar="NAMES", help="comma-separated identities: controlled leg edits instead")
+    p.add_argument("--attention", action="store_true",
+                   help="with --legs: also the forward decoder's attention on a dragged hind foot, and how far "
+                        "that foot and its pinned partner move")
     args = p.parse_args(argv)
     names = args.legs.split(",") if args.legs else []
     from synthquad.identity import catalogue  # noqa: E402  (tools/ is on the path through train)
@@ -118,6 +170,8 @@ def main(argv=None):
     unknown = [n for n in names if n not in known]
     if unknown:
         raise SystemExit(f"--legs: unknown identities {unknown} (e.g. {known[0]})")
+    if args.attention and not args.legs:
+        raise SystemExit("--attention needs --legs")
     torch.set_num_threads(1)
     model, cfg, state = load(args.run_dir)
     tcfg = dict(cfg["train"], n_handle_queries=0)
@@ -131,6 +185,17 @@ def main(argv=None):
         print(f"{'':24} {'forward':>8} {'e2e':>8} {'none':>8}")
         for label, fwd, e2e, none in leg_edit_table(model, datasets["train"], names, tcfg, n_cloud):
             print(f"{label:24} {fwd:8.2f} {e2e:8.2f} {none:8.2f}")
+        if args.attention:
+            print("forward decoder on the back-left-foot vertices, one hind foot back 30: mean softmax weight of "
+                  "each token (anchors nearest first, then the global token) and the anchors' mean distance; "
+                  "then the share of the dragged foot's offset that it and its partner move")
+            for name in names:
+                weights, distances, moved = decoder_attention(model, datasets["train"], name, tcfg, n_cloud)
+                print(f"{name:12} weights {' '.join(f'{w:.3f}' for w in weights[:-1])} | {weights[-1]:.3f}")
+                print(f"{'':12} distance {' '.join(f'{d:.3f}' for d in distances)}")
+                print(f"{'':12} moves: one back {moved['one hind foot back 30'][0]:.2f}, partner "
+                      f"{moved['one hind foot back 30'][1]:.2f}; both back {moved['both hind feet back 30'][0]:.2f}, "
+                      f"{moved['both hind feet back 30'][1]:.2f}")
         return
     rng = np.random.default_rng(args.seed)
     errors = []
