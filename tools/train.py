@@ -890,6 +890,7 @@ def trained_on(cfg, state, weights="raw"):
             + (f" + {t['n_handle_queries']} handle vertices (weight {t['w_handle']:g})" if t["n_handle_queries"] else "")
             + f", handles {t['release_handle_prob']:g} release set else random regions+patches"
             + (f", plus random articulation ({articulation_share(t)})" if t["articulate"] else "")
+            + "".join(f", {name} at {factor:g}x the lr" for name, factor in (t["lr_mult"] or {}).items())
             + (f"; widened at step {state['widened_at']} from {state['widened_from']} (tools/widen.py)"
                if state.get("widened_at") is not None else "")
             + f"; {state['elapsed_s'] / 3600:.2f} h of training steps"

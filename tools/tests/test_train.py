@@ -358,6 +358,7 @@ def test_lr_mult_trains_named_parameters_faster_and_takes_over_a_one_group_check
     second.step()
     normal, fast = second.optimizer.param_groups
     assert fast["lr"] == pytest.approx(10.0 * normal["lr"]) and normal["lr"] > 0
+    assert "decoder.ct1.fc_delta.0.weight at 10x the lr" in train.trained_on(second.cfg, second.state)
     second.save()
     again = train.Trainer(boosted, tmp_path / "new", fake_datasets(), log=lambda *_: None)  # its own groups
     assert again.state["step"] == 5
