@@ -59,6 +59,12 @@ def load(run_dir):
     return model, cfg, blob["state"]
 
 
+def forward_encoding(model, batch):
+    """The forward net's encoding of a batch's canonical cloud and handle targets (SPEC 2)."""
+    return model.model_deform.encode(T.forward_input(batch["cloud_canonical"], batch["cloud_target"],
+                                                     batch["cloud_mask"]))
+
+
 @torch.no_grad()
 def pair_errors(model, pair, example):
     """Mean squared vertex errors (handles, free) per row of ROWS for one pair."""
@@ -67,7 +73,7 @@ def pair_errors(model, pair, example):
     source, canonical, target = (np.asarray(p) for p in (pair.source, pair.canonical, pair.target))
     handles = T.release_handles(pair.regions)
     deform = model.model_deform
-    enc = deform.encode(T.forward_input(batch["cloud_canonical"], batch["cloud_target"], batch["cloud_mask"]))
+    enc = forward_encoding(model, batch)
     forward_only = deform.decode(enc, as_batch(canonical))[0].numpy()
     query_c, end_to_end = T.end_to_end(model, {**batch, "query_source": as_batch(source)})
     end_to_end = end_to_end[0].numpy()
@@ -92,15 +98,19 @@ def leg_edit_pair(dataset, name, swings):
                 "leg edit", (0.0, 0.0), dataset.adjacency(name))
 
 
+def leg_edit_example(dataset, name, swings, tcfg, n_cloud):
+    """leg_edit_pair and its training example with the release handles (fixed seed)."""
+    pair = leg_edit_pair(dataset, name, swings)
+    return pair, T.make_example(pair, np.random.default_rng(0), tcfg, n_cloud, T.release_handles(pair.regions))
+
+
 def leg_edit_table(model, dataset, names, tcfg, n_cloud):
     """Handle-vertex l2 (x1e-3) of forward only / end to end / none for each LEG_EDITS row, mean over `names`."""
     rows = []
     for label, swings in LEG_EDITS.items():
         errors = []
         for name in names:
-            pair = leg_edit_pair(dataset, name, swings)
-            example = T.make_example(pair, np.random.default_rng(0), tcfg, n_cloud, T.release_handles(pair.regions))
-            errors.append(pair_errors(model, pair, example))
+            errors.append(pair_errors(model, *leg_edit_example(dataset, name, swings, tcfg, n_cloud)))
         mean = np.mean(errors, axis=0) * 1e3
         rows.append((label, mean[0][0], mean[1][0], mean[3][0]))
     return rows
@@ -128,27 +138,24 @@ def decoder_attention(model, dataset, name, tcfg, n_cloud, foot="back-left-foot"
     each of its tokens (neighbour anchors nearest first, then the global token) and those anchors' mean
     distance; then how far `foot` and `partner` move (mean displacement along the dragged foot's offset, as
     a fraction of it) under "one hind foot back 30" and "both hind feet back 30"."""
-    deform = model.model_deform
-    encodings = {}
-    for label in ("rest", "one hind foot back 30", "both hind feet back 30"):
-        pair = leg_edit_pair(dataset, name, LEG_EDITS.get(label, {}))
-        example = T.make_example(pair, np.random.default_rng(0), tcfg, n_cloud, T.release_handles(pair.regions))
-        batch = T.collate([example], np.random.default_rng(0))
-        encodings[label] = (pair, deform.encode(T.forward_input(batch["cloud_canonical"], batch["cloud_target"],
-                                                                batch["cloud_mask"])))
-    pair, enc = encodings["one hind foot back 30"]
-    canonical = torch.tensor(np.asarray(pair.canonical), dtype=torch.float32)[None]
-    queries = canonical[:, pair.regions[foot]]
-    with recorded_attention() as record:
-        deform.decode(enc, queries)
-    weights = record[-1][0].mean(dim=(0, 2)).numpy()
-    nearest = T.fast_knn(queries, enc.anchors, len(weights) - 1)[0]
-    distances = (queries[0, :, None] - enc.anchors[0, nearest]).norm(dim=-1).mean(0).numpy()
-    offset = (np.asarray(pair.target) - np.asarray(pair.source))[pair.regions[foot]].mean(0)
-    rest = deform.decode(encodings["rest"][1], canonical)[0].numpy()
+    dragged = "one hind foot back 30"
+    outputs = {}
+    for label in ("rest", dragged, "both hind feet back 30"):
+        pair, example = leg_edit_example(dataset, name, LEG_EDITS.get(label, {}), tcfg, n_cloud)
+        enc = forward_encoding(model, T.collate([example], np.random.default_rng(0)))
+        canonical = torch.tensor(np.asarray(pair.canonical), dtype=torch.float32)[None]
+        with recorded_attention() as record:
+            outputs[label] = model.model_deform.decode(enc, canonical)[0].numpy()
+        if label == dragged:  # the decoder's one attention, on every vertex; keep the foot's
+            at_foot = pair.regions[foot]
+            offset = (np.asarray(pair.target) - np.asarray(pair.source))[at_foot].mean(0)
+            weights = record[-1][0, at_foot].mean(dim=(0, 2)).numpy()
+            queries = canonical[:, at_foot]
+            nearest = T.fast_knn(queries, enc.anchors, len(weights) - 1)[0]
+            distances = (queries[0, :, None] - enc.anchors[0, nearest]).norm(dim=-1).mean(0).numpy()
     moved = {}
-    for label in ("one hind foot back 30", "both hind feet back 30"):
-        shift = deform.decode(encodings[label][1], canonical)[0].numpy() - rest
+    for label in (dragged, "both hind feet back 30"):
+        shift = outputs[label] - outputs["rest"]
         moved[label] = [float(shift[pair.regions[r]].mean(0) @ offset / (offset @ offset)) for r in (foot, partner)]
     return weights, distances, moved
 
