@@ -16,13 +16,18 @@ weights in place of split copies). Used by `tools/train.py --init-from CKPT --wi
 import torch
 
 
+def corner(tensor):
+    """The index of `tensor`'s extent in the leading corner of a tensor at least as large."""
+    return tuple(slice(0, s) for s in tensor.shape)
+
+
 def widen_tensor(old, fresh):
     """`old` in the leading corner of `fresh` (same rank, no smaller along any axis); for a weight ([out, in]
     or a Conv1d's [out, in, 1]) the new input columns of the old output rows become zero."""
     if old.dim() != fresh.dim() or any(o > n for o, n in zip(old.shape, fresh.shape)):
         raise ValueError(f"cannot widen shape {list(old.shape)} to {list(fresh.shape)}")
     out = fresh.detach().clone()
-    out[tuple(slice(0, s) for s in old.shape)] = old
+    out[corner(old)] = old
     if old.dim() >= 2:
         out[:old.shape[0], old.shape[1]:] = 0
     return out
@@ -45,7 +50,7 @@ def widen_state(old, fresh):
 
 def pad_to(tensor, shape, fill):
     out = torch.full(shape, fill, dtype=tensor.dtype)
-    out[tuple(slice(0, s) for s in tensor.shape)] = tensor
+    out[corner(tensor)] = tensor
     return out
 
 
@@ -53,7 +58,10 @@ def widen_adam_state(old_state, params):
     """An Adam state_dict of the trained model, re-shaped for the wider model's parameters (in
     model.parameters() order, the order Adam numbers them): the first moment of a new entry is zero; its
     second moment is the mean of the old entries' of that tensor, so that the first updates of the new
-    weights are about the size of the old ones' instead of the lr-sized steps of an empty second moment."""
+    weights are about the size of the old ones' instead of the lr-sized steps of an empty second moment.
+    Adam numbers parameters group after group, so only a state of one group (no `lr_mult`) is in that order."""
+    if len(old_state["param_groups"]) != 1:
+        raise ValueError("its optimiser groups parameters by lr_mult; widen a checkpoint saved without lr_mult")
     state = {}
     for index, moments in old_state["state"].items():
         shape = params[int(index)].shape

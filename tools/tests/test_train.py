@@ -339,6 +339,12 @@ def test_widen_starts_from_the_same_function_and_then_trains(tmp_path):
     with pytest.raises(SystemExit, match="cannot widen"):
         train.Trainer(tiny_config(), tmp_path / "narrow", fake_datasets(), log=lambda *_: None,
                       init_from=tmp_path / "wide" / "last.pt", widen=True)
+    grouped = train.Trainer(tiny_config(lr_mult={"decoder.ct1.fc_delta.0.weight": 10.0}), tmp_path / "grouped",
+                            fake_datasets(), log=lambda *_: None)
+    grouped.run(max_steps=4)
+    with pytest.raises(SystemExit, match="widen a checkpoint saved without lr_mult"):
+        train.Trainer(wider_tiny_config(), tmp_path / "wide2", fake_datasets(), log=lambda *_: None,
+                      init_from=tmp_path / "grouped" / "last.pt", widen=True)
 
 
 def test_lr_mult_trains_named_parameters_faster_and_takes_over_a_one_group_checkpoint(tmp_path):
