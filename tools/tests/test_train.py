@@ -174,10 +174,12 @@ def test_at_least_half_of_pairs_use_release_handles_and_the_rest_vary():
 
 
 def test_a_config_with_a_base_keeps_its_model_and_overrides_train_keys(tmp_path):
-    small = train.load_config(train.TOOLS / "train_config" / "small.yaml")
-    gpu = train.load_config(train.TOOLS / "train_config" / "small-gpu.yaml")
-    assert gpu["model"] == small["model"] and gpu["name"] == small["name"]
-    assert gpu["train"]["data_workers"] > 0 and gpu["train"]["lr_restart"] == small["train"]["lr_restart"]
+    for cpu_name, gpu_name in [("small", "small-gpu"), ("small-a192", "small-a192-gpu")]:
+        cpu = train.load_config(train.TOOLS / "train_config" / f"{cpu_name}.yaml")
+        gpu = train.load_config(train.TOOLS / "train_config" / f"{gpu_name}.yaml")
+        assert gpu["model"] == cpu["model"] and gpu["name"] == cpu["name"]
+        assert gpu["train"]["data_workers"] > 0 and gpu["train"]["lr_restart"] == cpu["train"]["lr_restart"]
+        assert gpu["train"]["batch_size"] > cpu["train"]["batch_size"]
     (tmp_path / "bad.yaml").write_text("base: ../x.yaml\nmodel: {}\n")
     with pytest.raises(ValueError, match="only name and train"):
         train.load_config(tmp_path / "bad.yaml")

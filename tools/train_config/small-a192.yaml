@@ -6,6 +6,8 @@
 # 2.73 / 1.11 / 6.00 / 4.92 / 1.08: legs that move apart improve 2.5x; legs that move together get worse, as the
 # codes were trained at 96. A step costs 2.6x small's (3.52 s against 1.35, --bench 6 --stage 2, alone).
 # The lr stays at 1e-4 (small's would halve to 5e-5 at step 18765).
+# Session 7 (step 23352): the lr restarts at 1e-4. It had halved to 5e-5 at step 21755, and on 60 pairs
+# (tools/evaluate.py --pairs 60 --methods model) S1 went flat under it: 2.103 -> 2.100e-3 from step 22346 to 23211.
 name: small-a192
 model:
   encoder_kwargs: {npoints_per_layer: [1024, 384, 192], nneighbor: 16, nneighbor_reduced: 10, nfinal_transformers: 2,
@@ -21,7 +23,7 @@ model:
 # 0.32x to 0.19x of no deformation. So each pair adds 256 handle vertices as queries (weight 1, on top of the
 # area-weighted surface samples), and the lr restarts at 1e-4 (it had halved to 6.25e-5 with val l2 flat).
 train: {batch_size: 4, n_surface: 512, n_space: 512, stage1_steps: 5220, lr_halve_every: 3000, lr_stage2: 1.25e-4,
-        n_handle_queries: 256, w_handle: 1.0, lr_restart: [[11000, 1.0e-4], [15765, 1.0e-4], [18755, 1.0e-4]], articulate: 0.3,
+        n_handle_queries: 256, w_handle: 1.0, lr_restart: [[11000, 1.0e-4], [15765, 1.0e-4], [18755, 1.0e-4], [23352, 1.0e-4]], articulate: 0.3,
         ema_decay: 0.999}
 # Step 11267: 96 anchors instead of 64 (npoints_per_layer sets no tensor shape, so the weights carry over:
 # tools/train.py --init-from). With no retraining, 96 anchors cut the forward net's handle-vertex error by 10-19 %
