@@ -299,6 +299,14 @@ def format_table(rows):
     return "\n".join(lines)
 
 
+def ratio_text(value, threshold, digits):
+    """`value` to `digits` decimals, and to more (up to 4) while the rounded text would read as `threshold`, so
+    that 0.2004 is not printed as "0.200 (bar <= 0.2: missed)"."""
+    while digits < 4 and value != threshold and round(value, digits) == threshold:
+        digits += 1
+    return f"{value:.{digits}f}"
+
+
 def verdict(rows):
     """One line per split and handle set: the model against the issue's bars (l2 <= none/5, beat ARAP)."""
     get = {(r["split"], r["handles"], r["method"]): r for r in rows}
@@ -311,10 +319,12 @@ def verdict(rows):
                 if not model or model["l2"] is None or not none or not arap:
                     continue
                 ratio = model["l2"] / none["l2"]
-                parts = [f"l2 = {ratio:.3f} × no deformation (bar ≤ 0.2: {'met' if ratio <= 0.2 else 'missed'})"]
+                parts = [f"l2 = {ratio_text(ratio, 0.2, 3)} × no deformation "
+                         f"(bar ≤ 0.2: {'met' if ratio <= 0.2 else 'missed'})"]
                 for key, name in (("l2", "l2"), ("cd", "CD")):
                     rel = model[key] / arap[key]
-                    parts.append(f"{name} = {rel:.2f} × ARAP ({'beats ARAP' if rel < 1 else 'ARAP not beaten'})")
+                    parts.append(f"{name} = {ratio_text(rel, 1.0, 2)} × ARAP "
+                                 f"({'beats ARAP' if rel < 1 else 'ARAP not beaten'})")
                 harmonic = get.get((split, hset, "harmonic"))
                 if harmonic and harmonic["l2"]:
                     rel = model["l2"] / harmonic["l2"]

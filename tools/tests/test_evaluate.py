@@ -130,6 +130,21 @@ def test_update_doc_inserts_into_metrics_and_replaces_only_its_section(run):
     assert again.endswith("## Commands\n\nmore\n")
 
 
+@pytest.mark.parametrize("value, threshold, digits, text", [
+    (0.2004, 0.2, 3, "0.2004"), (0.1996, 0.2, 3, "0.1996"), (0.2, 0.2, 3, "0.200"), (0.207, 0.2, 3, "0.207"),
+    (0.20001, 0.2, 3, "0.2000"), (0.998, 1.0, 2, "0.998"), (1.43, 1.0, 2, "1.43")])
+def test_ratio_text_never_reads_as_the_bar_it_misses_or_meets(value, threshold, digits, text):
+    assert evaluate.ratio_text(value, threshold, digits) == text
+
+
+def test_verdict_shows_a_near_miss_of_the_bar():
+    rows = [{"split": "s1", "handles": "release", "method": m, "l2": l2, "cd": 1.0}
+            for m, l2 in (("model", 1.903), ("arap", 1.372), ("none", 9.494))]
+    line = evaluate.verdict(rows)
+    assert "l2 = 0.2004 × no deformation (bar ≤ 0.2: missed)" in line
+    assert "l2 = 1.39 × ARAP (ARAP not beaten)" in line
+
+
 def test_help_and_bad_arguments():
     assert subprocess.run([sys.executable, str(TOOLS / "evaluate.py"), "--help"], capture_output=True).returncode == 0
     bad = subprocess.run([sys.executable, str(TOOLS / "evaluate.py"), "--methods", "magic"], capture_output=True,
