@@ -132,8 +132,9 @@ def test_update_doc_inserts_into_metrics_and_replaces_only_its_section(run):
 
 @pytest.mark.parametrize("value, threshold, digits, text", [
     (0.2004, 0.2, 3, "0.2004"), (0.1996, 0.2, 3, "0.1996"), (0.2, 0.2, 3, "0.200"), (0.207, 0.2, 3, "0.207"),
-    (0.20001, 0.2, 3, "0.2000"), (0.998, 1.0, 2, "0.998"), (1.43, 1.0, 2, "1.43")])
-def test_ratio_text_never_reads_as_the_bar_it_misses_or_meets(value, threshold, digits, text):
+    (0.998, 1.0, 2, "0.998"), (1.43, 1.0, 2, "1.43"),
+    (0.20001, 0.2, 3, "0.2000")])  # 4 decimals at most, even if the text still reads as the bar
+def test_ratio_text_adds_decimals_while_rounding_would_read_as_the_bar(value, threshold, digits, text):
     assert evaluate.ratio_text(value, threshold, digits) == text
 
 
