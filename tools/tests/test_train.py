@@ -174,7 +174,8 @@ def test_at_least_half_of_pairs_use_release_handles_and_the_rest_vary():
 
 
 def test_a_config_with_a_base_keeps_its_model_and_overrides_train_keys(tmp_path):
-    for cpu_name, gpu_name in [("small", "small-gpu"), ("small-a192", "small-a192-gpu")]:
+    for cpu_name, gpu_name in [("small", "small-gpu"), ("small-a192", "small-a192-gpu"),
+                               ("small-a256", "small-a256-gpu")]:
         cpu = train.load_config(train.TOOLS / "train_config" / f"{cpu_name}.yaml")
         gpu = train.load_config(train.TOOLS / "train_config" / f"{gpu_name}.yaml")
         assert gpu["model"] == cpu["model"] and gpu["name"] == cpu["name"]
