@@ -6,8 +6,8 @@
 
 See README.md for the data, the splits and the command line (`python -m synthquad --help`).
 """
-from .dataset import ALL_MOTIONS, HELD_OUT_MOTIONS, SPLITS, TRAIN_ONLY_MOTIONS, Dataset, Pair, Sequence, split_identities, split_motions
+from .dataset import (ALL_MOTIONS, HELD_OUT_MOTIONS, SPLITS, TRAIN_ONLY_MOTIONS, Dataset, Pair, Sequence,
+                      split_identities, split_motions, split_parts)
 
 __all__ = ["Dataset", "Pair", "Sequence", "SPLITS", "ALL_MOTIONS", "HELD_OUT_MOTIONS", "TRAIN_ONLY_MOTIONS",
-           "split_identities",
-           "split_motions"]
+           "split_identities", "split_motions", "split_parts"]

@@ -84,7 +84,7 @@ def main(argv=None) -> None:
     b.add_argument("--root", default="data/synthquad", help="cache folder (default data/synthquad)")
     b.add_argument("--seed", type=int, default=0, help="catalogue seed (default 0)")
     b.add_argument("--splits", nargs="+", default=["train", "s2"], choices=SPLITS,
-                   help="splits whose identities to build (train covers s1)")
+                   help="splits whose identities to build (train covers s1; val = train's plus 10 new)")
     b.set_defaults(func=cmd_build)
     e = sub.add_parser("export", help="write a split as OBJ sequences plus manifest.json")
     e.add_argument("--split", required=True, choices=SPLITS)

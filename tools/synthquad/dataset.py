@@ -11,29 +11,49 @@ from scipy import sparse
 from scipy.sparse.csgraph import connected_components
 
 from . import motion as mo
-from .identity import GENERATOR_VERSION, Identity, build_identity, catalogue, is_held_out, load_identity, save_identity
+from .identity import (GENERATOR_VERSION, Identity, build_identity, catalogue, is_held_out, load_identity,
+                       save_identity, validation_specs)
 from .rig import forward_kinematics, skin
 from .skin import vertex_adjacency
 from .space import regions, to_model, model_scale
 
-SPLITS = ("train", "s1", "s2")
+SPLITS = ("train", "s1", "s2", "val")
 HELD_OUT_MOTIONS = ("trot", "sit", "scratch")   # S1: seen identities doing these families
 ALL_MOTIONS = tuple(mo.FAMILIES)
 TRAIN_ONLY_MOTIONS = tuple(mo.AUGMENT)           # random articulation (motion.articulate): train split only
 
 
 def split_identities(split: str) -> list[str]:
-    """train and S1 share the seen identities; S2 holds out one identity per body type."""
+    """train and S1 share the seen identities; S2 holds out one identity per body type; val is the seen
+    identities plus validation_specs() (one new identity per body type), see split_parts."""
     _check_split(split)
+    if split == "val":
+        return [name for names, _ in split_parts("val") for name in names]
     return [s.name for s in catalogue() if is_held_out(s) == (split == "s2")]
 
 
 def split_motions(split: str, augment: bool = False) -> list[str]:
-    """The split's motion families; `augment` adds TRAIN_ONLY_MOTIONS to the train split (no other)."""
+    """The split's motion families; `augment` adds TRAIN_ONLY_MOTIONS to the train split (no other). For val
+    the union of its parts' families (all of ALL_MOTIONS; which identity does which: split_parts)."""
     _check_split(split)
     if split == "train":
         return [m for m in ALL_MOTIONS if m not in HELD_OUT_MOTIONS] + (list(TRAIN_ONLY_MOTIONS) if augment else [])
     return list(HELD_OUT_MOTIONS) if split == "s1" else list(ALL_MOTIONS)
+
+
+def split_parts(split: str) -> list[tuple[list[str], list[str]]]:
+    """(identities, motion families) of each part of a split; a sequence draws its part uniformly first.
+    Every split is one part except val, the split for choosing parameters (refinement), disjoint from S1 / S2:
+      (a) the seen (training) identities doing the training families (no augmentation): S1's identities but
+          none of its motions, so val never contains an S1 or S2 sequence;
+      (b) validation_specs(), one new identity per body type that neither training nor S2 uses, doing all
+          families.
+    Each part is drawn half the time (rng.integers(2) before the identity and the family)."""
+    _check_split(split)
+    if split == "val":
+        return [(split_identities("train"), split_motions("train")),
+                ([s.name for s in validation_specs()], list(ALL_MOTIONS))]
+    return [(split_identities(split), split_motions(split))]
 
 
 def _check_split(split: str) -> None:
@@ -108,7 +128,11 @@ class Dataset:
         self.seed = seed
         self.cache = Path(root) / f"seed{seed}-v{GENERATOR_VERSION}"
         self.progress = progress
-        self._specs = {s.name: s for s in catalogue()}
+        self._specs = {s.name: s for s in catalogue() + validation_specs()}
+        # val: the two parts of split_parts; others: None (one part, self.identities x self.motions). The
+        # parts are filtered by self.identities when drawn, so drop_unbuildable or a caller restricting
+        # self.identities restricts them too.
+        self._parts = split_parts(split) if split == "val" else None
         self._loaded: dict[str, Identity] = {}
         self._derived: dict[str, tuple] = {}
         if not lazy:
@@ -159,15 +183,44 @@ class Dataset:
         """Vertex adjacency of identity `name`'s mesh (skin.vertex_adjacency), as a Pair carries it."""
         return self._identity_derived(self.identity(name))[1]
 
+    def parts(self) -> list[tuple[list[str], list[str]]]:
+        """(identities, motion families) of each part of the split (split_parts), restricted to
+        self.identities; parts left without an identity are dropped."""
+        if self._parts is None:
+            return [(self.identities, self.motions)]
+        kept = set(self.identities)
+        parts = [([n for n in names if n in kept], families) for names, families in self._parts]
+        return [(names, families) for names, families in parts if names]
+
     def sample_sequence(self, rng: np.random.Generator, identity: str | None = None,
                         motion: str | None = None) -> Sequence:
         """A random sequence of this split (or of the given identity / motion family)."""
-        name = identity if identity is not None else self.identities[int(rng.integers(len(self.identities)))]
-        family = motion if motion is not None else self._sample_motion(rng)
+        name, family = self._draw(rng, identity, motion)
         ident = self.identity(name)
         return Sequence(ident, mo.sample_params(family, ident.params, rng, ident.rig.n))
 
-    def _sample_motion(self, rng: np.random.Generator) -> str:
+    def _draw(self, rng: np.random.Generator, identity: str | None = None,
+              motion: str | None = None) -> tuple[str, str]:
+        """(identity, family) of a sequence; nothing is built. One-part splits draw exactly as they always
+        did (identity, then family); val first draws its part (only among parts that have `motion`)."""
+        if self._parts is None:
+            name = identity if identity is not None else self.identities[int(rng.integers(len(self.identities)))]
+            return name, motion if motion is not None else self._sample_motion(rng)
+        parts = self.parts()
+        if identity is not None:
+            families = next((f for names, f in parts if identity in names), self.motions)
+            return identity, motion if motion is not None else self._sample_motion(rng, families)
+        if motion is not None:
+            parts = [(names, families) for names, families in parts if motion in families]
+        if not parts:
+            raise ValueError(f"split {self.split}: no identity does {motion!r}")
+        names, families = parts[int(rng.integers(len(parts)))] if len(parts) > 1 else parts[0]
+        name = names[int(rng.integers(len(names)))]
+        return name, motion if motion is not None else self._sample_motion(rng, families)
+
+    def _sample_motion(self, rng: np.random.Generator, families: list[str] | None = None) -> str:
+        if families is not None:
+            return families[int(rng.integers(len(families)))]
         if self.augment_share is None:
             return self.motions[int(rng.integers(len(self.motions)))]
         extra = [m for m in self.motions if m in TRAIN_ONLY_MOTIONS]

@@ -35,6 +35,13 @@ def catalogue() -> list[IdentitySpec]:
             for ti, bt in enumerate(sk.BODY_TYPES) for k in range(PER_TYPE)]
 
 
+def validation_specs() -> list[IdentitySpec]:
+    """One extra identity per body type, k = PER_TYPE (e.g. "fox_06"), built by the same generator and seed
+    stream as the catalogue. Neither training nor S1 / S2 uses them: they are the new half of split "val"
+    (dataset.split_parts). Not part of catalogue(), so nothing that enumerates the catalogue changes."""
+    return [IdentitySpec(f"{bt}_{PER_TYPE:02d}", bt, ti, PER_TYPE) for ti, bt in enumerate(sk.BODY_TYPES)]
+
+
 def is_held_out(spec: IdentitySpec) -> bool:
     return spec.k >= PER_TYPE - HELD_OUT_PER_TYPE
 

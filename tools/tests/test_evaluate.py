@@ -1,6 +1,7 @@
-"""tools/evaluate.py on a tiny case: 2 pairs per split, a random tiny model, the real nsdp binary and the
-synthquad cache of the repository (skipped when either is missing; `cargo build --release` and
-`python -m synthquad build` make them)."""
+"""tools/evaluate.py and tools/tune_refine.py. The pure parts (cache names, commands, table, verdict, the pick
+rule) need nothing; the end-to-end run (2 pairs per split, a random tiny model) needs the real nsdp binary and
+the synthquad cache of the repository (skipped when either is missing; `cargo build --release` and
+`python -m synthquad build --splits train s2 val` make them)."""
 
 import json
 import subprocess
@@ -18,6 +19,8 @@ NSDP = REPO / "target" / "release" / "nsdp"
 DATA = REPO / "data" / "synthquad"
 sys.path.insert(0, str(TOOLS))
 import evaluate  # noqa: E402
+import tune_refine  # noqa: E402
+from synthquad import split_identities  # noqa: E402
 from synthquad.identity import GENERATOR_VERSION  # noqa: E402
 from synthquad.obj import read_obj  # noqa: E402
 from synthquad.space import model_scale  # noqa: E402
@@ -28,11 +31,14 @@ DOC = "# Model\n\nwritten by someone else\n\n## Metrics\n\nintro\n\n## Commands\
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    """One evaluation of 2 + 2 pairs, both handle sets, all three methods."""
+    """One evaluation of 2 pairs per split (val, S1, S2), both handle sets, every method."""
     if not NSDP.is_file():
         pytest.skip(f"{NSDP} not built (cargo build --release)")
-    if len(list((DATA / f"seed0-v{GENERATOR_VERSION}").glob("*.npz"))) < 60:
-        pytest.skip(f"synthquad cache {DATA} incomplete (python -m synthquad build)")
+    names = {n for split in evaluate.SPLITS for n in split_identities(split)}
+    cached = {p.stem for p in (DATA / f"seed0-v{GENERATOR_VERSION}").glob("*.npz")}
+    if not names <= cached:
+        pytest.skip(f"synthquad cache {DATA} incomplete (python -m synthquad build --splits train s2 val)")
+    pytest.importorskip("torch", reason="tools/export_weights.py --random needs torch")
     tmp = tmp_path_factory.mktemp("evaluate")
     model = tmp / "tiny.safetensors"
     subprocess.run([sys.executable, str(TOOLS / "export_weights.py"), "--random", "--seed", "3", "--config",
@@ -41,7 +47,7 @@ def run(tmp_path_factory):
     doc.write_text(DOC)
     out = tmp / "eval"
     code = evaluate.main(["--pairs", str(PAIRS), "--model", str(model), "--out", str(out), "--update-doc", str(doc),
-                          "--note", "a closing note"])
+                          "--splits", "val,s1,s2", "--note", "a closing note"])
     table = json.loads((out / "table.json").read_text())
     return {"code": code, "out": out, "rows": table["rows"], "doc": doc, "model": model,
             "cache": next(out.glob("pairs-*"))}
@@ -57,7 +63,7 @@ def test_table_has_every_split_handle_set_and_method(run):
     assert all(r["pairs"] == PAIRS and r["failed"] == 0 for r in run["rows"])
     text = (run["out"] / "table.md").read_text()
     n_rows = len(evaluate.METHODS) * len(evaluate.HANDLE_SETS)
-    assert text.count("| S1 |") == n_rows and text.count("| S2 |") == n_rows
+    assert text.count("| S1 |") == n_rows and text.count("| S2 |") == n_rows and text.count("| VAL |") == n_rows
     assert "python tools/evaluate.py --pairs 2" in text and "--note" not in text and "a closing note" in text
 
 
@@ -74,11 +80,11 @@ def test_no_deformation_row_is_the_source_target_distance(run):
         assert row["l2"] == pytest.approx(np.mean(expected), rel=1e-3)
 
 
-@pytest.mark.parametrize("method", ["arap", "harmonic"])
-def test_geometric_baselines_meet_their_hard_constraints(run, method):
-    for folder in sorted(run["cache"].glob("s*/*")):
+@pytest.mark.parametrize("stem", ["arap50", "nsdp-arap50", "nsdp-harmonic"])
+def test_geometric_baselines_meet_their_hard_constraints(run, stem):
+    for folder in sorted(run["cache"].glob("*/0*")):
         for hset in evaluate.HANDLE_SETS:
-            verts, _ = read_obj(folder / f"{method}_{hset}.obj")
+            verts, _ = read_obj(folder / f"{stem}_{hset}.obj")
             idx, targets = evaluate.read_handles(folder / f"handles_{hset}.json")
             assert len(idx) > 0
             assert np.abs(verts[idx] - targets).max() < 2e-6  # OBJ keeps 6 decimals
@@ -86,7 +92,7 @@ def test_geometric_baselines_meet_their_hard_constraints(run, method):
 
 def test_release_handles_are_head_tail_feet_and_free_ones_differ(run):
     """SPEC 5 regions on the source (synthquad's OBJ is model space already): bounding box minus/plus 0.1."""
-    for folder in sorted(run["cache"].glob("s*/*")):
+    for folder in sorted(run["cache"].glob("*/0*")):
         release, _ = evaluate.read_handles(folder / "handles_release.json")
         free, _ = evaluate.read_handles(folder / "handles_free.json")
         src, _ = read_obj(folder / "source.obj")
@@ -103,14 +109,15 @@ def test_release_handles_are_head_tail_feet_and_free_ones_differ(run):
 def test_model_rows_are_finite_and_cached(run):
     model_rows = [r for r in run["rows"] if r["method"] == "model"]
     assert all(np.isfinite([r["l2"], r["cd"], r["fnc"], r["handle_l2"]]).all() for r in model_rows)
-    cached = sorted(run["cache"].glob("s*/*/result_model-*.json"))
-    per_method = 2 * PAIRS * len(evaluate.HANDLE_SETS)
+    cached = sorted(run["cache"].glob("*/0*/result_model-*.json"))
+    per_method = len(evaluate.SPLITS) * PAIRS * len(evaluate.HANDLE_SETS)
     assert len(cached) == per_method * len(evaluate.NETWORK_METHODS)
-    assert len([p for p in cached if "_exact_" in p.name]) == per_method
+    assert len([p for p in cached if "_refine-arap_" in p.name]) == per_method
+    assert len([p for p in cached if "_refine-none_" in p.name]) == per_method
 
 
-def test_exact_handles_rows_put_the_handles_on_their_targets(run):
-    rows = [r for r in run["rows"] if r["method"] == "exact"]
+def test_refined_rows_put_the_handles_on_their_targets(run):
+    rows = [r for r in run["rows"] if r["method"] == "refine"]
     assert len(rows) == len(evaluate.SPLITS) * len(evaluate.HANDLE_SETS)
     assert all(r["handle_l2"] < 1e-10 for r in rows)  # OBJ keeps 6 decimals
     model = {(r["split"], r["handles"]): r for r in run["rows"] if r["method"] == "model"}
@@ -151,3 +158,172 @@ def test_help_and_bad_arguments():
     bad = subprocess.run([sys.executable, str(TOOLS / "evaluate.py"), "--methods", "magic"], capture_output=True,
                          text=True)
     assert bad.returncode == 2 and "--methods" in bad.stderr
+    for option, value in (("--methods", "model,exact"), ("--splits", "s1,s3")):
+        bad = subprocess.run([sys.executable, str(TOOLS / "evaluate.py"), option, value], capture_output=True,
+                             text=True)
+        assert bad.returncode == 2 and option in bad.stderr
+
+
+# ----------------------------------------------------------------------------------------------------------
+# pure parts: no binary, no synthquad cache
+
+SETTINGS = {"nsdp": "/x/nsdp", "model": "/m/M.safetensors", "model_tag": "model-abcdef012345", "arap_iterations": 50,
+            "refine_lambda": None, "refine_iterations": None, "recompute": False}
+
+
+@pytest.mark.parametrize("method, extra, stem", [
+    ("none", {}, "none"),
+    ("arap-igl", {}, "arap50_free"),                       # libigl ARAP keeps its old cache name
+    ("arap", {}, "nsdp-arap50_free"),
+    ("arap", {"arap_iterations": 20}, "nsdp-arap20_free"),
+    ("harmonic", {}, "nsdp-harmonic_free"),
+    ("model", {}, "model-abcdef012345_refine-none_free"),
+    ("refine", {}, "model-abcdef012345_refine-arap_free"),
+    ("refine", {"refine_lambda": 1e-4, "refine_iterations": 10}, "model-abcdef012345_refine-arap-l0.0001-n10_free"),
+    ("refine", {"refine_lambda": 0}, "model-abcdef012345_refine-arap-l0.0_free"),
+    ("refine", {"refine_iterations": 5}, "model-abcdef012345_refine-arap-n5_free")])
+def test_result_names_say_the_method_and_its_parameters(method, extra, stem):
+    assert evaluate.output_stem(method, "free", {**SETTINGS, **extra}) == stem
+    assert evaluate.result_name(method, "free", {**SETTINGS, **extra}) == f"result_{stem}.json"
+
+
+def test_result_names_of_different_settings_differ():
+    names = {evaluate.result_name("refine", "release", {**SETTINGS, "refine_lambda": lam, "refine_iterations": n})
+             for lam in tune_refine.DEFAULT_LAMBDAS for n in tune_refine.DEFAULT_ITERATIONS}
+    names |= {evaluate.result_name(m, "release", SETTINGS) for m in evaluate.METHODS}
+    assert len(names) == len(tune_refine.DEFAULT_LAMBDAS) * len(tune_refine.DEFAULT_ITERATIONS) + len(evaluate.METHODS)
+
+
+def test_jobs_and_their_nsdp_deform_commands():
+    cases = [{"split": s, "index": i, "folder": f"/c/{s}/{i:04d}"} for s in ("s2", "val", "s1") for i in range(2)]
+    settings = {**SETTINGS, "refine_lambda": 3e-4, "refine_iterations": 20}
+    jobs = evaluate.make_jobs(cases, ["refine", "model", "arap", "arap-igl", "harmonic", "none"], settings)
+    assert [(j["index"], j["split"]) for j in jobs[::11]] == [(0, "s1"), (0, "s2"), (0, "val"), (1, "s1"),
+                                                              (1, "s2"), (1, "val")]
+    assert len(jobs) == len(cases) * (1 + 5 * len(evaluate.HANDLE_SETS))
+    cmd = {(j["method"], j["handles"]): evaluate.deform_command(j, "S.obj", "H.json", "P.obj")
+           for j in jobs if j["index"] == 0 and j["split"] == "s1" and j["method"] not in ("none", "arap-igl")}
+    head = ["/x/nsdp", "deform", "--mesh", "S.obj", "--handles", "H.json", "-o", "P.obj"]
+    tail = ["--threads", "1", "-q"]
+    assert cmd["model", "free"] == head + ["--model", "/m/M.safetensors", "--refine", "none", "--seed", "0"] + tail
+    assert cmd["refine", "free"] == head + ["--model", "/m/M.safetensors", "--refine", "arap", "--seed", "0",
+                                            "--lambda", "0.0003", "--iterations", "20"] + tail
+    assert cmd["arap", "release"] == head + ["--method", "arap", "--iterations", "50"] + tail
+    assert cmd["harmonic", "release"] == head + ["--method", "harmonic"] + tail
+    default = evaluate.make_jobs(cases[:1], ["refine"], SETTINGS)[0]
+    assert "--lambda" not in evaluate.deform_command(default, "S", "H", "P")
+    assert "--iterations" not in evaluate.deform_command(default, "S", "H", "P")
+
+
+def test_s1_and_s2_keep_their_pair_streams_and_val_has_its_own():
+    for i in (0, 7):
+        assert evaluate.pair_rng(0, "s1", i, 0).random() == np.random.default_rng([0, 0, i, 0]).random()
+        assert evaluate.pair_rng(0, "s2", i, 1).random() == np.random.default_rng([0, 1, i, 1]).random()
+    draws = {s: [evaluate.pair_rng(0, s, i, 0).random() for i in range(50)] for s in evaluate.SPLITS}
+    assert not set(draws["val"]) & (set(draws["s1"]) | set(draws["s2"]))
+
+
+def fake_run(splits=("val", "s1")):
+    """Jobs and results as run_jobs returns them, without running anything."""
+    cases = [{"split": s, "index": i, "folder": f"/c/{s}/{i}", "handle_motion": {"release": 0.02, "free": 0.01}}
+             for s in splits for i in range(3)]
+    jobs = evaluate.make_jobs(cases, ["model", "refine", "arap", "none"], SETTINGS)
+    value = {"model": 2e-3, "refine": 1e-3, "arap": 1.5e-3, "none": 1e-2}
+    results = [{"l2": value[j["method"]], "cd": 10 * value[j["method"]], "fnc": 0.9, "handle_l2": 0.0}
+               for j in jobs]
+    results[1] = {"error": "nsdp deform: exit 1: boom"}
+    return cases, jobs, results
+
+
+def test_aggregate_rows_labels_and_table():
+    cases, jobs, results = fake_run()
+    rows, failures = evaluate.aggregate(cases, jobs, results, ["model", "refine", "arap", "none"], ["s1", "val"],
+                                        SETTINGS)
+    assert [(r["split"], r["handles"]) for r in rows[::4]] == [("val", "release"), ("val", "free"),
+                                                               ("s1", "release"), ("s1", "free")]
+    assert failures == ["nsdp deform: exit 1: boom"] and sum(r["failed"] for r in rows) == 1
+    none = next(r for r in rows if r["method"] == "none")
+    assert none["handle_l2"] == pytest.approx(0.02) and none["l2"] == pytest.approx(1e-2)
+    table = evaluate.format_table(rows)
+    assert table.count("| VAL |") == 8 and table.count("| S1 |") == 8
+    assert "| ARAP (nsdp, 50 iterations) |" in table and "(1 failed)" in table
+    assert "NSDP + ARAP refinement (model's λ, iterations)" in table
+    label = evaluate.method_label("refine", {**SETTINGS, "refine_lambda": 1e-3, "refine_iterations": 10})
+    assert label == "NSDP + ARAP refinement (λ = 0.001, 10 iterations)"
+    text = evaluate.verdict(rows)
+    assert text.count("\n") == 7 and text.index("- VAL,") < text.index("- S1,")
+    assert "- S1, free handles, NSDP + ARAP refinement (model's λ, iterations): l2 = 0.100 × no deformation" in text
+
+
+@pytest.mark.parametrize("fnc, text", [
+    (0.915, "FNC = 91.50 % vs ARAP 92.00 % (-0.50 points: within 1 point)"),
+    (0.91, "FNC = 91.00 % vs ARAP 92.00 % (-1.00 points: within 1 point)"),
+    (0.9099, "FNC = 90.99 % vs ARAP 92.00 % (-1.01 points: more than 1 point under ARAP)"),
+    (0.93, "FNC = 93.00 % vs ARAP 92.00 % (+1.00 points: within 1 point)")])
+def test_verdict_compares_fnc_with_arap_within_one_point(fnc, text):
+    rows = [{"split": "val", "handles": "free", "method": m, "l2": l2, "cd": cd, "fnc": f}
+            for m, l2, cd, f in (("refine", 1.0, 2.0, fnc), ("arap", 1.25, 1.6, 0.92))]
+    line = evaluate.verdict(rows)
+    assert line.startswith("- VAL, free handles, NSDP + ARAP refinement: l2 = 0.80 × ARAP (beats ARAP); "
+                           "CD = 1.25 × ARAP (ARAP not beaten); ")
+    assert line.endswith(text + ".")
+
+
+# ----------------------------------------------------------------------------------------------------------
+# tools/tune_refine.py: the pick rule
+
+ARAP = {"release": {"l2": 2.0, "cd": 1.0, "fnc": 0.90}, "free": {"l2": 4.0, "cd": 2.0, "fnc": 0.80}}
+
+
+def cand(lam, n, l2, cd, fnc):
+    means = {h: {"l2": l2 * ARAP[h]["l2"], "cd": cd * ARAP[h]["cd"], "fnc": ARAP[h]["fnc"] + fnc}
+             for h in ARAP}
+    return {"lambda": lam, "iterations": n, **tune_refine.candidate_score(means, ARAP)}
+
+
+def test_score_is_the_mean_over_handle_sets_of_the_l2_and_cd_ratios_to_arap():
+    means = {"release": {"l2": 1.0, "cd": 1.0, "fnc": 0.9}, "free": {"l2": 4.0, "cd": 3.0, "fnc": 0.785}}
+    got = tune_refine.candidate_score(means, ARAP)
+    assert got["score"] == pytest.approx(((0.5 + 1.0) + (1.0 + 1.5)) / 2)
+    assert not got["fnc_ok"] and got["fnc_margin"] == pytest.approx(-0.015)
+    assert tune_refine.candidate_score(ARAP, ARAP) == {"score": 2.0, "fnc_ok": True, "fnc_margin": 0.0}
+
+
+def test_pick_takes_the_lowest_score_among_those_within_one_fnc_point():
+    cands = [cand(0.0, 5, 0.7, 0.7, -0.02),       # best score but FNC 2 points under ARAP: not eligible
+             cand(1e-4, 5, 0.8, 0.8, -0.01),      # exactly 1 point under: eligible
+             cand(1e-4, 10, 0.8, 0.8, 0.0),       # same score, later in grid order
+             cand(1e-3, 5, 0.9, 0.8, 0.01)]
+    chosen, met = tune_refine.pick(cands)
+    assert met and chosen is cands[1]
+    assert tune_refine.choice_json(chosen) == '{"lambda": 0.0001, "iterations": 5}'
+    chosen, met = tune_refine.pick([cands[0], cand(1e-2, 50, 0.9, 0.9, -0.03)])
+    assert not met and chosen["lambda"] == 0.0
+
+
+def test_paired_means_use_the_pairs_where_both_succeeded():
+    mine = {0: {"l2": 1.0, "cd": 1.0, "fnc": 0.9}, 1: {"error": "x"}, 2: {"l2": 3.0, "cd": 1.0, "fnc": 0.9}}
+    ref = {0: {"l2": 2.0, "cd": 1.0, "fnc": 0.9}, 1: {"l2": 5.0, "cd": 1.0, "fnc": 0.9}, 2: {"error": "y"}}
+    a, b, failed = tune_refine.paired_means(mine, ref)
+    assert (a["l2"], b["l2"], a["pairs"], failed) == (1.0, 2.0, 1, 1)
+
+
+def test_tune_table_marks_the_pick():
+    rows = [{"name": "ARAP (nsdp, 50 iterations)", "lambda": None, "iterations": None, "failed": 0,
+             "means": {h: {**ARAP[h], "pairs": 60} for h in ARAP}, **tune_refine.candidate_score(ARAP, ARAP)}]
+    cands = [{**cand(lam, 5, 0.8, 0.9, 0.0), "failed": 0, "means": {h: {**ARAP[h], "pairs": 60} for h in ARAP}}
+             for lam in (0.0, 1e-4)]
+    chosen, _ = tune_refine.pick(cands)
+    table = tune_refine.format_tune_table(rows + cands, chosen)
+    lines = table.splitlines()
+    assert len(lines) == 2 + 3 and lines[2].startswith("| ARAP (nsdp, 50 iterations) | – | 2000.000 | 100.000 | 90.00 |")
+    assert "← pick" in lines[3] and "← pick" not in lines[4] and lines[4].startswith("| 0.0001 | 5 |")
+
+
+def test_tune_help_and_bad_arguments():
+    script = str(TOOLS / "tune_refine.py")
+    help_text = subprocess.run([sys.executable, script, "--help"], capture_output=True, text=True)
+    assert help_text.returncode == 0 and "l2_c(h) / l2_A(h) + CD_c(h) / CD_A(h)" in help_text.stdout
+    for option, value in (("--lambdas", "0,x"), ("--iterations", "5,-1"), ("--lambdas", "1e-3,1e-3")):
+        bad = subprocess.run([sys.executable, script, option, value], capture_output=True, text=True)
+        assert bad.returncode == 2 and option in bad.stderr

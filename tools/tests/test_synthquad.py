@@ -6,10 +6,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from synthquad import ALL_MOTIONS, HELD_OUT_MOTIONS, TRAIN_ONLY_MOTIONS, Dataset, split_identities, split_motions
+from synthquad import (ALL_MOTIONS, HELD_OUT_MOTIONS, TRAIN_ONLY_MOTIONS, Dataset, split_identities, split_motions,
+                       split_parts)
 from synthquad import motion as mo
 from synthquad.examples import validate_handles
-from synthquad.identity import GENERATOR_VERSION, VERTEX_RANGE, build_identity, catalogue, save_identity
+from synthquad.identity import (GENERATOR_VERSION, PER_TYPE, VERTEX_RANGE, build_identity, catalogue, save_identity,
+                                validation_specs)
 from synthquad.obj import read_obj, write_obj
 from synthquad.rig import Pose, forward_kinematics, skin
 from synthquad.skeleton import BODY_TYPES
@@ -146,6 +148,45 @@ def test_splits_are_disjoint_as_in_the_paper():
     assert not set(split_motions("train")) & set(split_motions("s1"))
     assert set(split_motions("s1")) == set(HELD_OUT_MOTIONS)
     assert set(split_motions("s2")) == set(ALL_MOTIONS) and len(ALL_MOTIONS) >= 12
+
+
+def test_val_split_is_disjoint_from_s1_s2_and_its_new_identities_from_the_catalogue():
+    """val = (a) seen identities x training families, (b) one new identity per body type x all families."""
+    (seen, seen_motions), (new, new_motions) = split_parts("val")
+    catalogued = {s.name for s in catalogue()}
+    assert len(catalogued) == len(BODY_TYPES) * PER_TYPE                     # the catalogue is unchanged
+    assert seen == split_identities("train") and seen_motions == split_motions("train")
+    assert not set(seen_motions) & set(split_motions("s1"))                  # no S1 sequence in val
+    assert not set(split_identities("val")) & set(split_identities("s2"))   # no S2 identity in val
+    assert not set(new) & catalogued and len(new) == len(BODY_TYPES)
+    assert new == [f"{bt}_{PER_TYPE:02d}" for bt in BODY_TYPES] == [s.name for s in validation_specs()]
+    assert {(s.body_type, s.k) for s in validation_specs()} == {(bt, PER_TYPE) for bt in BODY_TYPES}
+    assert new_motions == list(ALL_MOTIONS) and split_motions("val") == list(ALL_MOTIONS)
+    assert split_identities("val") == seen + new
+    for split in ("train", "s1", "s2"):                                      # one part each, as before
+        assert split_parts(split) == [(split_identities(split), split_motions(split))]
+
+
+def test_val_draws_each_part_half_the_time_without_building(tmp_path):
+    val = Dataset("val", root=tmp_path, lazy=True)
+    new = {s.name for s in validation_specs()}
+    rng = np.random.default_rng(0)
+    drawn = [val._draw(rng) for _ in range(4000)]
+    assert abs(np.mean([name in new for name, _ in drawn]) - 0.5) < 0.03
+    assert {m for name, m in drawn if name not in new} == set(split_motions("train"))
+    assert {m for name, m in drawn if name in new} == set(ALL_MOTIONS)
+    assert {name for name, _ in drawn} == set(split_identities("val"))
+    assert all(val._draw(rng, motion="trot")[0] in new for _ in range(50))   # only part (b) does trot
+    val.identities = [n for n in val.identities if n not in new]             # e.g. after drop_unbuildable
+    assert all(val._draw(rng)[0] not in new for _ in range(50))
+    with pytest.raises(ValueError, match="trot"):
+        val._draw(rng, motion="trot")
+    # The one-part splits draw exactly as before val existed: identity, then family, nothing else.
+    s1 = Dataset("s1", root=tmp_path, lazy=True)
+    a, b = np.random.default_rng(4), np.random.default_rng(4)
+    for _ in range(20):
+        name = s1.identities[int(b.integers(len(s1.identities)))]
+        assert s1._draw(a) == (name, s1.motions[int(b.integers(len(s1.motions)))])
 
 
 def test_random_articulation_is_added_to_the_train_split_only_when_asked():
