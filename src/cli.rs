@@ -5,7 +5,8 @@ use std::time::Instant;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use nsdp::handles::HandleFile;
-use nsdp::pipeline::{CloudSource, Deformer, Normalize, Options};
+use nsdp::pipeline::{deform_geometric, refine_prediction, CloudSource, Deformation, Deformer, Normalize, Options};
+use nsdp::refine::{Baseline, Refine, ARAP_ITERATIONS, FALLBACK_ITERATIONS, FALLBACK_LAMBDA};
 use nsdp::{Error, Mesh};
 use nsdp_geom::UpAxis;
 
@@ -57,10 +58,24 @@ struct DeformArgs {
     /// Seed of the surface sampling.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Put every handle vertex exactly on its target and spread the network's residual there smoothly over
-    /// the rest of the mesh (harmonic extension); without it the output is the network's field (SPEC 1).
+    /// `nsdp`: the networks (then `--refine`); `arap`, `harmonic`: the geometric baselines of SPEC 8, no
+    /// network and no model.
+    #[arg(long, value_enum, default_value_t = MethodArg::Nsdp)]
+    method: MethodArg,
+    /// `arap` (default): the network's prediction as start and data term of an ARAP solve, handles exact;
+    /// `none`: the network's field as it is (SPEC 1).
+    #[arg(long, value_enum)]
+    refine: Option<RefineArg>,
+    /// Data-term weight λ of the refinement (default: the model's `nsdp.refine`).
+    #[arg(long = "lambda")]
+    lambda: Option<f64>,
+    /// Refine this mesh (the source's vertices deformed, same faces; e.g. a `--refine none` output) instead
+    /// of running the networks: the model is used only for its `nsdp.refine`.
     #[arg(long)]
-    exact_handles: bool,
+    prediction: Option<PathBuf>,
+    /// Local/global iterations of the refinement (default: the model's) or of `--method arap` (default 50).
+    #[arg(long)]
+    iterations: Option<usize>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -90,6 +105,19 @@ struct InfoArgs {
     /// Model file (safetensors); default: the embedded model.
     #[arg(long)]
     model: Option<PathBuf>,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum MethodArg {
+    Nsdp,
+    Arap,
+    Harmonic,
+}
+
+#[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
+enum RefineArg {
+    Arap,
+    None,
 }
 
 #[derive(ValueEnum, Clone, Copy, Debug)]
@@ -142,51 +170,129 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
     let start = Instant::now();
     let mesh = Mesh::read_obj(&args.mesh)?;
     let handles = HandleFile::read(&args.handles)?;
-    let deformer = Deformer::new(nsdp::load_model(args.model.as_deref())?);
     let options = Options { points: args.points, normalize: normalize_option(&args)?, seed: args.seed };
-    // Every input is checked before the networks run: bad handles fail in milliseconds.
+    check_method_options(&args)?;
+    // Every input is checked before any solver or network runs: bad handles fail in milliseconds.
     handles.resolve(&mesh, &options.to_model(&mesh))?;
-    say(format!(
-        "{}: {} vertices, {} faces; model {}",
-        args.mesh.display(),
-        mesh.vertices.len(),
-        mesh.faces.len(),
-        args.model.as_deref().map_or("embedded".to_string(), |p| p.display().to_string())
-    ));
+    let (vertices_in, faces_in) = (mesh.vertices.len(), mesh.faces.len());
     let t = Instant::now();
-    let canonical = deformer.canonicalize(mesh, &options)?;
-    say(format!("canonicalised with a {}-point cloud in {:.3} s", canonical.cloud_len(), t.elapsed().as_secs_f64()));
-    let t = Instant::now();
-    let vertices = if args.exact_handles {
-        let (vertices, fit) = deformer.deform_vertices_exact(&canonical, &handles)?;
-        say(format!(
-            "deformed in {:.3} s; exact handles: network residual up to {:.4} model units, spread over {} free \
-             vertices ({} solver iterations)",
-            t.elapsed().as_secs_f64(),
-            fit.max_residual,
-            fit.corrected,
-            fit.iterations
-        ));
-        if !fit.converged {
-            eprintln!("nsdp: warning: the harmonic solve of --exact-handles stopped before its tolerance");
+    let (deformation, faces) = match args.method {
+        MethodArg::Nsdp => {
+            let deformer = Deformer::new(nsdp::load_model(args.model.as_deref())?);
+            let refine = refine_option(&args, &deformer)?;
+            say(format!(
+                "{}: {vertices_in} vertices, {faces_in} faces; model {}; refine {}",
+                args.mesh.display(),
+                args.model.as_deref().map_or("embedded".to_string(), |p| p.display().to_string()),
+                describe(refine)
+            ));
+            if let Some(path) = &args.prediction {
+                let prediction = Mesh::read_obj(path)?;
+                if prediction.faces != mesh.faces {
+                    return Err(Error::Input(format!("{}: not the faces of {}", path.display(), args.mesh.display())));
+                }
+                let deformation = refine_prediction(&mesh, &handles, &options, &prediction.vertices, refine)?;
+                report_miss(&deformation, "in the prediction", &say);
+                return write_output(&args, &deformation, &mesh.faces, start, &say);
+            }
+            let canonical = deformer.canonicalize(mesh, &options)?;
+            say(format!(
+                "canonicalised with a {}-point cloud in {:.3} s",
+                canonical.cloud_len(),
+                t.elapsed().as_secs_f64()
+            ));
+            let t = Instant::now();
+            let deformation = deformer.deform_refined(&canonical, &handles, refine)?;
+            say(format!("deformed in {:.3} s", t.elapsed().as_secs_f64()));
+            (deformation, canonical.source().faces.clone())
         }
-        vertices
-    } else {
-        let (vertices, miss) = deformer.deform_vertices(&canonical, &handles)?;
-        say(format!(
-            "deformed in {:.3} s; the {} handle vertices miss their targets by {:.4} RMS, {:.4} at most (model \
-             units; --exact-handles puts them there)",
-            t.elapsed().as_secs_f64(),
-            miss.count,
-            miss.rms,
-            miss.max
-        ));
-        vertices
+        method => {
+            let baseline = match method {
+                MethodArg::Harmonic => Baseline::Harmonic,
+                _ => Baseline::Arap { iterations: args.iterations.unwrap_or(ARAP_ITERATIONS) },
+            };
+            let name = match baseline {
+                Baseline::Harmonic => "harmonic".to_string(),
+                Baseline::Arap { iterations } => format!("ARAP, {iterations} iterations"),
+            };
+            say(format!("{}: {vertices_in} vertices, {faces_in} faces; {name} (no network)", args.mesh.display()));
+            let deformation = deform_geometric(&mesh, &handles, &options, baseline)?;
+            say(format!("deformed in {:.3} s", t.elapsed().as_secs_f64()));
+            (deformation, mesh.faces)
+        }
     };
-    nsdp_geom::write_obj(&args.output, &vertices, &canonical.source().faces)
-        .map_err(|e| Error::Output(e.to_string()))?;
+    let before = if args.method == MethodArg::Nsdp { "before refinement" } else { "in the source" };
+    report_miss(&deformation, before, &say);
+    write_output(&args, &deformation, &faces, start, &say)
+}
+
+fn write_output(
+    args: &DeformArgs,
+    deformation: &Deformation,
+    faces: &[[u32; 3]],
+    start: Instant,
+    say: &impl Fn(String),
+) -> Result<(), Error> {
+    nsdp_geom::write_obj(&args.output, &deformation.vertices, faces).map_err(|e| Error::Output(e.to_string()))?;
     say(format!("wrote {} ({:.2} s in all)", args.output.display(), start.elapsed().as_secs_f64()));
     Ok(())
+}
+
+/// `--refine`, `--lambda` and `--iterations` only where they mean something.
+fn check_method_options(args: &DeformArgs) -> Result<(), Error> {
+    let network_only =
+        [(args.refine.is_some(), "--refine"), (args.model.is_some(), "--model"), (args.points.is_some(), "--points")];
+    if args.method != MethodArg::Nsdp {
+        if let Some((_, flag)) = network_only.iter().find(|(given, _)| *given) {
+            return Err(Error::Input(format!("{flag} goes with --method nsdp only (the baselines use no network)")));
+        }
+        if args.lambda.is_some() {
+            return Err(Error::Input("--lambda goes with --method nsdp --refine arap only".into()));
+        }
+    }
+    if args.method == MethodArg::Harmonic && args.iterations.is_some() {
+        return Err(Error::Input("--iterations: the harmonic baseline is one solve".into()));
+    }
+    if args.prediction.is_some() && args.refine == Some(RefineArg::None) {
+        return Err(Error::Input("--prediction is refined: it cannot go with --refine none".into()));
+    }
+    if args.refine == Some(RefineArg::None) && (args.lambda.is_some() || args.iterations.is_some()) {
+        return Err(Error::Input("--lambda / --iterations go with --refine arap, not --refine none".into()));
+    }
+    Ok(())
+}
+
+/// The refinement: the model's (`nsdp.refine`), with the command line's overrides.
+fn refine_option(args: &DeformArgs, deformer: &Deformer) -> Result<Refine, Error> {
+    if args.refine == Some(RefineArg::None) {
+        return Ok(Refine::None);
+    }
+    let overridden = args.lambda.is_some() || args.iterations.is_some();
+    let (lambda, iterations) = match Refine::of_model(deformer.model())? {
+        Refine::Arap { lambda, iterations } => (lambda, iterations),
+        // A model that says `none` keeps its field unless the command line asks for a refinement.
+        Refine::None if args.refine.is_none() && !overridden => return Ok(Refine::None),
+        Refine::None => (FALLBACK_LAMBDA, FALLBACK_ITERATIONS),
+    };
+    let refine =
+        Refine::Arap { lambda: args.lambda.unwrap_or(lambda), iterations: args.iterations.unwrap_or(iterations) };
+    refine.check().map_err(|why| Error::Input(format!("--lambda / --iterations: {why}")))?;
+    Ok(refine)
+}
+
+fn describe(refine: Refine) -> String {
+    match refine {
+        Refine::None => "none (the network's field)".to_string(),
+        Refine::Arap { lambda, iterations } => format!("arap (λ {lambda}, {iterations} iterations)"),
+    }
+}
+
+fn report_miss(d: &Deformation, before: &str, say: &impl Fn(String)) {
+    say(format!(
+        "the {} handle vertices miss their targets by {:.4} RMS, {:.4} at most {before}; {:.4} RMS, {:.4} at most \
+         in the output (model units)",
+        d.after.count, d.before.rms, d.before.max, d.after.rms, d.after.max
+    ));
 }
 
 fn normalize_option(args: &DeformArgs) -> Result<Normalize, Error> {

@@ -20,13 +20,15 @@ pub enum Error {
     Input(String),
     /// Writing an output failed.
     Output(String),
+    /// A failure that no input should cause (a solver that could not factorise, a bug).
+    Internal(String),
 }
 
 impl Error {
     /// Exit status of the CLI (SPEC 6): 2 for bad input or usage, 1 for internal failure.
     pub fn exit_code(&self) -> i32 {
         match self {
-            Error::Output(_) => 1,
+            Error::Output(_) | Error::Internal(_) => 1,
             _ => 2,
         }
     }
@@ -38,7 +40,7 @@ impl fmt::Display for Error {
             Error::Mesh(e) => write!(f, "{e}"),
             Error::Handles(e) => write!(f, "{e}"),
             Error::Model { source, error } => write!(f, "{source}: {error}"),
-            Error::Input(why) | Error::Output(why) => write!(f, "{why}"),
+            Error::Input(why) | Error::Output(why) | Error::Internal(why) => write!(f, "{why}"),
         }
     }
 }

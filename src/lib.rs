@@ -15,6 +15,7 @@
 pub mod error;
 pub mod handles;
 pub mod pipeline;
+pub mod refine;
 
 use std::path::Path;
 

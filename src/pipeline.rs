@@ -4,14 +4,15 @@
 //! [`Deformer::canonicalize`] does everything that depends only on the source mesh, so one [`Canonical`] can be
 //! deformed many times with different handles without running the backward network again.
 
+use std::sync::OnceLock;
+
 use ndarray::Array2;
-use nsdp_geom::{
-    harmonic_extension, interpolate, model_space, sample_surface, Mesh, Point3, Similarity, SurfaceSample, UpAxis,
-};
+use nsdp_geom::{interpolate, model_space, sample_surface, Mesh, Point3, Similarity, Surface, SurfaceSample, UpAxis};
 use nsdp_nn::{Model, TdNet};
 
 use crate::error::Error;
 use crate::handles::{transfer_to_samples, vertex_cloud, EncoderCloud, HandleFile, HandleMiss, VertexHandles};
+use crate::refine::{self, Baseline, Refine};
 
 /// What the encoders see of the source mesh.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -71,6 +72,8 @@ pub struct Canonical {
     samples: Option<Vec<SurfaceSample>>,
     canonical_samples: Vec<Point3>,
     canonical_vertices: Vec<Point3>,
+    /// The welded surface in model space, built on the first refinement.
+    surface: OnceLock<Surface>,
 }
 
 impl Canonical {
@@ -93,6 +96,13 @@ impl Canonical {
     pub fn cloud_len(&self) -> usize {
         self.samples.as_ref().map_or(self.model_vertices.len(), Vec::len)
     }
+
+    /// The welded surface of the source in model space (SPEC 8), built once.
+    pub fn surface(&self) -> &Surface {
+        self.surface.get_or_init(|| {
+            Surface::new(&Mesh { vertices: self.model_vertices.clone(), faces: self.source.faces.clone() })
+        })
+    }
 }
 
 /// The forward network's input for one set of handles: points in model space, canonical positions, handles.
@@ -105,17 +115,16 @@ pub struct ForwardInput {
     pub handles: VertexHandles,
 }
 
-/// What [`Deformer::deform_vertices_exact`] did besides the network.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct HandleFit {
-    /// Largest distance, in model units, between a handle vertex's network prediction and its target.
-    pub max_residual: f32,
-    /// Free vertices that received a share of the correction.
-    pub corrected: usize,
-    /// Conjugate-gradient iterations of the harmonic solve.
-    pub iterations: usize,
-    /// Whether the solve reached its tolerance.
-    pub converged: bool,
+/// One deformation's result.
+#[derive(Debug, Clone)]
+pub struct Deformation {
+    /// The output vertex positions, in the source's units (the faces are the source's).
+    pub vertices: Vec<Point3>,
+    /// How far the handle vertices are from their targets before the refinement (the network's miss; for a
+    /// baseline, the source's), model units.
+    pub before: HandleMiss,
+    /// How far they are in the output.
+    pub after: HandleMiss,
 }
 
 /// A model ready to deform meshes.
@@ -164,7 +173,15 @@ impl Deformer {
             Some(_) => self.model.backward.decode(&backward, &cloud),
             None => Vec::new(),
         };
-        Ok(Canonical { source: mesh, to_model, model_vertices, samples, canonical_samples, canonical_vertices })
+        Ok(Canonical {
+            source: mesh,
+            to_model,
+            model_vertices,
+            samples,
+            canonical_samples,
+            canonical_vertices,
+            surface: OnceLock::new(),
+        })
     }
 
     /// The forward network's input for `handles` on a canonicalised source (SPEC 5 transfer).
@@ -207,37 +224,23 @@ impl Deformer {
         Ok((to_source_units(canonical, vertices), miss))
     }
 
-    /// As [`Deformer::deform_vertices`], then the handles are made hard constraints (`--exact-handles`, not
-    /// SPEC 1's output): every handle vertex is put on its target, and the network's residual at the handles
-    /// (target − prediction) is spread over the free vertices of their connected components by harmonic
-    /// extension on the source mesh (cotangent Laplacian), so the correction is smooth and fades between
-    /// handles. Components without a handle keep the network's prediction.
-    pub fn deform_vertices_exact(
+    /// The network's deformation finished by `refine` (SPEC 8): with [`Refine::Arap`] the prediction is the
+    /// start and the data term of an ARAP solve on the welded source, handles hard.
+    pub fn deform_refined(
         &self,
         canonical: &Canonical,
         handles: &HandleFile,
-    ) -> Result<(Vec<Point3>, HandleFit), Error> {
+        refine: Refine,
+    ) -> Result<Deformation, Error> {
         let input = self.forward_input(canonical, handles)?;
-        let mut vertices = self.deform_model_space(&input, &canonical.canonical_vertices);
-        let targets = &input.handles.targets;
-        let residual: Vec<Option<Point3>> =
-            targets.iter().zip(&vertices).map(|(t, v)| t.map(|t| [t[0] - v[0], t[1] - v[1], t[2] - v[2]])).collect();
-        let max_residual = input.handles.miss(&vertices).max;
-        let extension = harmonic_extension(&canonical.source, &residual);
-        let mut corrected = 0;
-        for ((v, t), d) in vertices.iter_mut().zip(targets).zip(&extension.values) {
-            match t {
-                Some(t) => *v = *t,
-                None if *d != [0.0; 3] => {
-                    corrected += 1;
-                    *v = [v[0] + d[0], v[1] + d[1], v[2] + d[2]];
-                }
-                None => {}
-            }
-        }
-        let fit =
-            HandleFit { max_residual, corrected, iterations: extension.iterations, converged: extension.converged };
-        Ok((to_source_units(canonical, vertices), fit))
+        let predicted = self.deform_model_space(&input, &canonical.canonical_vertices);
+        let before = input.handles.miss(&predicted);
+        let vertices = match refine {
+            Refine::None => predicted,
+            _ => refine::refine(canonical.surface(), &input.handles.targets, predicted, refine)?,
+        };
+        let after = input.handles.miss(&vertices);
+        Ok(Deformation { vertices: to_source_units(canonical, vertices), before, after })
     }
 
     /// Ω_f of `queries` (canonical positions) conditioned on `input`, in model space.
@@ -254,11 +257,53 @@ impl Deformer {
     }
 }
 
-fn to_source_units(canonical: &Canonical, mut vertices: Vec<Point3>) -> Vec<Point3> {
-    for v in &mut vertices {
-        *v = canonical.to_model.inverse(*v);
+/// A geometric baseline of SPEC 8 (no network): `mesh` deformed by `handles`, solved in model space.
+pub fn deform_geometric(
+    mesh: &Mesh,
+    handles: &HandleFile,
+    options: &Options,
+    baseline: Baseline,
+) -> Result<Deformation, Error> {
+    check_finite(mesh)?;
+    let to_model = options.to_model(mesh);
+    let model_mesh = Mesh { vertices: to_model.apply_all(&mesh.vertices), faces: mesh.faces.clone() };
+    let vertex_handles = handles.resolve(mesh, &to_model)?;
+    let before = vertex_handles.miss(&model_mesh.vertices);
+    let vertices = refine::baseline(&model_mesh, &vertex_handles.targets, baseline)?;
+    let after = vertex_handles.miss(&vertices);
+    Ok(Deformation { vertices: to_model.inverse_all(&vertices), before, after })
+}
+
+/// `refine` of a prediction made elsewhere (`prediction`: `mesh`'s vertices deformed, in `mesh`'s units,
+/// e.g. an earlier `--refine none` output), without the networks: the same solve as
+/// [`Deformer::deform_refined`] on the same model space.
+pub fn refine_prediction(
+    mesh: &Mesh,
+    handles: &HandleFile,
+    options: &Options,
+    prediction: &[Point3],
+    refine: Refine,
+) -> Result<Deformation, Error> {
+    check_finite(mesh)?;
+    if prediction.len() != mesh.vertices.len() || prediction.iter().flatten().any(|c| !c.is_finite()) {
+        return Err(Error::Input(format!(
+            "the prediction must have the mesh's {} vertices, all finite (it has {})",
+            mesh.vertices.len(),
+            prediction.len()
+        )));
     }
-    vertices
+    let to_model = options.to_model(mesh);
+    let model_mesh = Mesh { vertices: to_model.apply_all(&mesh.vertices), faces: mesh.faces.clone() };
+    let vertex_handles = handles.resolve(mesh, &to_model)?;
+    let y = to_model.apply_all(prediction);
+    let before = vertex_handles.miss(&y);
+    let vertices = refine::refine(&Surface::new(&model_mesh), &vertex_handles.targets, y, refine)?;
+    let after = vertex_handles.miss(&vertices);
+    Ok(Deformation { vertices: to_model.inverse_all(&vertices), before, after })
+}
+
+fn to_source_units(canonical: &Canonical, vertices: Vec<Point3>) -> Vec<Point3> {
+    canonical.to_model.inverse_all(&vertices)
 }
 
 fn points_matrix(points: &[Point3]) -> Array2<f32> {

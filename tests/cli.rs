@@ -57,7 +57,7 @@ fn deform_matches_the_pytorch_reference_end_to_end() {
     let dir = temp_dir("e2e");
     let (mesh, handles, golden) = mesh_case(&dir);
     let out = dir.join("out.obj");
-    let run = deform(&mesh, &handles, &out, &["--points", "vertices", "--normalize", "none"]);
+    let run = deform(&mesh, &handles, &out, &["--points", "vertices", "--normalize", "none", "--refine", "none"]);
     assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
     let e = max_abs_error(&read_vertices(&out), golden.f("mesh.output"));
     println!("deform vs reference: max abs error {e:.2e}");
@@ -209,49 +209,65 @@ fn eval_reports_zero_error_for_identical_meshes() {
 }
 
 #[test]
-fn exact_handles_put_handles_on_their_targets_and_move_the_rest_smoothly() {
-    let dir = temp_dir("exact");
+fn refinement_and_baselines_are_deterministic_and_put_the_handles_on_their_targets() {
+    let dir = temp_dir("refine");
     let mesh_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/fox_pose.obj");
     let mesh = nsdp_geom::Mesh::read_obj(&mesh_path).unwrap();
-    let lifted: Vec<usize> = (0..40).collect();
     let handles = dir.join("handles.json");
     let doc = serde_json::json!({ "handles": [
-        { "vertices": lifted, "offset": [0.0, 0.0, 0.05] },
-        { "vertices": [3000] } ] });
+        { "vertices": (0..40).collect::<Vec<_>>(), "offset": [0.0, 0.0, 0.05] }, { "vertices": [3000] } ] });
     std::fs::write(&handles, doc.to_string()).unwrap();
-    let (field, exact, again) = (dir.join("field.obj"), dir.join("exact.obj"), dir.join("again.obj"));
-    for (out, extra) in
-        [(&field, &[][..]), (&exact, &["--exact-handles"][..]), (&again, &["--exact-handles", "--threads", "1"][..])]
-    {
-        let run = deform(&mesh_path, &handles, out, &[&["-q"][..], extra].concat());
-        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-    }
-    let (f, e) = (nsdp_geom::Mesh::read_obj(&field).unwrap(), nsdp_geom::Mesh::read_obj(&exact).unwrap());
-    let target = |i: usize| {
-        if i == 3000 {
-            mesh.vertices[i]
+    let runs: [(&str, &[&str]); 6] = [
+        ("refine1", &["--threads", "1"]),
+        ("refine2", &["--threads", "2"]),
+        ("arap1", &["--method", "arap", "--iterations", "20", "--threads", "1"]),
+        ("arap2", &["--method", "arap", "--iterations", "20", "--threads", "2"]),
+        ("harmonic", &["--method", "harmonic"]),
+        ("lambda", &["--lambda", "0.1", "--iterations", "3"]),
+    ];
+    for (name, extra) in runs {
+        let out = dir.join(format!("{name}.obj"));
+        // The baselines need no model: run them without --model.
+        let run = if extra.contains(&"--method") {
+            let (m, h, o) = (mesh_path.to_str().unwrap(), handles.to_str().unwrap(), out.to_str().unwrap());
+            nsdp(&[&["deform", "--mesh", m, "--handles", h, "-o", o, "-q"][..], extra].concat())
         } else {
-            [mesh.vertices[i][0], mesh.vertices[i][1], mesh.vertices[i][2] + 0.05]
+            deform(&mesh_path, &handles, &out, &[&["-q"][..], extra].concat())
+        };
+        assert!(run.status.success(), "{name}: {}", String::from_utf8_lossy(&run.stderr));
+        let got = nsdp_geom::Mesh::read_obj(&out).unwrap().vertices;
+        for i in (0..40).chain([3000]) {
+            let mut t = mesh.vertices[i];
+            if i < 40 {
+                t[2] += 0.05;
+            }
+            assert!(nsdp_geom::squared_distance(t, got[i]).sqrt() < 1e-5, "{name}: handle {i}: {:?} vs {t:?}", got[i]);
         }
-    };
-    let mut max_residual = 0.0f32;
-    for i in lifted.iter().copied().chain([3000]) {
-        let (t, got) = (target(i), e.vertices[i]);
-        assert!((0..3).all(|c| (got[c] - t[c]).abs() <= 1e-6 * (1.0 + t[c].abs())), "handle {i}: {got:?} vs {t:?}");
-        max_residual = max_residual.max((0..3).map(|c| (t[c] - f.vertices[i][c]).abs()).fold(0.0, f32::max));
     }
-    // Free vertices move by a share of the handles' residual: some move, none by more than the largest one
-    // (the harmonic extension's maximum principle, with slack for negative cotangent weights).
-    let moves: Vec<f32> = (0..mesh.vertices.len())
-        .map(|i| (0..3).map(|c| (e.vertices[i][c] - f.vertices[i][c]).abs()).fold(0.0, f32::max))
-        .collect();
-    assert!(moves.iter().filter(|&&m| m > 1e-4 * max_residual).count() > mesh.vertices.len() / 2);
-    assert!(
-        moves.iter().all(|&m| m <= 1.05 * max_residual),
-        "max move {:?}, residual {max_residual}",
-        moves.iter().cloned().fold(0.0, f32::max)
-    );
-    assert_eq!(std::fs::read(&exact).unwrap(), std::fs::read(&again).unwrap(), "deterministic");
+    let read = |name: &str| std::fs::read(dir.join(format!("{name}.obj"))).unwrap();
+    assert_eq!(read("refine1"), read("refine2"), "refinement: 1 vs 2 threads");
+    assert_eq!(read("arap1"), read("arap2"), "ARAP: 1 vs 2 threads");
+    assert_ne!(read("refine1"), read("lambda"), "--lambda changes the result");
+}
+
+#[test]
+fn method_options_that_do_not_fit_are_refused() {
+    let dir = temp_dir("method-options");
+    let (mesh, handles, _) = mesh_case(&dir);
+    let out = dir.join("out.obj");
+    let (m, h, o) = (mesh.to_str().unwrap(), handles.to_str().unwrap(), out.to_str().unwrap());
+    let base = ["deform", "--mesh", m, "--handles", h, "-o", o];
+    for (extra, expect) in [
+        (&["--method", "arap", "--refine", "none"][..], "--refine goes with --method nsdp only"),
+        (&["--method", "harmonic", "--model", "x.safetensors"][..], "--model goes with --method nsdp only"),
+        (&["--method", "arap", "--lambda", "0.1"][..], "--lambda goes with"),
+        (&["--method", "harmonic", "--iterations", "3"][..], "one solve"),
+        (&["--refine", "none", "--lambda", "0.1"][..], "not --refine none"),
+        (&["--lambda=-1"][..], "must be a finite number"),
+        (&["--method", "laplace"][..], "laplace"),
+    ] {
+        assert_bad_input(&[&base[..], extra].concat(), &out, expect);
+    }
 }
 
 #[test]
@@ -264,8 +280,9 @@ fn deform_reports_how_far_the_handles_are_from_their_targets() {
         { "vertices": (0..40).collect::<Vec<_>>(), "offset": [0.0, 0.0, 0.05] }, { "vertices": [3000] } ] });
     std::fs::write(&handles, doc.to_string()).unwrap();
     let out = dir.join("out.obj");
-    // In model space (--normalize none) the printed distances are distances between the OBJs' coordinates.
-    let run = deform(&mesh_path, &handles, &out, &["--normalize", "none"]);
+    // In model space (--normalize none) the printed distances are distances between the OBJs' coordinates;
+    // the network's field (--refine none) is the output, so "before" and "in the output" agree.
+    let run = deform(&mesh_path, &handles, &out, &["--normalize", "none", "--refine", "none"]);
     let stderr = String::from_utf8_lossy(&run.stderr);
     assert!(run.status.success(), "{stderr}");
     let numbers: Vec<f32> = stderr
@@ -288,4 +305,11 @@ fn deform_reports_how_far_the_handles_are_from_their_targets() {
     let max = d2.iter().cloned().fold(0.0, f32::max).sqrt();
     assert!(rms > 1e-3, "the small random model should miss: {rms}");
     assert!((numbers[0] - rms).abs() < 1e-4 && (numbers[1] - max).abs() < 1e-4, "{numbers:?} vs {rms} {max}");
+    // Refined (the default), the same network miss is reported before, and none remains.
+    let run = deform(&mesh_path, &handles, &out, &["--normalize", "none"]);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{stderr}");
+    let expected =
+        format!("by {:.4} RMS, {:.4} at most before refinement; 0.0000 RMS, 0.0000 at most in the output", rms, max);
+    assert!(stderr.contains(&expected), "`{stderr}` lacks `{expected}`");
 }

@@ -25,7 +25,8 @@ fn main() {
         return;
     }
     let mut rng = Rng::new(1);
-    let cloud: Vec<Point3> = (0..5000).map(|_| [rng.next_f32() - 0.5, rng.next_f32() - 0.5, rng.next_f32() - 0.5]).collect();
+    let cloud: Vec<Point3> =
+        (0..5000).map(|_| [rng.next_f32() - 0.5, rng.next_f32() - 0.5, rng.next_f32() - 0.5]).collect();
     let c500: Vec<Point3> = farthest_point_sampling(&cloud, 500).iter().map(|&i| cloud[i as usize]).collect();
     let c100: Vec<Point3> = farthest_point_sampling(&c500, 100).iter().map(|&i| c500[i as usize]).collect();
     println!("threads: {}", rayon::current_num_threads());
@@ -36,12 +37,21 @@ fn main() {
     println!("knn 500 x 500, k=16   {:8.2} ms", best_ms(|| knn(&c500, &c500, 16)));
     println!("knn 5000 x 100, k=7   {:8.2} ms", best_ms(|| knn(&c100, &cloud, 7)));
     let n = 71u32; // 71² ≈ 5,000 vertices
-    let vertices: Vec<Point3> = (0..n * n).map(|i| [(i / n) as f32 / n as f32, (i % n) as f32 / n as f32, ((i * 7) % 13) as f32 * 1e-3]).collect();
-    let faces: Vec<[u32; 3]> = (0..n - 1).flat_map(|i| (0..n - 1).flat_map(move |j| {
-        let v = i * n + j;
-        [[v, v + n, v + 1], [v + 1, v + n, v + n + 1]]
-    })).collect();
+    let vertices: Vec<Point3> = (0..n * n)
+        .map(|i| [(i / n) as f32 / n as f32, (i % n) as f32 / n as f32, ((i * 7) % 13) as f32 * 1e-3])
+        .collect();
+    let faces: Vec<[u32; 3]> = (0..n - 1)
+        .flat_map(|i| {
+            (0..n - 1).flat_map(move |j| {
+                let v = i * n + j;
+                [[v, v + n, v + 1], [v + 1, v + n, v + n + 1]]
+            })
+        })
+        .collect();
     let gt = Mesh { vertices, faces };
-    let pred = Mesh { vertices: gt.vertices.iter().map(|p| [p[0], p[1], p[2] + 0.01 * p[0]]).collect(), faces: gt.faces.clone() };
+    let pred = Mesh {
+        vertices: gt.vertices.iter().map(|p| [p[0], p[1], p[2] + 0.01 * p[0]]).collect(),
+        faces: gt.faces.clone(),
+    };
     println!("metrics 5041 vertices {:8.2} ms", best_ms(|| metrics(&pred, &gt, 1).unwrap()));
 }

@@ -34,7 +34,11 @@ fn main() {
                         })
                         .fold(f64::INFINITY, f64::min)
                 };
-                let (b, t) = if n <= 4096 { (time(KnnMethod::BruteForce), time(KnnMethod::KdTree)) } else { (f64::NAN, time(KnnMethod::KdTree)) };
+                let (b, t) = if n <= 4096 {
+                    (time(KnnMethod::BruteForce), time(KnnMethod::KdTree))
+                } else {
+                    (f64::NAN, time(KnnMethod::KdTree))
+                };
                 println!("{n:>7} {k:>3} {b:>12.0} {t:>12.0}");
             }
         }

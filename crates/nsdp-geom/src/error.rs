@@ -13,6 +13,9 @@ pub enum GeomError {
     NoFaces { path: Option<PathBuf> },
     /// Two meshes that must share connectivity (SPEC 7) do not.
     ConnectivityMismatch { message: String },
+    /// A Laplacian or ARAP solve could not be set up (a caller's inconsistent inputs, or a matrix that is not
+    /// positive definite).
+    Solver(String),
 }
 
 impl GeomError {
@@ -42,6 +45,7 @@ impl fmt::Display for GeomError {
                 write!(f, "{}: the OBJ has no faces (a triangle mesh is needed)", name(path))
             }
             GeomError::ConnectivityMismatch { message } => write!(f, "meshes do not share connectivity: {message}"),
+            GeomError::Solver(message) => write!(f, "geometry solver: {message}"),
         }
     }
 }

@@ -145,7 +145,8 @@ fn tree_query(tree: &ImmutableKdTree<f32, 3>, reference: &[Point3], q: Point3, b
     // R away (by kiddo's metric, so ≥ R(1 − slack) by ours); if our k-th best is below that, no other point can
     // enter or tie the top k, and the answer is exact.
     if best.k < reference.len() {
-        let found = tree.query(&q).nearest_n::<SquaredEuclidean<f32>>(NonZero::new(best.k + 1).expect("k + 1 > 0")).execute();
+        let found =
+            tree.query(&q).nearest_n::<SquaredEuclidean<f32>>(NonZero::new(best.k + 1).expect("k + 1 > 0")).execute();
         let far = found.iter().map(|r| r.distance).fold(0.0f32, f32::max);
         for r in &found {
             best.offer(squared_distance(q, reference[r.item as usize]), r.item);

@@ -1,22 +1,25 @@
 //! Geometry for nsdp: triangle meshes, seeded surface sampling, the FPS and kNN rules of SPEC section 2,
-//! model-space normalisation (SPEC section 4) and the evaluation metrics (SPEC section 7).
+//! model-space normalisation (SPEC section 4), the evaluation metrics (SPEC section 7), and the welded
+//! cotangent Laplacian with the ARAP and harmonic solvers of SPEC section 8.
 //!
 //! This crate knows nothing of networks or handle files; `nsdp-nn` and `nsdp` build on it.
 
+mod arap;
 mod error;
 mod fps;
-mod harmonic;
 mod knn;
+mod laplacian;
 mod mesh;
 mod metrics;
 mod normalize;
 mod rng;
 mod sampling;
 
+pub use arap::{harmonic_deform, Arap};
 pub use error::GeomError;
 pub use fps::farthest_point_sampling;
-pub use harmonic::{harmonic_extension, Extension};
 pub use knn::{knn, knn_with, KnnIndex, KnnMethod, BRUTE_FORCE_MAX_REFERENCE};
+pub use laplacian::{Surface, WEIGHT_FLOOR};
 pub use mesh::{write_obj, Mesh};
 pub use metrics::{metrics, Metrics, CD_SAMPLES};
 pub use normalize::{model_space, surface_moments, Similarity, UpAxis, MODEL_SPACE_EXTENT};

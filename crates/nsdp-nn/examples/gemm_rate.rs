@@ -4,7 +4,9 @@ use nsdp_nn::gemm::PackedLinear;
 use std::time::Instant;
 
 fn main() {
-    for &(m, k, n) in &[(448usize, 200usize, 200usize), (512, 120, 120), (1600, 256, 256), (64, 200, 768), (512, 128, 128)] {
+    for &(m, k, n) in
+        &[(448usize, 200usize, 200usize), (512, 120, 120), (1600, 256, 256), (64, 200, 768), (512, 128, 128)]
+    {
         let a = Array2::from_shape_fn((m, k), |(i, j)| ((i * 7 + j * 3) % 11) as f32 * 0.1);
         let w = Array2::from_shape_fn((n, k), |(i, j)| ((i * 5 + j) % 13) as f32 * 0.01);
         let pl = PackedLinear::new(w, vec![0.0; n]);

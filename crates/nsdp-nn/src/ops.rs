@@ -126,9 +126,10 @@ mod avx512 {
     #[target_feature(enable = "avx512f")]
     #[inline]
     unsafe fn exp_f64(x: __m512d) -> __m512d {
-        let n = _mm512_roundscale_pd::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(
-            _mm512_mul_pd(x, _mm512_set1_pd(std::f64::consts::LOG2_E)),
-        );
+        let n = _mm512_roundscale_pd::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm512_mul_pd(
+            x,
+            _mm512_set1_pd(std::f64::consts::LOG2_E),
+        ));
         let r = _mm512_fnmadd_pd(n, _mm512_set1_pd(0.693_147_180_369_123_8), x);
         let r = _mm512_fnmadd_pd(n, _mm512_set1_pd(1.908_214_929_270_587_7e-10), r);
         let mut p = _mm512_set1_pd(1.0 / 362_880.0);

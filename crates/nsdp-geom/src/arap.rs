@@ -1,0 +1,417 @@
+//! As-rigid-as-possible deformation with an optional data term (SPEC 8): the ARAP baseline (λ = 0, start at
+//! the source) and the refinement of a network prediction y (λ > 0, start at y).
+//!
+//!   E(x, R) = Σ_i Σ_{j∈N(i)} w_ij ‖(x_i − x_j) − R_i (p_i − p_j)‖² + λ·d̄ · Σ_i ‖x_i − y_i‖²,   x_h = t_h
+//!
+//! Local step: every R_i is the rotation closest to the edge map of node i (Horn's quaternion method: the
+//! top eigenvector of a 4×4 symmetric matrix, so the result is always a proper rotation — the
+//! sign-corrected SVD solution without an SVD). Global step: (L + λ·d̄·I) x_f = b over the free nodes, one
+//! Cholesky factorisation per mesh, handle set and λ, reused by every iteration and every new set of targets.
+
+use rayon::prelude::*;
+
+use crate::laplacian::{sub, FreeSystem, Surface};
+use crate::{GeomError, Point3};
+
+type Vec3 = [f64; 3];
+type Mat3 = [[f64; 3]; 3];
+
+/// A factorised ARAP problem: one welded surface, one set of handle vertices, one λ.
+pub struct Arap<'a> {
+    surface: &'a Surface,
+    lambda: f64,
+    /// Per node: a handle (fixed at its target).
+    handle: Vec<bool>,
+    system: FreeSystem,
+}
+
+impl<'a> Arap<'a> {
+    /// Prefactors the global step for the vertices marked in `handles` (one entry per input vertex) and data
+    /// weight `lambda` ≥ 0. With λ = 0 only components that hold a handle move; with λ > 0 every node in a
+    /// face is solved for (the data term anchors it).
+    pub fn new(surface: &'a Surface, handles: &[bool], lambda: f64) -> Result<Arap<'a>, GeomError> {
+        if handles.len() != surface.vertex_count() {
+            return Err(GeomError::Solver(format!(
+                "{} handle flags for a mesh of {} vertices",
+                handles.len(),
+                surface.vertex_count()
+            )));
+        }
+        if !(lambda >= 0.0 && lambda.is_finite()) {
+            return Err(GeomError::Solver(format!("the data weight λ must be a finite number ≥ 0, not {lambda}")));
+        }
+        let handle = surface.node_mask(handles);
+        let anchored = surface.anchored_by(&handle);
+        let unknown: Vec<bool> = (0..surface.node_count())
+            .map(|i| !handle[i] && surface.in_face(i) && (lambda > 0.0 || anchored[i]))
+            .collect();
+        let system = FreeSystem::new(surface, &unknown, lambda * surface.mean_diagonal()).map_err(GeomError::Solver)?;
+        Ok(Arap { surface, lambda, handle, system })
+    }
+
+    /// Number of nodes solved for in the global step.
+    pub fn free_nodes(&self) -> usize {
+        self.system.unknowns.len()
+    }
+
+    /// Runs `iterations` local/global steps and returns every input vertex's position.
+    ///
+    /// `targets`: one entry per input vertex, `Some` on the handle vertices given to [`Arap::new`] (copies of a
+    /// welded node take the mean of their targets). `data`: the prediction y, one per input vertex, the start
+    /// and (λ > 0) the data term; required when λ > 0. Without it the start is the source. The handles are put
+    /// on their targets; nodes that nothing anchors keep their start.
+    pub fn solve(
+        &self,
+        targets: &[Option<Point3>],
+        data: Option<&[Point3]>,
+        iterations: usize,
+    ) -> Result<Vec<Point3>, GeomError> {
+        let s = self.surface;
+        let n = s.vertex_count();
+        let marked: Vec<bool> = targets.iter().map(Option::is_some).collect();
+        if targets.len() != n || s.node_mask(&marked) != self.handle {
+            return Err(GeomError::Solver("the targets are not on the handle set the solver was built for".into()));
+        }
+        if data.is_some_and(|y| y.len() != n) {
+            return Err(GeomError::Solver(format!("the data term needs one position per vertex ({n})")));
+        }
+        if self.lambda > 0.0 && data.is_none() {
+            return Err(GeomError::Solver("λ > 0 needs a prediction for the data term".into()));
+        }
+        let rest: Vec<Vec3> = (0..s.node_count()).map(|i| s.rest(i)).collect();
+        let y = data.map(|y| s.to_nodes(y));
+        let mut x = y.clone().unwrap_or_else(|| rest.clone());
+        let fixed = self.node_targets(targets);
+        for (i, t) in fixed.iter().enumerate() {
+            if let Some(t) = t {
+                x[i] = *t;
+            }
+        }
+        let shift = self.lambda * s.mean_diagonal();
+        let unknowns = &self.system.unknowns;
+        for _ in 0..iterations {
+            let rotations: Vec<Mat3> = (0..s.node_count())
+                .into_par_iter()
+                .map(|i| if s.in_face(i) { best_rotation(s, &x, i) } else { IDENTITY })
+                .collect();
+            let mut rhs: Vec<Vec3> = unknowns
+                .par_iter()
+                .map(|&i| {
+                    let mut b = match &y {
+                        Some(y) => y[i].map(|c| shift * c),
+                        None => [0.0; 3],
+                    };
+                    for &(j, w) in s.neighbours(i) {
+                        let j = j as usize;
+                        let e = sub(rest[i], rest[j]);
+                        let r = add(mul(&rotations[i], e), mul(&rotations[j], e));
+                        for c in 0..3 {
+                            b[c] += 0.5 * w * r[c];
+                        }
+                        if self.system.index[j] == usize::MAX {
+                            for c in 0..3 {
+                                b[c] += w * x[j][c];
+                            }
+                        }
+                    }
+                    b
+                })
+                .collect();
+            self.system.solve(&mut rhs);
+            for (&i, v) in unknowns.iter().zip(rhs) {
+                x[i] = v;
+            }
+        }
+        Ok(s.to_vertices(&x))
+    }
+
+    fn node_targets(&self, targets: &[Option<Point3>]) -> Vec<Option<Vec3>> {
+        let s = self.surface;
+        let mut sum = vec![None::<(Vec3, f64)>; s.node_count()];
+        for (v, t) in targets.iter().enumerate() {
+            if let Some(t) = t {
+                let entry = sum[s.node_of(v)].get_or_insert(([0.0; 3], 0.0));
+                entry.0 = add(entry.0, t.map(f64::from));
+                entry.1 += 1.0;
+            }
+        }
+        sum.into_iter().map(|e| e.map(|(p, k)| p.map(|c| c / k))).collect()
+    }
+}
+
+/// The harmonic baseline (SPEC 8): the handles' displacements spread over the free nodes so that the
+/// displacement is harmonic under the same clamped Laplacian, handles exact. Components without a handle and
+/// vertices in no face stay put.
+pub fn harmonic_deform(surface: &Surface, targets: &[Option<Point3>]) -> Result<Vec<Point3>, GeomError> {
+    if targets.len() != surface.vertex_count() {
+        return Err(GeomError::Solver(format!("{} targets for {} vertices", targets.len(), surface.vertex_count())));
+    }
+    let marked: Vec<bool> = targets.iter().map(Option::is_some).collect();
+    let arap = Arap::new(surface, &marked, 0.0)?;
+    let fixed = arap.node_targets(targets);
+    let displacement: Vec<Vec3> =
+        fixed.iter().enumerate().map(|(i, t)| t.map_or([0.0; 3], |t| sub(t, surface.rest(i)))).collect();
+    let system = &arap.system;
+    // Σ_j w_ij (d_i − d_j) = 0 at every free node: the known neighbours' displacements go to the right.
+    let mut rhs: Vec<Vec3> = system
+        .unknowns
+        .iter()
+        .map(|&i| {
+            let mut b = [0.0; 3];
+            for &(j, w) in surface.neighbours(i) {
+                if system.index[j as usize] == usize::MAX {
+                    for c in 0..3 {
+                        b[c] += w * displacement[j as usize][c];
+                    }
+                }
+            }
+            b
+        })
+        .collect();
+    system.solve(&mut rhs);
+    let mut x: Vec<Vec3> = (0..surface.node_count()).map(|i| add(surface.rest(i), displacement[i])).collect();
+    for (&i, d) in system.unknowns.iter().zip(rhs) {
+        x[i] = add(surface.rest(i), d);
+    }
+    Ok(surface.to_vertices(&x))
+}
+
+const IDENTITY: Mat3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+
+/// The rotation R_i minimising Σ_j w_ij ‖(x_i − x_j) − R (p_i − p_j)‖².
+fn best_rotation(s: &Surface, x: &[Vec3], i: usize) -> Mat3 {
+    let (pi, xi) = (s.rest(i), x[i]);
+    let mut cov = [[0.0f64; 3]; 3]; // Σ w a bᵀ, a = rest edge, b = current edge
+    for &(j, w) in s.neighbours(i) {
+        let (a, b) = (sub(pi, s.rest(j as usize)), sub(xi, x[j as usize]));
+        for r in 0..3 {
+            for c in 0..3 {
+                cov[r][c] += w * a[r] * b[c];
+            }
+        }
+    }
+    rotation_from_covariance(&cov)
+}
+
+/// argmax over rotations R of Σ bᵀ R a given `cov` = Σ a bᵀ (Horn 1987, closed form with unit quaternions).
+fn rotation_from_covariance(m: &Mat3) -> Mat3 {
+    let [[sxx, sxy, sxz], [syx, syy, syz], [szx, szy, szz]] = *m;
+    let n = [
+        [sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
+        [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
+        [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
+        [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz],
+    ];
+    let q = top_eigenvector(n);
+    let len = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+    let [w, x, y, z] = q.map(|c| c / len);
+    [
+        [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
+        [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
+        [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
+    ]
+}
+
+/// Eigenvector of the largest eigenvalue of a symmetric 4×4 matrix, by cyclic Jacobi rotations.
+fn top_eigenvector(mut a: [[f64; 4]; 4]) -> [f64; 4] {
+    let mut v = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+    let total: f64 = a.iter().flatten().map(|x| x * x).sum();
+    for _sweep in 0..32 {
+        let off: f64 = (0..4).flat_map(|p| (p + 1..4).map(move |q| (p, q))).map(|(p, q)| a[p][q] * a[p][q]).sum();
+        if off <= 1e-30 * total {
+            break;
+        }
+        for p in 0..3 {
+            for q in p + 1..4 {
+                let apq = a[p][q];
+                if apq == 0.0 {
+                    continue;
+                }
+                let theta = (a[q][q] - a[p][p]) / (2.0 * apq);
+                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                for row in a.iter_mut() {
+                    let (kp, kq) = (row[p], row[q]);
+                    row[p] = c * kp - s * kq;
+                    row[q] = s * kp + c * kq;
+                }
+                let (rp, rq) = (a[p], a[q]);
+                for k in 0..4 {
+                    a[p][k] = c * rp[k] - s * rq[k];
+                    a[q][k] = s * rp[k] + c * rq[k];
+                }
+                for row in v.iter_mut() {
+                    let (kp, kq) = (row[p], row[q]);
+                    row[p] = c * kp - s * kq;
+                    row[q] = s * kp + c * kq;
+                }
+            }
+        }
+    }
+    let top = (1..4).fold(0, |best, k| if a[k][k] > a[best][best] { k } else { best });
+    [v[0][top], v[1][top], v[2][top], v[3][top]]
+}
+
+fn mul(r: &Mat3, e: Vec3) -> Vec3 {
+    [0, 1, 2].map(|k| r[k][0] * e[0] + r[k][1] * e[1] + r[k][2] * e[2])
+}
+
+fn add(a: Vec3, b: Vec3) -> Vec3 {
+    [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{Mesh, Rng};
+
+    fn rotation(axis: Vec3, angle: f64) -> Mat3 {
+        let n = (axis[0] * axis[0] + axis[1] * axis[1] + axis[2] * axis[2]).sqrt();
+        let (x, y, z) = (axis[0] / n, axis[1] / n, axis[2] / n);
+        let (s, c) = angle.sin_cos();
+        let t = 1.0 - c;
+        [
+            [t * x * x + c, t * x * y - s * z, t * x * z + s * y],
+            [t * x * y + s * z, t * y * y + c, t * y * z - s * x],
+            [t * x * z - s * y, t * y * z + s * x, t * z * z + c],
+        ]
+    }
+
+    #[test]
+    fn rotation_fit_recovers_a_rotation_and_never_a_reflection() {
+        let mut rng = Rng::new(3);
+        for case in 0..50 {
+            let r0 = rotation([rng.next_f64() - 0.5, rng.next_f64() - 0.5, rng.next_f64() - 0.5], 3.0 * rng.next_f64());
+            let mut cov = [[0.0; 3]; 3];
+            for _ in 0..6 {
+                let a = [rng.next_f64() - 0.5, rng.next_f64() - 0.5, rng.next_f64() - 0.5];
+                let b = mul(&r0, a);
+                for r in 0..3 {
+                    for c in 0..3 {
+                        cov[r][c] += a[r] * b[c];
+                    }
+                }
+            }
+            let r = rotation_from_covariance(&cov);
+            for i in 0..3 {
+                for j in 0..3 {
+                    assert!((r[i][j] - r0[i][j]).abs() < 1e-9, "case {case}: {r:?} vs {r0:?}");
+                }
+            }
+            // A mirrored edge map: the best rotation, still det +1.
+            let mirrored = [cov[0], cov[1], cov[2].map(|c| -c)];
+            let r = rotation_from_covariance(&mirrored);
+            let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
+                - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
+                + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]);
+            assert!((det - 1.0).abs() < 1e-9, "det {det}");
+        }
+    }
+
+    /// A closed, bumpy, irregular sphere-like mesh (an icosahedron subdivided twice, radii jittered).
+    pub(crate) fn blob() -> Mesh {
+        let t = (1.0 + 5f64.sqrt()) / 2.0;
+        let mut v: Vec<Vec3> = vec![
+            [-1.0, t, 0.0],
+            [1.0, t, 0.0],
+            [-1.0, -t, 0.0],
+            [1.0, -t, 0.0],
+            [0.0, -1.0, t],
+            [0.0, 1.0, t],
+            [0.0, -1.0, -t],
+            [0.0, 1.0, -t],
+            [t, 0.0, -1.0],
+            [t, 0.0, 1.0],
+            [-t, 0.0, -1.0],
+            [-t, 0.0, 1.0],
+        ];
+        let mut f: Vec<[u32; 3]> = vec![
+            [0, 11, 5],
+            [0, 5, 1],
+            [0, 1, 7],
+            [0, 7, 10],
+            [0, 10, 11],
+            [1, 5, 9],
+            [5, 11, 4],
+            [11, 10, 2],
+            [10, 7, 6],
+            [7, 1, 8],
+            [3, 9, 4],
+            [3, 4, 2],
+            [3, 2, 6],
+            [3, 6, 8],
+            [3, 8, 9],
+            [4, 9, 5],
+            [2, 4, 11],
+            [6, 2, 10],
+            [8, 6, 7],
+            [9, 8, 1],
+        ];
+        for _ in 0..2 {
+            let mut mid = std::collections::HashMap::new();
+            let mut faces = Vec::new();
+            for tri in &f {
+                let mut m = [0u32; 3];
+                for k in 0..3 {
+                    let (a, b) = (tri[k].min(tri[(k + 1) % 3]), tri[k].max(tri[(k + 1) % 3]));
+                    m[k] = *mid.entry((a, b)).or_insert_with(|| {
+                        let (p, q) = (v[a as usize], v[b as usize]);
+                        v.push([(p[0] + q[0]) / 2.0, (p[1] + q[1]) / 2.0, (p[2] + q[2]) / 2.0]);
+                        (v.len() - 1) as u32
+                    });
+                }
+                faces.extend([[tri[0], m[0], m[2]], [tri[1], m[1], m[0]], [tri[2], m[2], m[1]], [m[0], m[1], m[2]]]);
+            }
+            f = faces;
+        }
+        let mut rng = Rng::new(11);
+        let vertices = v
+            .iter()
+            .map(|p| {
+                let r = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+                let s = (0.8 + 0.4 * rng.next_f64()) / r;
+                [(p[0] * s * 1.5) as f32, (p[1] * s) as f32, (p[2] * s * 0.7) as f32]
+            })
+            .collect();
+        Mesh { vertices, faces: f }
+    }
+
+    fn max_distance(a: &[Point3], b: &[Point3]) -> f32 {
+        a.iter().zip(b).map(|(p, q)| (0..3).map(|c| (p[c] - q[c]).powi(2)).sum::<f32>().sqrt()).fold(0.0, f32::max)
+    }
+
+    fn apply(r: &Mat3, shift: Vec3, p: Point3) -> Point3 {
+        let q = mul(r, p.map(f64::from));
+        [0, 1, 2].map(|c| (q[c] + shift[c]) as f32)
+    }
+
+    #[test]
+    fn handles_at_rest_give_the_source() {
+        let mesh = blob();
+        let s = Surface::new(&mesh);
+        let mask: Vec<bool> = (0..mesh.vertices.len()).map(|i| i % 7 == 0).collect();
+        let targets: Vec<Option<Point3>> = mesh.vertices.iter().zip(&mask).map(|(p, &m)| m.then_some(*p)).collect();
+        let out = Arap::new(&s, &mask, 0.0).unwrap().solve(&targets, None, 10).unwrap();
+        assert!(max_distance(&out, &mesh.vertices) < 1e-6);
+        let out = harmonic_deform(&s, &targets).unwrap();
+        assert!(max_distance(&out, &mesh.vertices) < 1e-6);
+    }
+
+    #[test]
+    fn rigid_motion_of_the_handles_gives_a_rigid_output() {
+        let mesh = blob();
+        let s = Surface::new(&mesh);
+        let (r, shift) = (rotation([0.3, 1.0, -0.2], 0.6), [0.5, -0.2, 1.0]);
+        let rigid: Vec<Point3> = mesh.vertices.iter().map(|&p| apply(&r, shift, p)).collect();
+        let mask: Vec<bool> = (0..mesh.vertices.len()).map(|i| i % 5 == 0).collect();
+        let targets: Vec<Option<Point3>> = rigid.iter().zip(&mask).map(|(p, &m)| m.then_some(*p)).collect();
+        // Refinement of an exact prediction: rigid after one iteration.
+        let arap = Arap::new(&s, &mask, 0.01).unwrap();
+        assert!(max_distance(&arap.solve(&targets, Some(&rigid), 1).unwrap(), &rigid) < 1e-5);
+        // The baseline from the rest pose converges to the rigid motion.
+        let arap = Arap::new(&s, &mask, 0.0).unwrap();
+        let out = arap.solve(&targets, None, 300).unwrap();
+        assert!(max_distance(&out, &rigid) < 1e-5, "{}", max_distance(&out, &rigid));
+    }
+}

@@ -1,0 +1,156 @@
+//! The refinement of the network's prediction and the geometric baselines (SPEC 8), with the model's chosen
+//! refinement (`nsdp.refine` metadata).
+
+use nsdp_geom::{harmonic_deform, Arap, GeomError, Mesh, Point3, Surface};
+use nsdp_nn::Model;
+
+use crate::error::Error;
+
+/// The metadata key holding a model's refinement, JSON `{"method": "arap", "lambda": L, "iterations": N}`.
+pub const METADATA_KEY: &str = "nsdp.refine";
+
+/// The refinement of a model whose file does not say (`nsdp.refine` absent, e.g. a converted release
+/// checkpoint): the values chosen on the validation split for the embedded model (docs/MODEL.md).
+pub const FALLBACK: Refine = Refine::Arap { lambda: FALLBACK_LAMBDA, iterations: FALLBACK_ITERATIONS };
+
+/// λ of [`FALLBACK`], also the λ of `--refine arap` on a model whose metadata says `none`.
+pub const FALLBACK_LAMBDA: f64 = 1e-3;
+
+/// Iterations of [`FALLBACK`].
+pub const FALLBACK_ITERATIONS: usize = 10;
+
+/// Iterations of the ARAP baseline (`--method arap`) unless `--iterations` says otherwise.
+pub const ARAP_ITERATIONS: usize = 50;
+
+/// How the network's prediction y becomes the output.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Refine {
+    /// The network's field as it is (SPEC 1; the parity path).
+    None,
+    /// ARAP with the data term λ·d̄·Σ‖x − y‖², handles hard, started from y (SPEC 8).
+    Arap { lambda: f64, iterations: usize },
+}
+
+impl Refine {
+    /// The model's refinement: its `nsdp.refine` metadata, or [`FALLBACK`] when it has none.
+    pub fn of_model(model: &Model) -> Result<Refine, Error> {
+        match model.metadata.get(METADATA_KEY) {
+            None => Ok(FALLBACK),
+            Some(text) => {
+                Refine::parse(text).map_err(|why| Error::Input(format!("model metadata {METADATA_KEY}: {why}")))
+            }
+        }
+    }
+
+    /// Parses the `nsdp.refine` JSON.
+    pub fn parse(text: &str) -> Result<Refine, String> {
+        let value: serde_json::Value = serde_json::from_str(text).map_err(|e| e.to_string())?;
+        let object = value.as_object().ok_or("expected a JSON object")?;
+        if let Some(key) = object.keys().find(|k| !matches!(k.as_str(), "method" | "lambda" | "iterations")) {
+            return Err(format!("unknown key `{key}`"));
+        }
+        match object.get("method").and_then(|m| m.as_str()) {
+            Some("none") => Ok(Refine::None),
+            Some("arap") => {
+                let lambda = object.get("lambda").and_then(|v| v.as_f64()).ok_or("`lambda` must be a number")?;
+                let iterations =
+                    object.get("iterations").and_then(|v| v.as_u64()).ok_or("`iterations` must be a whole number")?;
+                let refine = Refine::Arap { lambda, iterations: iterations as usize };
+                refine.check().map(|()| refine)
+            }
+            _ => Err("`method` must be \"arap\" or \"none\"".into()),
+        }
+    }
+
+    /// The `nsdp.refine` JSON of this refinement.
+    pub fn to_metadata(&self) -> String {
+        match self {
+            Refine::None => r#"{"method":"none"}"#.to_string(),
+            Refine::Arap { lambda, iterations } => {
+                serde_json::json!({"method": "arap", "lambda": lambda, "iterations": iterations}).to_string()
+            }
+        }
+    }
+
+    /// λ finite and ≥ 0, at most [`MAX_ITERATIONS`] iterations.
+    pub fn check(&self) -> Result<(), String> {
+        match *self {
+            Refine::Arap { lambda, .. } if !(lambda.is_finite() && lambda >= 0.0) => {
+                Err(format!("λ = {lambda}: must be a finite number ≥ 0"))
+            }
+            Refine::Arap { iterations, .. } if iterations > MAX_ITERATIONS => {
+                Err(format!("{iterations} iterations: at most {MAX_ITERATIONS}"))
+            }
+            _ => Ok(()),
+        }
+    }
+}
+
+/// Upper bound of an iteration count (a typo guard: each iteration is a full local/global step).
+pub const MAX_ITERATIONS: usize = 10_000;
+
+/// A geometric baseline: no network, the same handles (SPEC 8).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Baseline {
+    /// ARAP from the source, handles hard, λ = 0.
+    Arap { iterations: usize },
+    /// Harmonic displacement, handles exact.
+    Harmonic,
+}
+
+/// Runs `refine` on the prediction `y` (model space) of `mesh`'s vertices with hard `targets`: the output
+/// positions, in model space. `surface` is the welded surface of `mesh` in model space.
+pub fn refine(
+    surface: &Surface,
+    targets: &[Option<Point3>],
+    y: Vec<Point3>,
+    refine: Refine,
+) -> Result<Vec<Point3>, Error> {
+    match refine {
+        Refine::None => Ok(y),
+        Refine::Arap { lambda, iterations } => {
+            let mask: Vec<bool> = targets.iter().map(Option::is_some).collect();
+            let arap = Arap::new(surface, &mask, lambda).map_err(internal)?;
+            // y is the start and the data term; what nothing anchors keeps it (follows the network).
+            arap.solve(targets, Some(&y), iterations).map_err(internal)
+        }
+    }
+}
+
+/// Runs a geometric baseline on `model_mesh` (already in model space) with hard `targets`.
+pub fn baseline(model_mesh: &Mesh, targets: &[Option<Point3>], baseline: Baseline) -> Result<Vec<Point3>, Error> {
+    let surface = Surface::new(model_mesh);
+    match baseline {
+        Baseline::Harmonic => harmonic_deform(&surface, targets).map_err(internal),
+        Baseline::Arap { iterations } => {
+            let mask: Vec<bool> = targets.iter().map(Option::is_some).collect();
+            Arap::new(&surface, &mask, 0.0).and_then(|a| a.solve(targets, None, iterations)).map_err(internal)
+        }
+    }
+}
+
+fn internal(e: GeomError) -> Error {
+    Error::Internal(e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn refine_metadata_round_trips_and_bad_values_are_refused() {
+        let r = Refine::Arap { lambda: 0.003, iterations: 20 };
+        assert_eq!(Refine::parse(&r.to_metadata()).unwrap(), r);
+        assert_eq!(Refine::parse(r#"{"method":"none"}"#).unwrap(), Refine::None);
+        for bad in [
+            r#"{"method":"arap","lambda":-1,"iterations":3}"#,
+            r#"{"method":"arap","lambda":0.1}"#,
+            r#"{"method":"arap","lambda":0.1,"iterations":3,"extra":1}"#,
+            r#"{"method":"laplace"}"#,
+            "[1]",
+            "not json",
+        ] {
+            assert!(Refine::parse(bad).is_err(), "{bad}");
+        }
+    }
+}
