@@ -12,8 +12,12 @@ Every handle vertex gets its target-frame position as a SPEC 5 `{"vertices": [i]
 Methods on the same pairs and handles (SPEC 8):
 
   model    nsdp deform --model M --refine none: the network's field alone (SPEC 1)
-  refine   nsdp deform --model M --refine arap: the field refined by ARAP with a data term; lambda and the
-           iteration count from the model's metadata, or --refine-lambda / --refine-iterations
+  refine   the field refined by ARAP with a data term (nsdp deform --refine arap), run as
+           nsdp deform --model M --prediction <model's output> (the same result without rerunning the
+           networks); lambda and the iteration count from the model's metadata, or --refine-lambda /
+           --refine-iterations. It needs the model's output of the same pair and handle set: the model jobs
+           run first (also when only refine is asked for), and a refine job whose model output is missing or
+           failed is reported failed
   arap     nsdp deform --method arap --iterations N (--arap-iterations; no network)
   arap-igl libigl arap_precomputation / arap_solve, the same N: a cross-check of nsdp's ARAP
   harmonic nsdp deform --method harmonic: the handles' displacements spread harmonically (no network)
@@ -223,13 +227,15 @@ def result_name(method, hset, settings):
 
 
 def deform_command(job, source, handles, pred):
-    """The `nsdp deform` argv of a job of method model, refine, arap or harmonic."""
+    """The `nsdp deform` argv of a job of method model, refine, arap or harmonic. refine refines the model's
+    output (job["prediction"], in the pair's folder) with `--prediction`: the model is read for its
+    `nsdp.refine` only, so the networks do not run twice."""
     cmd = [job["nsdp"], "deform", "--mesh", str(source), "--handles", str(handles), "-o", str(pred)]
     method = job["method"]
     if method == "model":
         cmd += ["--model", job["model"], "--refine", "none", "--seed", "0"]
     elif method == "refine":
-        cmd += ["--model", job["model"], "--refine", "arap", "--seed", "0"]
+        cmd += ["--model", job["model"], "--prediction", str(Path(job["folder"]) / job["prediction"])]
         if job.get("refine_lambda") is not None:
             cmd += ["--lambda", number_text(job["refine_lambda"])]
         if job.get("refine_iterations") is not None:
@@ -252,6 +258,9 @@ def run_job(job):
         return json.loads(result_path.read_text())
     source, target = folder / "source.obj", folder / "target.obj"
     handles = folder / f"handles_{job['handles']}.json" if job["handles"] else None
+    missing = missing_prediction(job)
+    if missing:
+        return {"error": missing}
     start = time.time()
     try:
         if job["method"] == "none":
@@ -277,6 +286,21 @@ def run_job(job):
     return result
 
 
+def missing_prediction(job):
+    """Why a refine job cannot run (its model output is not there, or the model run failed), or None."""
+    if not job.get("prediction"):
+        return None
+    folder = Path(job["folder"])
+    required = folder / job["requires"]
+    if not required.exists():
+        return f"refine: no model output {required} (the model run failed or did not run)"
+    if "error" in json.loads(required.read_text()):
+        return f"refine: the model run failed ({required})"
+    if not (folder / job["prediction"]).exists():
+        return f"refine: no model output {folder / job['prediction']}"
+    return None
+
+
 def job_settings(args, nsdp, model_tag):
     """What make_jobs needs from the command line."""
     return {"nsdp": nsdp, "model": str(args.model) if args.model else None, "model_tag": model_tag,
@@ -286,7 +310,12 @@ def job_settings(args, nsdp, model_tag):
 
 def make_jobs(cases, methods, settings):
     """Interleaved over pairs, so that an interrupted run still covers every split evenly. `settings`:
-    job_settings (nsdp, model, model_tag, arap_iterations, refine_lambda, refine_iterations, recompute)."""
+    job_settings (nsdp, model, model_tag, arap_iterations, refine_lambda, refine_iterations, recompute).
+    refine implies the model jobs (the output it refines; aggregate shows them only when asked for); a refine
+    job names that output ("prediction", the mesh; "requires", its result) and run_jobs runs it after them."""
+    implied = "refine" in methods and "model" not in methods  # not recomputed: --recompute names methods
+    if implied:
+        methods = [*methods, "model"]
     jobs = []
     for case in sorted(cases, key=lambda c: (c["index"], SPLIT_STREAMS[c["split"]])):
         base = {"folder": case["folder"], "nsdp": settings["nsdp"], "split": case["split"], "index": case["index"],
@@ -303,27 +332,48 @@ def make_jobs(cases, methods, settings):
                     job["arap_iterations"] = settings["arap_iterations"]
                 if method in NETWORK_METHODS:
                     job["model"] = settings["model"]
+                if method == "model" and implied:
+                    job["recompute"] = False
                 if method == "refine":
                     job["refine_lambda"] = settings.get("refine_lambda")
                     job["refine_iterations"] = settings.get("refine_iterations")
+                    model_stem = output_stem("model", hset, settings)
+                    job["prediction"], job["requires"] = f"{model_stem}.obj", f"result_{model_stem}.json"
                 jobs.append(job)
     return jobs
 
 
+def job_phases(jobs):
+    """(first, second, same): the indices of the distinct jobs (by pair folder and result file; a job listed
+    twice runs once) without and with a model output to refine, and for every job the index of the distinct
+    job whose result it takes."""
+    seen, same, first, second = {}, [], [], []
+    for k, job in enumerate(jobs):
+        key = (job["folder"], job["result"])
+        if key not in seen:
+            seen[key] = k
+            (second if job.get("prediction") else first).append(k)
+        same.append(seen[key])
+    return first, second, same
+
+
 def run_jobs(jobs, workers):
-    """Runs the jobs on `workers` processes with progress on stderr; results in job order."""
+    """Runs the jobs on `workers` processes with progress on stderr, in two phases: every job that needs no
+    earlier output, then the refine jobs (each reads its model output); results in job order."""
+    first, second, same = job_phases(jobs)
     results = [None] * len(jobs)
-    start, done = time.time(), 0
+    total, start, done = len(first) + len(second), time.time(), 0
     with cf.ProcessPoolExecutor(max_workers=workers) as pool:
-        futures = {pool.submit(run_job, job): k for k, job in enumerate(jobs)}
-        for future in cf.as_completed(futures):
-            results[futures[future]] = future.result()
-            done += 1
-            if done % 50 == 0 or done == len(jobs):
-                rate = done / max(time.time() - start, 1e-9)
-                print(f"  {done}/{len(jobs)} jobs, {time.time() - start:.0f} s, "
-                      f"eta {(len(jobs) - done) / rate:.0f} s", file=sys.stderr, flush=True)
-    return results
+        for phase in (first, second):
+            futures = {pool.submit(run_job, jobs[k]): k for k in phase}
+            for future in cf.as_completed(futures):
+                results[futures[future]] = future.result()
+                done += 1
+                if done % 50 == 0 or done == total:
+                    rate = done / max(time.time() - start, 1e-9)
+                    print(f"  {done}/{total} jobs, {time.time() - start:.0f} s, "
+                          f"eta {(total - done) / rate:.0f} s", file=sys.stderr, flush=True)
+    return [results[k] for k in same]
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -492,7 +542,7 @@ def report(rows, failures, args, context):
               f"{args.patch_radius[0]:g}–{args.patch_radius[1]:g} model units).",
               "- Methods (SPEC 8): NSDP network = `nsdp deform --refine none`; NSDP + ARAP refinement = "
               "`nsdp deform --refine arap` (ARAP energy plus λ·d̄·‖x − y‖² to the network's y, handles exact, "
-              "started from y"
+              "started from y; run as `--prediction` on the network's output"
               + (f"; `--lambda {number_text(args.refine_lambda)}`" if args.refine_lambda is not None else "")
               + (f"; `--iterations {args.refine_iterations}`" if args.refine_iterations is not None else "")
               + f"); ARAP (nsdp) = `nsdp deform --method arap --iterations {args.arap_iterations}` (λ = 0, "

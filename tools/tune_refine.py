@@ -3,13 +3,14 @@
 
 On the val split only (tools/synthquad split_parts: half the pairs seen identities x training motions, half
 new identities x all motions; no S1 or S2 pair), with tools/evaluate.py's pairs, handles (release and free),
-cache and metrics, this runs for every (lambda, N) of the grid
+cache and metrics, this runs the network once per pair and handle set (`nsdp deform --refine none`, also the
+table's network row), then refines that output for every (lambda, N) of the grid
 
-  nsdp deform --model M --refine arap --lambda L --iterations N
+  nsdp deform --model M --prediction <network output> --lambda L --iterations N
 
-plus the baselines `nsdp deform --refine none` (the network alone) and `nsdp deform --method arap
---iterations A` (A = --arap-iterations, default 50), and prints a table of mean l2 / CD / FNC per (lambda, N)
-and handle set, then the pick.
+(= `nsdp deform --refine arap --lambda L --iterations N`, without rerunning the networks), plus the baseline
+`nsdp deform --method arap --iterations A` (A = --arap-iterations, default 50), and prints a table of mean
+l2 / CD / FNC per (lambda, N) and handle set, then the pick.
 
 Rule. For a candidate c and handle set h, l2_c(h), CD_c(h), FNC_c(h) are the means over the val pairs on which
 both c and ARAP succeeded, and l2_A(h), CD_A(h), FNC_A(h) ARAP's over the same pairs. The score is
@@ -27,6 +28,8 @@ run in the background:
 
   nice -n 10 python tools/tune_refine.py > target/eval/tune_refine.out 2> /tmp/tune_refine.log &
   nice -n 10 python tools/tune_refine.py --pairs 10 --lambdas 0,1e-3 --iterations 5,20   # quick look
+
+A refine job whose network output failed is counted failed (and its pair left out of that candidate's means).
 """
 
 from __future__ import annotations
@@ -169,7 +172,8 @@ def main(argv=None):
     for lam in args.lambdas:
         for n in args.iterations:
             jobs = E.make_jobs(cases, ["refine"], {**settings, "refine_lambda": lam, "refine_iterations": n})
-            groups.append(("refine", lam, n, jobs))
+            # the model jobs make_jobs adds are the network group's; run_jobs runs refine after them
+            groups.append(("refine", lam, n, [j for j in jobs if j["method"] == "refine"]))
     flat = [job for *_, jobs in groups for job in jobs]
     print(f"{len(flat)} jobs: {len(args.lambdas)} × {len(args.iterations)} grid points + network + ARAP, "
           f"{len(cases)} pairs × {len(E.HANDLE_SETS)} handle sets", file=sys.stderr, flush=True)

@@ -1,7 +1,7 @@
 """tools/evaluate.py and tools/tune_refine.py. The pure parts (cache names, commands, table, verdict, the pick
-rule) need nothing; the end-to-end run (2 pairs per split, a random tiny model) needs the real nsdp binary and
-the synthquad cache of the repository (skipped when either is missing; `cargo build --release` and
-`python -m synthquad build --splits train s2 val` make them)."""
+rule) need nothing; the end-to-end run (2 pairs per split, a random tiny model, or models/default.safetensors
+where torch is missing) needs the real nsdp binary and the synthquad cache of the repository (skipped when
+either is missing; `cargo build --release` and `python -m synthquad build --splits train s2 val` make them)."""
 
 import json
 import subprocess
@@ -38,11 +38,16 @@ def run(tmp_path_factory):
     cached = {p.stem for p in (DATA / f"seed0-v{GENERATOR_VERSION}").glob("*.npz")}
     if not names <= cached:
         pytest.skip(f"synthquad cache {DATA} incomplete (python -m synthquad build --splits train s2 val)")
-    pytest.importorskip("torch", reason="tools/export_weights.py --random needs torch")
     tmp = tmp_path_factory.mktemp("evaluate")
     model = tmp / "tiny.safetensors"
-    subprocess.run([sys.executable, str(TOOLS / "export_weights.py"), "--random", "--seed", "3", "--config",
-                    str(TOOLS / "train_config" / "tiny.yaml"), "-o", str(model)], check=True, capture_output=True)
+    try:
+        import torch  # noqa: F401  (tools/export_weights.py --random needs it)
+        subprocess.run([sys.executable, str(TOOLS / "export_weights.py"), "--random", "--seed", "3", "--config",
+                        str(TOOLS / "train_config" / "tiny.yaml"), "-o", str(model)], check=True, capture_output=True)
+    except ImportError:
+        model = REPO / "models" / "default.safetensors"
+        if not model.is_file():
+            pytest.skip("no torch for a random tiny model, and no models/default.safetensors")
     doc = tmp / "MODEL.md"
     doc.write_text(DOC)
     out = tmp / "eval"
@@ -122,6 +127,19 @@ def test_refined_rows_put_the_handles_on_their_targets(run):
     assert all(r["handle_l2"] < 1e-10 for r in rows)  # OBJ keeps 6 decimals
     model = {(r["split"], r["handles"]): r for r in run["rows"] if r["method"] == "model"}
     assert all(r["l2"] != model[(r["split"], r["handles"])]["l2"] for r in rows)
+
+
+def test_refine_of_the_model_output_equals_in_process_refinement(run, tmp_path):
+    """refine runs `--prediction` on the model's output; `nsdp deform --refine arap` gives the same mesh."""
+    folder = run["cache"] / "val" / "0000"
+    stem = next(folder.glob("model-*_refine-arap_free.obj")).stem
+    out = tmp_path / "in_process.obj"
+    subprocess.run([str(NSDP), "deform", "--mesh", str(folder / "source.obj"), "--handles",
+                    str(folder / "handles_free.json"), "--model", str(run["model"]), "--refine", "arap", "--seed",
+                    "0", "--threads", "1", "-q", "-o", str(out)], check=True)
+    ours, _ = read_obj(folder / f"{stem}.obj")
+    theirs, _ = read_obj(out)
+    assert np.abs(ours - theirs).max() < 2e-6  # OBJ keeps 6 decimals
 
 
 def test_update_doc_inserts_into_metrics_and_replaces_only_its_section(run):
@@ -206,13 +224,45 @@ def test_jobs_and_their_nsdp_deform_commands():
     head = ["/x/nsdp", "deform", "--mesh", "S.obj", "--handles", "H.json", "-o", "P.obj"]
     tail = ["--threads", "1", "-q"]
     assert cmd["model", "free"] == head + ["--model", "/m/M.safetensors", "--refine", "none", "--seed", "0"] + tail
-    assert cmd["refine", "free"] == head + ["--model", "/m/M.safetensors", "--refine", "arap", "--seed", "0",
+    assert cmd["refine", "free"] == head + ["--model", "/m/M.safetensors", "--prediction",
+                                            "/c/s1/0000/model-abcdef012345_refine-none_free.obj",
                                             "--lambda", "0.0003", "--iterations", "20"] + tail
     assert cmd["arap", "release"] == head + ["--method", "arap", "--iterations", "50"] + tail
     assert cmd["harmonic", "release"] == head + ["--method", "harmonic"] + tail
     default = evaluate.make_jobs(cases[:1], ["refine"], SETTINGS)[0]
     assert "--lambda" not in evaluate.deform_command(default, "S", "H", "P")
     assert "--iterations" not in evaluate.deform_command(default, "S", "H", "P")
+
+
+def test_refine_jobs_refine_the_model_output_and_run_after_it():
+    cases = [{"split": "val", "index": i, "folder": f"/c/val/{i:04d}"} for i in range(2)]
+    jobs = evaluate.make_jobs(cases, ["refine", "arap"], {**SETTINGS, "recompute": True})
+    assert [(j["index"], j["method"], j["handles"]) for j in jobs[:3]] == [(0, "model", "release"),
+                                                                           (0, "refine", "release"),
+                                                                           (0, "arap", "release")]
+    assert len(jobs) == 2 * 3 * len(evaluate.HANDLE_SETS)
+    refine = [j for j in jobs if j["method"] == "refine"]
+    model = {(j["folder"], j["handles"]): j for j in jobs if j["method"] == "model"}
+    for j in refine:
+        m = model[j["folder"], j["handles"]]
+        assert j["prediction"] == f"{m['stem']}.obj" and j["requires"] == m["result"] and j["recompute"]
+        assert not m["recompute"]  # implied by refine, not asked for: --recompute does not rerun it
+    asked = evaluate.make_jobs(cases, ["model", "refine"], {**SETTINGS, "recompute": True})
+    assert all(j["recompute"] for j in asked)
+    first, second, same = evaluate.job_phases(jobs + jobs[:2])
+    assert sorted(first + second) == list(range(len(jobs))) and same[-2:] == [0, 1]
+    assert {jobs[k]["method"] for k in second} == {"refine"} and "refine" not in {jobs[k]["method"] for k in first}
+
+
+def test_refine_fails_without_its_model_output(tmp_path):
+    job = evaluate.make_jobs([{"split": "val", "index": 0, "folder": str(tmp_path)}], ["refine"], SETTINGS)[1]
+    assert job["method"] == "refine"
+    assert "no model output" in evaluate.run_job(job)["error"]
+    (tmp_path / job["requires"]).write_text(json.dumps({"error": "nsdp deform: exit 2: boom"}))
+    assert "the model run failed" in evaluate.run_job(job)["error"]
+    (tmp_path / job["requires"]).write_text(json.dumps({"l2": 1.0}))
+    assert "no model output" in evaluate.run_job(job)["error"]  # the result without its mesh
+    assert not (tmp_path / job["result"]).exists()
 
 
 def test_s1_and_s2_keep_their_pair_streams_and_val_has_its_own():
