@@ -3,10 +3,13 @@
 //!
 //!   E(x, R) = Σ_i Σ_{j∈N(i)} w_ij ‖(x_i − x_j) − R_i (p_i − p_j)‖² + λ·d̄ · Σ_i ‖x_i − y_i‖²,   x_h = t_h
 //!
-//! Local step: every R_i is the rotation closest to the edge map of node i (Horn's quaternion method: the
-//! top eigenvector of a 4×4 symmetric matrix, so the result is always a proper rotation — the
-//! sign-corrected SVD solution without an SVD). Global step: (L + λ·d̄·I) x_f = b over the free nodes, one
-//! Cholesky factorisation per mesh, handle set and λ, reused by every iteration and every new set of targets.
+//! Local step: every R_i is the rotation that maximises tr(Rᵀ A_i), A_i = Σ_j w_ij (x_i − x_j)(p_i − p_j)ᵀ —
+//! the sign-corrected SVD solution, found without an SVD by rotating a unit quaternion from the previous
+//! iteration's rotation (Newton steps on SO(3), with the gradient step of Müller, Bender, Chentanez, Macklin
+//! 2016, "A robust method to extract the rotational part of deformations", where the Hessian is not
+//! positive): always a proper rotation, two or three cheap steps per node once warm. Global step:
+//! (L + λ·d̄·I) x_f = b over the free nodes, one Cholesky factorisation per mesh, handle set and λ, reused by
+//! every iteration and every new set of targets.
 
 use rayon::prelude::*;
 
@@ -15,6 +18,11 @@ use crate::{GeomError, Point3};
 
 type Vec3 = [f64; 3];
 type Mat3 = [[f64; 3]; 3];
+type Quat = [f64; 4];
+
+/// Most steps of one rotation fit (Newton converges in a handful once warm; a cold start far from the
+/// answer takes quarter-turn steps first).
+const ROTATION_STEPS: usize = 30;
 
 /// A factorised ARAP problem: one welded surface, one set of handle vertices, one λ.
 pub struct Arap<'a> {
@@ -89,11 +97,14 @@ impl<'a> Arap<'a> {
         }
         let shift = self.lambda * s.mean_diagonal();
         let unknowns = &self.system.unknowns;
+        let mut rotations: Vec<Quat> = vec![[1.0, 0.0, 0.0, 0.0]; s.node_count()];
         for _ in 0..iterations {
-            let rotations: Vec<Mat3> = (0..s.node_count())
-                .into_par_iter()
-                .map(|i| if s.in_face(i) { best_rotation(s, &x, i) } else { IDENTITY })
+            rotations = rotations
+                .par_iter()
+                .enumerate()
+                .map(|(i, &q)| if s.in_face(i) { best_rotation(s, &x, i, q) } else { q })
                 .collect();
+            let matrices: Vec<Mat3> = rotations.par_iter().map(|&q| quaternion_matrix(q)).collect();
             let mut rhs: Vec<Vec3> = unknowns
                 .par_iter()
                 .map(|&i| {
@@ -104,7 +115,7 @@ impl<'a> Arap<'a> {
                     for &(j, w) in s.neighbours(i) {
                         let j = j as usize;
                         let e = sub(rest[i], rest[j]);
-                        let r = add(mul(&rotations[i], e), mul(&rotations[j], e));
+                        let r = add(mul(&matrices[i], e), mul(&matrices[j], e));
                         for c in 0..3 {
                             b[c] += 0.5 * w * r[c];
                         }
@@ -176,81 +187,96 @@ pub fn harmonic_deform(surface: &Surface, targets: &[Option<Point3>]) -> Result<
     Ok(surface.to_vertices(&x))
 }
 
-const IDENTITY: Mat3 = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-
-/// The rotation R_i minimising Σ_j w_ij ‖(x_i − x_j) − R (p_i − p_j)‖².
-fn best_rotation(s: &Surface, x: &[Vec3], i: usize) -> Mat3 {
+/// The rotation R_i minimising Σ_j w_ij ‖(x_i − x_j) − R (p_i − p_j)‖², from the start `q`.
+fn best_rotation(s: &Surface, x: &[Vec3], i: usize, q: Quat) -> Quat {
     let (pi, xi) = (s.rest(i), x[i]);
-    let mut cov = [[0.0f64; 3]; 3]; // Σ w a bᵀ, a = rest edge, b = current edge
+    let mut a = [[0.0f64; 3]; 3]; // Σ w b aᵀ, b = current edge, a = rest edge
     for &(j, w) in s.neighbours(i) {
-        let (a, b) = (sub(pi, s.rest(j as usize)), sub(xi, x[j as usize]));
+        let (e, b) = (sub(pi, s.rest(j as usize)), sub(xi, x[j as usize]));
         for r in 0..3 {
             for c in 0..3 {
-                cov[r][c] += w * a[r] * b[c];
+                a[r][c] += w * b[r] * e[c];
             }
         }
     }
-    rotation_from_covariance(&cov)
+    closest_rotation(&a, q)
 }
 
-/// argmax over rotations R of Σ bᵀ R a given `cov` = Σ a bᵀ (Horn 1987, closed form with unit quaternions).
-fn rotation_from_covariance(m: &Mat3) -> Mat3 {
-    let [[sxx, sxy, sxz], [syx, syy, syz], [szx, szy, szz]] = *m;
-    let n = [
-        [sxx + syy + szz, syz - szy, szx - sxz, sxy - syx],
-        [syz - szy, sxx - syy - szz, sxy + syx, szx + sxz],
-        [szx - sxz, sxy + syx, -sxx + syy - szz, syz + szy],
-        [sxy - syx, szx + sxz, syz + szy, -sxx - syy + szz],
+/// argmax over rotations R of tr(Rᵀ A), by rotating `q` by ω until ω vanishes. With M = A Rᵀ, the gradient
+/// is g = Σ_k r_k × a_k (columns r_k of R, a_k of A) and the Hessian tr(M)·I − sym(M): a Newton step
+/// ω = H⁻¹ g where H is positive definite (near the optimum), else Müller et al.'s step g / |tr M|.
+fn closest_rotation(a: &Mat3, mut q: Quat) -> Quat {
+    let size = a.iter().flatten().map(|v| v * v).sum::<f64>().sqrt();
+    if size == 0.0 || !size.is_finite() {
+        return q;
+    }
+    for _ in 0..ROTATION_STEPS {
+        let r = quaternion_matrix(q);
+        let mut m = [[0.0; 3]; 3]; // A Rᵀ
+        for i in 0..3 {
+            for j in 0..3 {
+                m[i][j] = a[i][0] * r[j][0] + a[i][1] * r[j][1] + a[i][2] * r[j][2];
+            }
+        }
+        let g = [m[2][1] - m[1][2], m[0][2] - m[2][0], m[1][0] - m[0][1]];
+        let trace = m[0][0] + m[1][1] + m[2][2];
+        let h = [0, 1, 2].map(|i| [0, 1, 2].map(|j| (if i == j { trace } else { 0.0 }) - 0.5 * (m[i][j] + m[j][i])));
+        let omega = solve_positive(&h, g, 1e-9 * size).unwrap_or_else(|| g.map(|c| c / (trace.abs() + 1e-9 * size)));
+        let angle = (omega[0] * omega[0] + omega[1] * omega[1] + omega[2] * omega[2]).sqrt();
+        if angle < 1e-13 {
+            break;
+        }
+        // A Newton step is only trusted up to a quarter turn.
+        let clamped = angle.min(std::f64::consts::FRAC_PI_2);
+        let (sin, cos) = (0.5 * clamped).sin_cos();
+        let axis = omega.map(|c| c / angle * sin);
+        q = normalized(multiply([cos, axis[0], axis[1], axis[2]], q));
+    }
+    q
+}
+
+/// H⁻¹ g when the symmetric H is positive definite with every pivot above `floor`.
+fn solve_positive(h: &Mat3, g: Vec3, floor: f64) -> Option<Vec3> {
+    let minor = h[0][0] * h[1][1] - h[0][1] * h[1][0];
+    let cof = [
+        h[1][1] * h[2][2] - h[1][2] * h[2][1],
+        h[1][2] * h[2][0] - h[1][0] * h[2][2],
+        h[1][0] * h[2][1] - h[1][1] * h[2][0],
     ];
-    let q = top_eigenvector(n);
-    let len = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-    let [w, x, y, z] = q.map(|c| c / len);
+    let det = h[0][0] * cof[0] + h[0][1] * cof[1] + h[0][2] * cof[2];
+    if !(h[0][0] > floor && minor > floor * h[0][0] && det > floor * minor) {
+        return None;
+    }
+    let inv = [
+        [cof[0], h[0][2] * h[2][1] - h[0][1] * h[2][2], h[0][1] * h[1][2] - h[0][2] * h[1][1]],
+        [cof[1], h[0][0] * h[2][2] - h[0][2] * h[2][0], h[0][2] * h[1][0] - h[0][0] * h[1][2]],
+        [cof[2], h[0][1] * h[2][0] - h[0][0] * h[2][1], h[0][0] * h[1][1] - h[0][1] * h[1][0]],
+    ];
+    Some([0, 1, 2].map(|i| (inv[i][0] * g[0] + inv[i][1] * g[1] + inv[i][2] * g[2]) / det))
+}
+
+/// Hamilton product: the rotation of `p` after that of `q`.
+fn multiply(p: Quat, q: Quat) -> Quat {
+    [
+        p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3],
+        p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2],
+        p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1],
+        p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0],
+    ]
+}
+
+fn normalized(q: Quat) -> Quat {
+    let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+    q.map(|c| c / n)
+}
+
+/// The rotation matrix of a unit quaternion (w, x, y, z).
+fn quaternion_matrix([w, x, y, z]: Quat) -> Mat3 {
     [
         [1.0 - 2.0 * (y * y + z * z), 2.0 * (x * y - z * w), 2.0 * (x * z + y * w)],
         [2.0 * (x * y + z * w), 1.0 - 2.0 * (x * x + z * z), 2.0 * (y * z - x * w)],
         [2.0 * (x * z - y * w), 2.0 * (y * z + x * w), 1.0 - 2.0 * (x * x + y * y)],
     ]
-}
-
-/// Eigenvector of the largest eigenvalue of a symmetric 4×4 matrix, by cyclic Jacobi rotations.
-fn top_eigenvector(mut a: [[f64; 4]; 4]) -> [f64; 4] {
-    let mut v = [[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
-    let total: f64 = a.iter().flatten().map(|x| x * x).sum();
-    for _sweep in 0..32 {
-        let off: f64 = (0..4).flat_map(|p| (p + 1..4).map(move |q| (p, q))).map(|(p, q)| a[p][q] * a[p][q]).sum();
-        if off <= 1e-30 * total {
-            break;
-        }
-        for p in 0..3 {
-            for q in p + 1..4 {
-                let apq = a[p][q];
-                if apq == 0.0 {
-                    continue;
-                }
-                let theta = (a[q][q] - a[p][p]) / (2.0 * apq);
-                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
-                let c = 1.0 / (t * t + 1.0).sqrt();
-                let s = t * c;
-                for row in a.iter_mut() {
-                    let (kp, kq) = (row[p], row[q]);
-                    row[p] = c * kp - s * kq;
-                    row[q] = s * kp + c * kq;
-                }
-                let (rp, rq) = (a[p], a[q]);
-                for k in 0..4 {
-                    a[p][k] = c * rp[k] - s * rq[k];
-                    a[q][k] = s * rp[k] + c * rq[k];
-                }
-                for row in v.iter_mut() {
-                    let (kp, kq) = (row[p], row[q]);
-                    row[p] = c * kp - s * kq;
-                    row[q] = s * kp + c * kq;
-                }
-            }
-        }
-    }
-    let top = (1..4).fold(0, |best, k| if a[k][k] > a[best][best] { k } else { best });
-    [v[0][top], v[1][top], v[2][top], v[3][top]]
 }
 
 fn mul(r: &Mat3, e: Vec3) -> Vec3 {
@@ -283,25 +309,25 @@ mod tests {
         let mut rng = Rng::new(3);
         for case in 0..50 {
             let r0 = rotation([rng.next_f64() - 0.5, rng.next_f64() - 0.5, rng.next_f64() - 0.5], 3.0 * rng.next_f64());
-            let mut cov = [[0.0; 3]; 3];
+            let mut m = [[0.0; 3]; 3]; // Σ b aᵀ with b = R0 a
             for _ in 0..6 {
                 let a = [rng.next_f64() - 0.5, rng.next_f64() - 0.5, rng.next_f64() - 0.5];
                 let b = mul(&r0, a);
                 for r in 0..3 {
                     for c in 0..3 {
-                        cov[r][c] += a[r] * b[c];
+                        m[r][c] += b[r] * a[c];
                     }
                 }
             }
-            let r = rotation_from_covariance(&cov);
+            let r = quaternion_matrix(closest_rotation(&m, [1.0, 0.0, 0.0, 0.0]));
             for i in 0..3 {
                 for j in 0..3 {
                     assert!((r[i][j] - r0[i][j]).abs() < 1e-9, "case {case}: {r:?} vs {r0:?}");
                 }
             }
-            // A mirrored edge map: the best rotation, still det +1.
-            let mirrored = [cov[0], cov[1], cov[2].map(|c| -c)];
-            let r = rotation_from_covariance(&mirrored);
+            // A mirrored edge map: still a rotation (det +1).
+            let mirrored = [m[0], m[1], m[2].map(|c| -c)];
+            let r = quaternion_matrix(closest_rotation(&mirrored, [1.0, 0.0, 0.0, 0.0]));
             let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
                 - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
                 + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]);
