@@ -7,7 +7,7 @@
 //! let mesh = Mesh::read_obj("fox.obj".as_ref())?;
 //! let canonical = deformer.canonicalize(mesh, &Options::default())?;    // backward network, once
 //! let handles = HandleFile::read("lift.json".as_ref())?;
-//! let out = deformer.deform(&canonical, &handles)?;                     // forward network, per edit
+//! let out = deformer.deform(&canonical, &handles)?;   // forward network + the model's refinement, per edit
 //! out.write_obj("out.obj".as_ref())?;
 //! # Ok::<(), nsdp::Error>(())
 //! ```

@@ -206,13 +206,16 @@ impl Deformer {
         Ok(ForwardInput { cloud, canonical, handles: vertex_handles })
     }
 
-    /// Deforms a canonicalised source with `handles`: the output mesh, in the source's units.
+    /// Deforms a canonicalised source with `handles` as `nsdp deform` does by default: the network, then the
+    /// model's refinement (`nsdp.refine`, SPEC 8). The output mesh is in the source's units.
     pub fn deform(&self, canonical: &Canonical, handles: &HandleFile) -> Result<Mesh, Error> {
-        Ok(Mesh { vertices: self.deform_vertices(canonical, handles)?.0, faces: canonical.source.faces.clone() })
+        let refine = Refine::of_model(&self.model)?;
+        let vertices = self.deform_refined(canonical, handles, refine)?.vertices;
+        Ok(Mesh { vertices, faces: canonical.source.faces.clone() })
     }
 
-    /// The deformed vertex positions, in the source's units (the faces are the source's), and how far the
-    /// handle vertices are from their targets (model units).
+    /// The network's field (SPEC 1, no refinement) at every vertex, in the source's units (the faces are the
+    /// source's), and how far the handle vertices are from their targets (model units).
     pub fn deform_vertices(
         &self,
         canonical: &Canonical,
