@@ -187,6 +187,44 @@ fn relabel(bytes: &[u8]) -> Vec<u8> {
     safetensors::tensor::serialize(tensors, Some(metadata)).unwrap()
 }
 
+/// The small golden model with `nsdp.refine` set to `value`.
+fn with_refine(value: &str) -> Vec<u8> {
+    let bytes = std::fs::read(model()).unwrap();
+    let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let mut metadata = header.metadata().clone().unwrap();
+    metadata.insert("nsdp.refine".into(), value.into());
+    let tensors: Vec<(String, safetensors::tensor::TensorView)> =
+        file.iter().map(|(n, v)| (n.to_string(), v)).collect();
+    safetensors::tensor::serialize(tensors, Some(metadata)).unwrap()
+}
+
+#[test]
+fn the_models_refinement_is_used_and_a_bad_one_refused() {
+    let dir = temp_dir("model-refine");
+    let (mesh, handles, _) = mesh_case(&dir);
+    let out = dir.join("out.obj");
+    let (m, h, o) = (mesh.to_str().unwrap(), handles.to_str().unwrap(), out.to_str().unwrap());
+    let good = dir.join("good.safetensors");
+    std::fs::write(&good, with_refine(r#"{"method":"arap","lambda":0.25,"iterations":3}"#)).unwrap();
+    let run = nsdp(&["deform", "--mesh", m, "--handles", h, "-o", o, "--model", good.to_str().unwrap()]);
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{stderr}");
+    assert!(stderr.contains("refine arap (λ 0.25, 3 iterations)"), "{stderr}");
+    let none = dir.join("none.safetensors");
+    std::fs::write(&none, with_refine(r#"{"method":"none"}"#)).unwrap();
+    let run = nsdp(&["deform", "--mesh", m, "--handles", h, "-o", o, "--model", none.to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&run.stderr).contains("refine none"), "a model may ship unrefined");
+    std::fs::remove_file(&out).unwrap();
+    let bad = dir.join("bad.safetensors");
+    std::fs::write(&bad, with_refine(r#"{"method":"arap","lambda":"big"}"#)).unwrap();
+    assert_bad_input(
+        &["deform", "--mesh", m, "--handles", h, "-o", o, "--model", bad.to_str().unwrap()],
+        &out,
+        "nsdp.refine",
+    );
+}
+
 #[test]
 fn info_shows_config_and_metadata() {
     let run = nsdp(&["info", "--model", &model()]);

@@ -4,6 +4,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+pytest.importorskip("torch", reason="tools/diagnose.py imports torch at start")
+
 TOOLS = Path(__file__).resolve().parents[1]
 
 
