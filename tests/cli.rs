@@ -177,11 +177,15 @@ fn small_config_with(change: impl Fn(&mut nsdp_nn::Config)) -> nsdp_nn::Config {
 
 /// A model file whose tensors are `bytes`' but whose `nsdp.config` claims the small golden config.
 fn relabel(bytes: &[u8]) -> Vec<u8> {
-    let golden = Golden::load("small.safetensors");
+    with_metadata(bytes, "nsdp.config", &Golden::load("small.safetensors").metadata["config"])
+}
+
+/// `bytes` (a safetensors file) with the metadata `key` set to `value`.
+fn with_metadata(bytes: &[u8], key: &str, value: &str) -> Vec<u8> {
     let file = safetensors::SafeTensors::deserialize(bytes).unwrap();
     let (_, header) = safetensors::SafeTensors::read_metadata(bytes).unwrap();
     let mut metadata = header.metadata().clone().unwrap();
-    metadata.insert("nsdp.config".into(), golden.metadata["config"].clone());
+    metadata.insert(key.into(), value.into());
     let tensors: Vec<(String, safetensors::tensor::TensorView)> =
         file.iter().map(|(n, v)| (n.to_string(), v)).collect();
     safetensors::tensor::serialize(tensors, Some(metadata)).unwrap()
@@ -189,14 +193,7 @@ fn relabel(bytes: &[u8]) -> Vec<u8> {
 
 /// The small golden model with `nsdp.refine` set to `value`.
 fn with_refine(value: &str) -> Vec<u8> {
-    let bytes = std::fs::read(model()).unwrap();
-    let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
-    let mut metadata = header.metadata().clone().unwrap();
-    metadata.insert("nsdp.refine".into(), value.into());
-    let tensors: Vec<(String, safetensors::tensor::TensorView)> =
-        file.iter().map(|(n, v)| (n.to_string(), v)).collect();
-    safetensors::tensor::serialize(tensors, Some(metadata)).unwrap()
+    with_metadata(&std::fs::read(model()).unwrap(), "nsdp.refine", value)
 }
 
 #[test]
@@ -204,7 +201,7 @@ fn the_models_refinement_is_used_and_a_bad_one_refused() {
     let dir = temp_dir("model-refine");
     let (mesh, handles, _) = mesh_case(&dir);
     let out = dir.join("out.obj");
-    let (m, h, o) = (mesh.to_str().unwrap(), handles.to_str().unwrap(), out.to_str().unwrap());
+    let [m, h, o] = [&mesh, &handles, &out].map(|p| p.to_str().unwrap());
     let good = dir.join("good.safetensors");
     std::fs::write(&good, with_refine(r#"{"method":"arap","lambda":0.25,"iterations":3}"#)).unwrap();
     let run = nsdp(&["deform", "--mesh", m, "--handles", h, "-o", o, "--model", good.to_str().unwrap()]);
@@ -293,7 +290,7 @@ fn method_options_that_do_not_fit_are_refused() {
     let dir = temp_dir("method-options");
     let (mesh, handles, _) = mesh_case(&dir);
     let out = dir.join("out.obj");
-    let (m, h, o) = (mesh.to_str().unwrap(), handles.to_str().unwrap(), out.to_str().unwrap());
+    let [m, h, o] = [&mesh, &handles, &out].map(|p| p.to_str().unwrap());
     let base = ["deform", "--mesh", m, "--handles", h, "-o", o];
     for (extra, expect) in [
         (&["--method", "arap", "--refine", "none"][..], "--refine goes with --method nsdp only"),
