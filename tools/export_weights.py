@@ -24,7 +24,7 @@ import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from nsdp_ref.config import Config  # noqa: E402
+from nsdp_ref.config import Config, config_from_document  # noqa: E402
 from nsdp_ref.model import NSDP  # noqa: E402
 from nsdp_ref.modelfile import (  # noqa: E402
     NETWORKS, ModelFileError, check_state, expected_shapes, infer_config, load_model, save_model, strip_untracked,
@@ -72,24 +72,17 @@ def paired_state(forward: str | Path, backward: str | Path) -> dict[str, torch.T
 
 
 def read_config(path: str | Path) -> Config:
-    """The release's YAML (model.encoder_kwargs / model.decoder_kwargs) or an nsdp.config JSON."""
+    """The release's YAML as shipped (model.encoder_kwargs / model.decoder_kwargs; keys its constructors default
+    take the release's default, see nsdp_ref.config.RELEASE_DEFAULTS) or an nsdp.config JSON."""
     with open(path) as f:
-        doc = yaml.safe_load(f)
-    if isinstance(doc, dict) and "model" in doc:
-        model = doc["model"]
-        sections = {"encoder": model.get("encoder_kwargs"), "decoder": model.get("decoder_kwargs")}
-        if sections["encoder"] is None or sections["decoder"] is None:
-            raise ValueError(f"{path}: lacks model.encoder_kwargs or model.decoder_kwargs")
-        known = {"encoder": Config().to_dict()["encoder"].keys(), "decoder": Config().to_dict()["decoder"].keys()}
-        for name, kwargs in sections.items():
-            ignored = sorted(set(kwargs) - set(known[name]))
-            if ignored:
-                print(f"note: {path}: ignoring model.{name}_kwargs keys {ignored}", file=sys.stderr)
-            sections[name] = {k: v for k, v in kwargs.items() if k in known[name]}
-        return Config.from_dict(sections)
-    if isinstance(doc, dict) and "encoder" in doc:
-        return Config.from_dict(doc)
-    raise ValueError(f"{path}: neither a release YAML (model.encoder_kwargs) nor an nsdp config JSON")
+        try:
+            doc = yaml.safe_load(f)
+        except yaml.YAMLError as e:
+            raise ValueError(f"{path}: not valid YAML/JSON ({e})") from None
+    config, notes = config_from_document(doc, str(path))
+    for note in notes:
+        print(f"note: {note}", file=sys.stderr)
+    return config
 
 
 def random_state(config: Config, seed: int, portable: bool) -> dict[str, torch.Tensor]:

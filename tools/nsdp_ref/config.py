@@ -1,4 +1,7 @@
-"""TD-Net configuration: the `nsdp.config` JSON of SPEC section 3."""
+"""TD-Net configuration: the `nsdp.config` JSON of SPEC section 3, and the release's YAML files read into it.
+
+Needs no torch: `export_weights.py`'s configuration handling is tested without it.
+"""
 
 from __future__ import annotations
 
@@ -94,3 +97,76 @@ SMALL = Config(
     DecoderConfig(64, 48, 7, 32, 3, 3),
 )
 """Small golden-test configuration: differs from release-small in full_SA and n_blocks."""
+
+
+RELEASE_DEFAULTS = {
+    "encoder": {"full_SA": False},
+    "decoder": {"nneigh": 7, "hidden_dim": 64, "n_blocks": 5, "out_dim": 1},
+}
+"""Keyword defaults of the release's constructors, `PointTransformerEncoder(npoints_per_layer, nneighbor,
+nneighbor_reduced, nfinal_transformers, d_transformer, d_reduced, full_SA=False, ...)` and
+`CrossTransformerDecoder(dim_inp, dim, nneigh=7, hidden_dim=64, n_blocks=5, out_dim=1)`, which the release
+calls with `**model.encoder_kwargs` / `**model.decoder_kwargs` of its YAML. A YAML that omits one of these keys
+built its networks with this value (every shipped config omits `n_blocks`: its checkpoints have 5 blocks), so
+the conversion takes it too. These are the release's values, not nsdp's dataclass defaults above (which are
+the released configuration's); the other keys have no default there and are required here."""
+
+RELEASE_MODEL_CHOICES = {
+    "type": ("arbitrary", "forward", "backward"),
+    "encoder": ("pointransformer",),
+    "decoder": ("crossatten",),
+    "use_normals": (False,),
+}
+"""The release YAML's `model` keys besides the kwargs, and the values nsdp's networks implement (the release's
+`use_normals: true` adds normal channels to both encoders; `pointnet++` and `interp` are other networks)."""
+
+
+def config_from_document(doc, source: str) -> tuple[Config, list[str]]:
+    """A configuration from a parsed config file: the release's YAML as shipped (`model.encoder_kwargs`,
+    `model.decoder_kwargs`) or an `nsdp.config` JSON. Returns it with notes for the user (defaults taken, keys
+    ignored); raises ValueError naming `source` for what cannot be converted."""
+    if isinstance(doc, dict) and "model" in doc:
+        return from_release_model(doc["model"], source)
+    if isinstance(doc, dict) and "encoder" in doc:
+        try:
+            return Config.from_dict(doc), []
+        except (TypeError, ValueError) as e:
+            raise ValueError(f"{source}: {e}") from None
+    raise ValueError(f"{source}: neither a release YAML (model.encoder_kwargs) nor an nsdp config JSON")
+
+
+def from_release_model(model, source: str) -> tuple[Config, list[str]]:
+    """The release YAML's `model` section -> (Config, notes); keys it omits take RELEASE_DEFAULTS, keys nsdp
+    does not know are reported in the notes and ignored."""
+    if not isinstance(model, dict):
+        raise ValueError(f"{source}: model must be a mapping, found {type(model).__name__}")
+    notes = []
+    for key, value in model.items():
+        if key in ("encoder_kwargs", "decoder_kwargs"):
+            continue
+        if key not in RELEASE_MODEL_CHOICES:
+            notes.append(f"{source}: ignoring model.{key} (not a key nsdp knows)")
+        elif value not in RELEASE_MODEL_CHOICES[key]:
+            allowed = ", ".join(repr(v) for v in RELEASE_MODEL_CHOICES[key])
+            raise ValueError(f"{source}: model.{key} is {value!r}; nsdp's networks implement only {allowed}")
+    fields = {"encoder": EncoderConfig.__dataclass_fields__, "decoder": DecoderConfig.__dataclass_fields__}
+    sections = {}
+    for name, known in fields.items():
+        kwargs = model.get(f"{name}_kwargs")
+        if not isinstance(kwargs, dict):
+            raise ValueError(f"{source}: lacks model.{name}_kwargs")
+        ignored = sorted(set(kwargs) - set(known))
+        if ignored:
+            notes.append(f"{source}: ignoring model.{name}_kwargs keys {ignored} (not keys nsdp knows)")
+        defaulted = {k: v for k, v in RELEASE_DEFAULTS[name].items() if k not in kwargs}
+        if defaulted:
+            taken = ", ".join(f"{k} = {v}" for k, v in defaulted.items())
+            notes.append(f"{source}: model.{name}_kwargs omits {sorted(defaulted)}: the release's default {taken}")
+        sections[name] = {**defaulted, **{k: v for k, v in kwargs.items() if k in known}}
+        missing = sorted(set(known) - set(sections[name]))
+        if missing:
+            raise ValueError(f"{source}: model.{name}_kwargs: missing keys {missing} (the release has no default)")
+    try:
+        return Config.from_dict(sections), notes
+    except (TypeError, ValueError) as e:
+        raise ValueError(f"{source}: model: {e}") from None

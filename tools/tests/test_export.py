@@ -17,6 +17,7 @@ from nsdp_ref.modelfile import load_model, read_model_file  # noqa: E402
 from nsdp_ref.portable_init import portable_state_dict  # noqa: E402
 from nsdp_ref.modelfile import expected_shapes  # noqa: E402
 from test_release_small import assert_matches_release, release_io, run_reference  # noqa: E402
+from test_release_yaml import release_yaml  # noqa: E402
 
 
 def convert(capsys, *argv):
@@ -152,6 +153,44 @@ def test_release_yaml_config_is_read(tmp_path):
     yaml_file.write_text("model:\n  encoder_kwargs: {nneighbor: 16}\n  decoder_kwargs: {}\n")
     with pytest.raises(ValueError, match="missing keys"):
         export_weights.read_config(yaml_file)
+
+
+@pytest.mark.parametrize("omit", [("n_blocks",), (), ("n_blocks", "nneigh")], ids=["as-shipped", "every-key",
+                                                                              "more-defaults"])
+def test_release_yaml_as_shipped_converts_both_layouts(release_small_dir, tmp_path, capsys, omit):
+    """release-small's configuration written the way the release writes its YAML (the shipped files omit
+    n_blocks; release-small's 5 blocks and 7 neighbours are the release's defaults): both checkpoint layouts
+    convert and reproduce the release, with the same tensors as a conversion from config.json."""
+    config, io = release_io(release_small_dir)
+    cfg = config.to_dict()
+    decoder = {k: v for k, v in cfg["decoder"].items() if k not in omit}
+    yaml_file = tmp_path / "arbitrary.yaml"
+    yaml_file.write_text(release_yaml(cfg["encoder"], decoder))
+    reference = tmp_path / "reference.safetensors"
+    assert convert(capsys, release_small_dir / "arbitrary.pt", "--config", release_small_dir / "config.json",
+                   "-o", reference)[0] == 0
+    layouts = {"end-to-end": [release_small_dir / "arbitrary.pt"],
+               "pair": ["--forward", release_small_dir / "forward.pt", "--backward", release_small_dir / "backward.pt"]}
+    for layout, args in layouts.items():
+        out = tmp_path / f"{layout}.safetensors"
+        code, err = convert(capsys, *args, "--config", yaml_file, "-o", out)
+        assert code == 0, err
+        assert all(k in err for k in omit), err  # each default taken is noted
+        model, meta = load_model(out)
+        assert Config.from_json(meta["nsdp.config"]) == config
+        a, b = load_file(str(out)), load_file(str(reference))
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), layout
+        assert_matches_release(run_reference(model, io), io)
+
+
+def test_release_yaml_default_that_contradicts_the_checkpoint_is_refused(release_small_dir, tmp_path, capsys):
+    """Without hidden_dim the release builds 64-wide Res-FC blocks; release-small's are 32: refused by shape."""
+    config, _ = release_io(release_small_dir)
+    cfg = config.to_dict()
+    yaml_file = tmp_path / "arbitrary.yaml"
+    yaml_file.write_text(release_yaml(cfg["encoder"], {k: v for k, v in cfg["decoder"].items() if k != "hidden_dim"}))
+    code, err = convert(capsys, release_small_dir / "arbitrary.pt", "--config", yaml_file, "-o", tmp_path / "m.st")
+    assert code == 2 and "hidden_dim = 64" in err and "expected shape" in err
 
 
 def test_random_model_has_nontrivial_batchnorm(release_small_dir, tmp_path, capsys):
