@@ -132,6 +132,9 @@ enum UpArg {
     Y,
 }
 
+/// Most worker threads `--threads` may ask for (each is an OS thread with its own stack and scratch buffers).
+const MAX_THREADS: usize = 1024;
+
 fn parse_points(s: &str) -> Result<CloudSource, String> {
     if s == "vertices" {
         return Ok(CloudSource::Vertices);
@@ -153,8 +156,8 @@ pub fn run(cli: Cli) -> Result<(), Error> {
 
 fn deform(args: DeformArgs) -> Result<(), Error> {
     if let Some(threads) = args.threads {
-        if threads == 0 {
-            return Err(Error::Input("--threads must be at least 1".into()));
+        if threads == 0 || threads > MAX_THREADS {
+            return Err(Error::Input(format!("--threads {threads}: must be between 1 and {MAX_THREADS}")));
         }
         rayon::ThreadPoolBuilder::new()
             .num_threads(threads)
@@ -172,6 +175,7 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
     let handles = HandleFile::read(&args.handles)?;
     let options = Options { points: args.points, normalize: normalize_option(&args)?, seed: args.seed };
     check_method_options(&args)?;
+    options.check()?;
     // Every input is checked before any solver or network runs: bad handles fail in milliseconds.
     handles.resolve(&mesh, &options.to_model(&mesh))?;
     let (vertices_in, faces_in) = (mesh.vertices.len(), mesh.faces.len());

@@ -23,6 +23,12 @@ pub enum CloudSource {
     Vertices,
 }
 
+/// Most surface samples an encoder cloud may have ([`CloudSource::Samples`]). The networks are trained on a few
+/// thousand, and each sample holds about 1 KB through the encoders (200,000 samples: 0.2 GB peak with the
+/// embedded model), so this is about 10 GB; a larger request is refused before anything is allocated instead
+/// of aborting on a failed allocation.
+pub const MAX_CLOUD_SAMPLES: usize = 10_000_000;
+
 /// How the source mesh is brought into model space (SPEC 4).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Normalize {
@@ -53,6 +59,17 @@ impl Options {
             Normalize::Auto(up) => model_space(mesh, up),
             Normalize::FixedScale(up, scale) => Similarity::new(model_space(mesh, up).center(), scale, up),
             Normalize::None => Similarity::identity(),
+        }
+    }
+
+    /// Refuses options no mesh can satisfy: more than [`MAX_CLOUD_SAMPLES`] samples.
+    pub fn check(&self) -> Result<(), Error> {
+        match self.points {
+            Some(CloudSource::Samples(n)) if n > MAX_CLOUD_SAMPLES => Err(Error::Input(format!(
+                "--points {n}: at most {MAX_CLOUD_SAMPLES} surface samples (each takes about 1 KB of memory in the \
+                 encoders)"
+            ))),
+            _ => Ok(()),
         }
     }
 }
@@ -147,6 +164,7 @@ impl Deformer {
     /// and every vertex. The mesh is kept in the result ([`Canonical::source`]).
     pub fn canonicalize(&self, mesh: Mesh, options: &Options) -> Result<Canonical, Error> {
         check_finite(&mesh)?;
+        options.check()?;
         let to_model = options.to_model(&mesh);
         let model_vertices = to_model.apply_all(&mesh.vertices);
         let config = &self.model.config;
@@ -330,6 +348,15 @@ mod tests {
             vertices: v.iter().map(|p: &[f32; 3]| p.map(|c| c * scale + 5.0)).collect(),
             faces: vec![[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]],
         }
+    }
+
+    #[test]
+    fn absurd_sample_counts_are_bad_input() {
+        let options = |n| Options { points: Some(CloudSource::Samples(n)), ..Options::default() };
+        let e = options(20_000_000_000_000).check().unwrap_err();
+        assert_eq!(e.exit_code(), 2);
+        assert!(e.to_string().starts_with("--points 20000000000000: at most 10000000 surface samples"), "{e}");
+        assert!(options(MAX_CLOUD_SAMPLES).check().is_ok() && Options::default().check().is_ok());
     }
 
     #[test]

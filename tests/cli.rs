@@ -128,6 +128,13 @@ fn bad_inputs_exit_2_with_one_line_and_no_output() {
     let mut args = base(m, h, &model);
     args.extend(["--threads".into(), "0".into()]);
     run(args, "--threads");
+    // Absurd sizes: refused before anything is allocated or spawned (they aborted with exit 134, or hung).
+    let mut args = base(m, h, &model);
+    args[10] = "20000000000000".into();
+    run(args, "--points 20000000000000: at most 10000000 surface samples");
+    let mut args = base(m, h, &model);
+    args.extend(["--threads".into(), "1000000".into()]);
+    run(args, "--threads 1000000: must be between 1 and 1024");
     run(base(m, h, "/nonexistent/model.safetensors"), "/nonexistent/model.safetensors");
     let mut args = base(m, h, &model);
     args.extend(["--normalize".into(), "none".into(), "--up".into(), "y".into()]);
