@@ -7,7 +7,7 @@
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use nsdp_geom::{interpolate, Mesh, Point3, Similarity, SurfaceSample};
+use nsdp_geom::{farthest_point_order, interpolate, Mesh, Point3, Similarity, SurfaceSample};
 use serde_json::{Map, Value};
 
 /// Partial range of the release's region definitions, in model units (SPEC 5).
@@ -176,6 +176,8 @@ pub struct EncoderCloud {
     pub points: Vec<Point3>,
     pub mask: Vec<f32>,
     pub targets: Vec<Point3>,
+    /// The mesh vertices appended after the surface samples, in cloud order (empty for a vertex cloud).
+    pub appended: Vec<u32>,
 }
 
 impl HandleFile {
@@ -286,17 +288,20 @@ impl HandleFile {
 }
 
 /// SPEC 5 transfer to a surface-sampled cloud: a sample is a handle iff all three vertices of its face are,
-/// its target the barycentric combination of theirs; then the handle vertices themselves are appended (in
-/// index order, with their targets), so a handle smaller than a triangle still conditions the network.
+/// its target the barycentric combination of theirs; then handle vertices themselves are appended with their
+/// targets ([`appended_handle_vertices`]: at most `cap`), so a handle smaller than a triangle still conditions
+/// the network.
 pub fn transfer_to_samples(
     model_vertices: &[Point3],
     faces: &[[u32; 3]],
     samples: &[SurfaceSample],
     handles: &VertexHandles,
+    cap: usize,
 ) -> EncoderCloud {
+    let appended = appended_handle_vertices(model_vertices, handles, cap);
     let mut points = interpolate(model_vertices, faces, samples);
-    let mut mask = Vec::with_capacity(points.len());
-    let mut targets = Vec::with_capacity(points.len());
+    let mut mask = Vec::with_capacity(points.len() + appended.len());
+    let mut targets = Vec::with_capacity(points.len() + appended.len());
     for s in samples {
         let f = faces[s.face as usize];
         match (handles.targets[f[0] as usize], handles.targets[f[1] as usize], handles.targets[f[2] as usize]) {
@@ -311,14 +316,27 @@ pub fn transfer_to_samples(
             }
         }
     }
-    for (i, t) in handles.targets.iter().enumerate() {
-        if let Some(t) = t {
-            points.push(model_vertices[i]);
-            mask.push(1.0);
-            targets.push(*t);
-        }
+    for &i in &appended {
+        points.push(model_vertices[i as usize]);
+        mask.push(1.0);
+        targets.push(handles.targets[i as usize].expect("appended vertices are handle vertices"));
     }
-    EncoderCloud { points, mask, targets }
+    EncoderCloud { points, mask, targets, appended }
+}
+
+/// The handle vertices a sampled cloud appends (SPEC 5), in index order: all of them, or when there are more
+/// than `cap` (the model's `npoints_per_layer[0]`), the first `cap` of a farthest-point ordering of them by
+/// model-space position, starting at the lowest index, so that a dense mesh's cloud stays at most twice the
+/// sample count. The refinement still constrains every handle vertex.
+pub fn appended_handle_vertices(model_vertices: &[Point3], handles: &VertexHandles, cap: usize) -> Vec<u32> {
+    let all: Vec<u32> = (0..handles.targets.len() as u32).filter(|&i| handles.targets[i as usize].is_some()).collect();
+    if all.len() <= cap {
+        return all;
+    }
+    let positions: Vec<Point3> = all.iter().map(|&i| model_vertices[i as usize]).collect();
+    let mut kept: Vec<u32> = farthest_point_order(&positions, cap).into_iter().map(|j| all[j as usize]).collect();
+    kept.sort_unstable();
+    kept
 }
 
 /// `--points vertices`: the cloud is exactly the mesh vertices, mask and targets those of the handles.
@@ -327,6 +345,7 @@ pub fn vertex_cloud(model_vertices: &[Point3], handles: &VertexHandles) -> Encod
         points: model_vertices.to_vec(),
         mask: handles.targets.iter().map(|t| if t.is_some() { 1.0 } else { 0.0 }).collect(),
         targets: handles.targets.iter().map(|t| t.unwrap_or([0.0; 3])).collect(),
+        appended: Vec::new(),
     }
 }
 
@@ -744,7 +763,7 @@ mod tests {
             SurfaceSample { face: 0, bary: [0.2, 0.3, 0.5] },
             SurfaceSample { face: 1, bary: [1.0, 0.0, 0.0] }, // on vertex 1, but vertex 3 is free
         ];
-        let cloud = transfer_to_samples(&vertices, &faces, &samples, &handles);
+        let cloud = transfer_to_samples(&vertices, &faces, &samples, &handles, 3);
         assert_eq!(cloud.points.len(), 2 + 3);
         assert_eq!(cloud.mask, vec![1.0, 0.0, 1.0, 1.0, 1.0]);
         assert_eq!(cloud.points[0], [0.3, 0.5, 0.0]);
@@ -752,6 +771,27 @@ mod tests {
         assert_eq!(cloud.targets[1], [0.0; 3]);
         assert_eq!(&cloud.points[2..], &vertices[..3]);
         assert_eq!(cloud.targets[4], [0.0, 1.0, 1.0]);
+        assert_eq!(cloud.appended, vec![0, 1, 2]);
+    }
+
+    #[test]
+    fn appended_handle_vertices_are_capped_by_a_farthest_point_ordering() {
+        // 9 handle vertices on a line (every other vertex of 18), cap 3: the lowest index, the far end, the middle.
+        let vertices: Vec<Point3> = (0..18).map(|i| [i as f32, 0.0, 0.0]).collect();
+        let handles =
+            VertexHandles { targets: (0..18).map(|i| (i % 2 == 1).then_some([i as f32, 1.0, 0.0])).collect() };
+        assert_eq!(appended_handle_vertices(&vertices, &handles, 9), vec![1, 3, 5, 7, 9, 11, 13, 15, 17]);
+        assert_eq!(appended_handle_vertices(&vertices, &handles, 3), vec![1, 9, 17]);
+        assert_eq!(appended_handle_vertices(&vertices, &handles, 4), vec![1, 5, 9, 17]);
+        // The cloud: the samples, then the kept vertices with their own targets; no sample is a handle here.
+        let faces = vec![[0u32, 2, 4]];
+        let samples = [SurfaceSample { face: 0, bary: [1.0, 0.0, 0.0] }; 3];
+        let cloud = transfer_to_samples(&vertices, &faces, &samples, &handles, 3);
+        assert_eq!(cloud.points.len(), 3 + 3, "the cloud is at most twice the sample count");
+        assert_eq!(cloud.appended, vec![1, 9, 17]);
+        assert_eq!(&cloud.points[3..], &[vertices[1], vertices[9], vertices[17]]);
+        assert_eq!(&cloud.targets[3..], &[[1.0, 1.0, 0.0], [9.0, 1.0, 0.0], [17.0, 1.0, 0.0]]);
+        assert_eq!(cloud.mask, vec![0.0, 0.0, 0.0, 1.0, 1.0, 1.0]);
     }
 
     #[test]

@@ -208,15 +208,11 @@ impl Deformer {
         let c = canonical;
         let (cloud, canonical) = match &c.samples {
             Some(samples) => {
-                let cloud = transfer_to_samples(&c.model_vertices, &c.source.faces, samples, &vertex_handles);
-                // The cloud is the samples, then the handle vertices in index order (see transfer_to_samples).
-                let handle_vertices = vertex_handles.targets.iter().enumerate().filter(|(_, t)| t.is_some());
-                let canonical: Vec<Point3> = c
-                    .canonical_samples
-                    .iter()
-                    .copied()
-                    .chain(handle_vertices.map(|(i, _)| c.canonical_vertices[i]))
-                    .collect();
+                let cap = self.model.config.encoder.npoints_per_layer[0];
+                let cloud = transfer_to_samples(&c.model_vertices, &c.source.faces, samples, &vertex_handles, cap);
+                // The cloud is the samples, then the appended handle vertices (see transfer_to_samples).
+                let appended = cloud.appended.iter().map(|&i| c.canonical_vertices[i as usize]);
+                let canonical: Vec<Point3> = c.canonical_samples.iter().copied().chain(appended).collect();
                 (cloud, canonical)
             }
             None => (vertex_cloud(&c.model_vertices, &vertex_handles), c.canonical_vertices.clone()),

@@ -192,3 +192,24 @@ fn rigid_motion_of_every_handle_and_prediction_is_kept_rigid() {
     let worst = g.vertices.iter().zip(&mesh.vertices).map(|(a, p)| distance(*a, rigid(*p))).fold(0.0, f32::max);
     assert!(worst < 1e-5, "{worst}");
 }
+
+#[test]
+fn dense_handles_cap_the_forward_cloud_and_all_stay_constrained() {
+    // 2,100 handle vertices against the small model's 512 samples: 512 of them are appended (SPEC 5), every
+    // one of the 2,100 is a hard constraint of the refinement.
+    let mesh = fox();
+    let doc = serde_json::json!({ "handles": [
+        { "vertices": (0..2000).collect::<Vec<_>>() },
+        { "vertices": (2000..2100).collect::<Vec<_>>(), "offset": [0.0, 0.0, 0.05] } ] });
+    let handles = HandleFile::parse(&doc.to_string()).unwrap();
+    let d = deformer();
+    let samples = d.model().config.encoder.npoints_per_layer[0];
+    let canonical = d.canonicalize(mesh.clone(), &Options::default()).unwrap();
+    let input = d.forward_input(&canonical, &handles).unwrap();
+    assert_eq!(input.handles.count(), 2100);
+    assert_eq!((input.cloud.points.len(), input.canonical.len()), (2 * samples, 2 * samples));
+    assert_eq!(input.cloud.appended.len(), samples);
+    let out = d.deform_refined(&canonical, &handles, REFINE).unwrap();
+    assert_eq!(out.after.count, 2100);
+    assert_finite_and_handles_on_target(&out, &mesh, "capped handles");
+}

@@ -45,6 +45,30 @@ pub fn farthest_point_sampling(points: &[Point3], npoint: usize) -> Vec<u32> {
     chosen
 }
 
+/// The first `count` points (all of them if fewer) of a plain farthest-point ordering of `points`: index 0
+/// first, then each step the point farthest from those already taken, lowest index on ties; no index twice.
+/// Unlike [`farthest_point_sampling`] (the release's kernel) no point is excluded, so it serves to thin a set
+/// evenly, e.g. the handle vertices appended to the encoder cloud (SPEC 5). O(N · count).
+pub fn farthest_point_order(points: &[Point3], count: usize) -> Vec<u32> {
+    let count = count.min(points.len());
+    let mut chosen = Vec::with_capacity(count);
+    if count == 0 {
+        return chosen;
+    }
+    let mut dist = vec![FAR; points.len()];
+    let mut last = 0usize;
+    loop {
+        chosen.push(last as u32);
+        // A taken point's distance is −∞: min() keeps it there, so it is never the maximum again.
+        dist[last] = f32::NEG_INFINITY;
+        if chosen.len() == count {
+            return chosen;
+        }
+        let best = update_and_max(points, &mut dist, points[last]).unwrap_or(f32::NEG_INFINITY);
+        last = dist.iter().position(|&d| d == best).unwrap_or(0);
+    }
+}
+
 /// `dist[i] = min(dist[i], |xyz[i] − centre|²)` and the maximum of the new `dist` (None when empty).
 /// Lane-wise maxima keep the loop vectorisable; max is exact, so the result does not depend on lane order.
 #[inline]
@@ -179,6 +203,22 @@ mod tests {
         // Index 0 is taken first even when it is at the origin.
         let q = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0]];
         assert_eq!(farthest_point_sampling(&q, 3), vec![0, 2, 1]);
+    }
+
+    #[test]
+    fn farthest_point_order_takes_each_point_once_farthest_first() {
+        // On a line: 0 first, then the far end, then the middle, then the quarter points, lowest on ties.
+        let line: Vec<Point3> = (0..5).map(|i| [i as f32, 0.0, 0.0]).collect();
+        assert_eq!(farthest_point_order(&line, 5), vec![0, 4, 2, 1, 3]);
+        assert_eq!(farthest_point_order(&line, 2), vec![0, 4]);
+        assert_eq!(farthest_point_order(&line, 9).len(), 5);
+        // Points near the origin are ordinary points here, and duplicates are taken once each.
+        let p = vec![[0.0f32, 0.0, 0.0], [0.01, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 0.0, 0.0]];
+        assert_eq!(farthest_point_order(&p, 4), vec![0, 1, 2, 3]);
+        assert!(farthest_point_order(&[], 3).is_empty() && farthest_point_order(&line, 0).is_empty());
+        // Away from the origin and without repeats it is the release's sampling.
+        let r = random_points(700, 5);
+        assert_eq!(farthest_point_order(&r, 300), fps_reference(&r, 300));
     }
 
     #[test]

@@ -17,7 +17,7 @@ mod sampling;
 
 pub use arap::{harmonic_deform, Arap};
 pub use error::GeomError;
-pub use fps::farthest_point_sampling;
+pub use fps::{farthest_point_order, farthest_point_sampling};
 pub use knn::{knn, knn_with, KnnIndex, KnnMethod, BRUTE_FORCE_MAX_REFERENCE};
 pub use laplacian::{Surface, WEIGHT_FLOOR};
 pub use mesh::{write_obj, Mesh};
