@@ -65,6 +65,26 @@ fn deform_matches_the_pytorch_reference_end_to_end() {
 }
 
 #[test]
+fn deform_on_the_portable_kernels_matches_the_reference_too() {
+    // NSDP_PORTABLE=1 rules the AVX-512 kernels out (on a CPU without them the default run is this one).
+    let dir = temp_dir("portable");
+    let (mesh, handles, golden) = mesh_case(&dir);
+    let out = dir.join("out.obj");
+    let (m, h, o, model) = (mesh.to_str().unwrap(), handles.to_str().unwrap(), out.to_str().unwrap(), model());
+    let args = ["deform", "--mesh", m, "--handles", h, "-o", o, "--model", &model, "--points", "vertices"];
+    let extra = ["--normalize", "none", "--refine", "none"];
+    let run = Command::new(env!("CARGO_BIN_EXE_nsdp"))
+        .args(args.iter().chain(&extra))
+        .env("NSDP_PORTABLE", "1")
+        .output()
+        .expect("run nsdp");
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let e = max_abs_error(&read_vertices(&out), golden.f("mesh.output"));
+    println!("deform (NSDP_PORTABLE=1) vs reference: max abs error {e:.2e}");
+    assert!(e <= 1e-4, "max abs error {e:e}");
+}
+
+#[test]
 fn deform_is_byte_identical_across_runs_and_thread_counts() {
     let dir = temp_dir("determinism");
     let (mesh, handles, _) = mesh_case(&dir);

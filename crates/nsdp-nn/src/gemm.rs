@@ -1,8 +1,8 @@
 //! The matrix product every layer runs on: `C = A Wᵀ + b` (optionally ReLU'd), with `W` packed once at load.
 //!
 //! On x86-64 with AVX-512 an in-house kernel computes 12 rows × 32 columns per step from panels of `W`
-//! packed as `[panel][k][32]` (zero-padded), with the bias and ReLU fused in. Elsewhere, or for strided
-//! inputs, `ndarray`'s `general_mat_mul` does the same product. Each output element is one sequential sum over
+//! packed as `[panel][k][32]` (zero-padded), with the bias and ReLU fused in. Elsewhere, for strided inputs, or
+//! with `NSDP_PORTABLE` set ([`crate::simd`]), `ndarray`'s `general_mat_mul` does the same product. Each output element is one sequential sum over
 //! `k`, independent of how rows are chunked, so results never depend on the thread count.
 
 use ndarray::linalg::general_mat_mul;
@@ -25,8 +25,9 @@ pub struct PackedLinear {
 }
 
 impl PackedLinear {
-    /// Packs `w` (`[out, in]`) and `bias` (`out` values).
+    /// Packs `w` (`[out, in]`) and `bias` (`out` values). Panics when `bias` has not `out` values.
     pub fn new(w: Array2<f32>, bias: Vec<f32>) -> Self {
+        assert_eq!(bias.len(), w.nrows(), "PackedLinear: {} bias values for {} outputs", bias.len(), w.nrows());
         let (n, k) = w.dim();
         let np = n.div_ceil(NR);
         let mut panels = vec![0.0; np * k * NR];
@@ -51,20 +52,29 @@ impl PackedLinear {
         &self.bias
     }
 
-    /// `out = a Wᵀ + b`, then `max(·, 0)` when `relu`.
-    pub fn apply(&self, a: ArrayView2<f32>, mut out: ArrayViewMut2<f32>, relu: bool) {
-        debug_assert_eq!(a.ncols(), self.w.ncols());
-        debug_assert_eq!(out.dim(), (a.nrows(), self.w.nrows()));
+    /// `out = a Wᵀ + b`, then `max(·, 0)` when `relu`. `a` is `[m, in]`, `out` is `[m, out]`; other shapes
+    /// panic (checked in every build: the fast kernel writes through raw pointers).
+    pub fn apply(&self, a: ArrayView2<f32>, out: ArrayViewMut2<f32>, relu: bool) {
+        let (n, k) = self.w.dim();
+        assert_eq!(a.ncols(), k, "PackedLinear::apply: input has {} columns, the layer takes {k}", a.ncols());
+        assert_eq!(out.dim(), (a.nrows(), n), "PackedLinear::apply: output shape for {} rows × {n}", a.nrows());
         #[cfg(target_arch = "x86_64")]
         {
             let unit = a.strides()[1] == 1 && out.strides()[1] == 1 && a.strides()[0] >= 0 && out.strides()[0] >= 0;
-            if unit && std::arch::is_x86_feature_detected!("avx512f") {
-                // SAFETY: the feature was detected; shapes are checked by the callers' loaders and the
-                // debug assertions above; strides are non-negative with unit column stride.
+            if unit && crate::simd::avx512() {
+                // SAFETY: AVX-512F is present (`simd::avx512` detected it). The asserts above make `a` [m, k]
+                // and `out` [m, n] for this layer's packed [n, k] weights; with unit column strides and
+                // non-negative row strides, element (i, q) of a view is at `ptr + i * row_stride + q`, which is
+                // every address the kernel reads (`a`, q < k) or writes (`out`, masked to columns < n).
                 unsafe { avx512::linear(self, a, out, relu) };
                 return;
             }
         }
+        self.apply_portable(a, out, relu)
+    }
+
+    /// [`PackedLinear::apply`] without the AVX-512 kernel (shapes as there).
+    fn apply_portable(&self, a: ArrayView2<f32>, mut out: ArrayViewMut2<f32>, relu: bool) {
         let dim = out.raw_dim();
         let bias = ArrayView2::from_shape((1, self.bias.len()), &self.bias).expect("bias row");
         out.assign(&bias.broadcast(dim).expect("bias width"));
@@ -84,7 +94,8 @@ mod avx512 {
     use super::{PackedLinear, MR, NR};
 
     /// # Safety
-    /// AVX-512F must be available; `a` and `out` have unit column stride and matching shapes.
+    /// AVX-512F must be available; `a` is `[m, k]` and `out` `[m, n]` for `pl`'s `[n, k]` weights, both with
+    /// unit column stride and non-negative row stride.
     #[target_feature(enable = "avx512f")]
     pub unsafe fn linear(pl: &PackedLinear, a: ArrayView2<f32>, mut out: ArrayViewMut2<f32>, relu: bool) {
         let (m, k) = a.dim();
@@ -219,6 +230,45 @@ mod tests {
                 assert!(err < 1e-4, "{m}x{k}x{n} relu={relu}: {err}");
             }
         }
+    }
+
+    #[test]
+    fn avx512_and_portable_products_agree() {
+        if let Some(why) = crate::simd::no_comparison() {
+            println!("skipped the AVX-512 vs portable comparison: {why}");
+            return;
+        }
+        let mut seed = 3u64;
+        let mut next = || {
+            seed = nsdp_geom::splitmix64(seed);
+            (seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+        };
+        for &(m, k, n) in &[(1, 3, 5), (13, 7, 33), (25, 200, 200), (12, 256, 768), (7, 120, 3), (0, 4, 8)] {
+            let a = Array2::from_shape_fn((m, k), |_| next());
+            let pl = PackedLinear::new(Array2::from_shape_fn((n, k), |_| next()), (0..n).map(|_| next()).collect());
+            for relu in [false, true] {
+                let (mut fast, mut portable) = (Array2::zeros((m, n)), Array2::zeros((m, n)));
+                pl.apply(a.view(), fast.view_mut(), relu);
+                pl.apply_portable(a.view(), portable.view_mut(), relu);
+                let err = (&fast - &portable).iter().fold(0.0f32, |e, v| e.max(v.abs()));
+                assert!(err < 1e-4, "{m}x{k}x{n} relu={relu}: {err}");
+            }
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "output shape")]
+    fn a_wrong_output_shape_panics_in_release_builds_too() {
+        let pl = PackedLinear::new(Array2::zeros((40, 4)), vec![0.0; 40]);
+        let mut out = Array2::zeros((3, 8)); // 40 columns wanted: the fast kernel would write past the buffer
+        pl.apply(Array2::zeros((3, 4)).view(), out.view_mut(), false);
+    }
+
+    #[test]
+    #[should_panic(expected = "input has 3 columns")]
+    fn a_wrong_input_width_panics_in_release_builds_too() {
+        let pl = PackedLinear::new(Array2::zeros((8, 64)), vec![0.0; 8]);
+        pl.apply(Array2::zeros((2, 3)).view(), Array2::zeros((2, 8)).view_mut(), false);
     }
 
     #[test]

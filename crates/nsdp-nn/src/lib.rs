@@ -11,6 +11,7 @@ pub mod model;
 pub mod ops;
 pub mod portable;
 mod scratch;
+pub mod simd;
 pub mod store;
 
 pub use config::{Config, DecoderConfig, EncoderConfig};

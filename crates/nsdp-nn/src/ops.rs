@@ -40,6 +40,8 @@ pub fn relu_inplace(mut x: ArrayViewMut2<f32>) {
 /// Vector attention's reduction (SPEC 2): for each centre `i` with `k` token rows `i*k .. i*k+k`,
 /// `out_i = Σ_j softmax_j(logits_ij) ⊙ values_ij`, softmax over tokens separately per channel.
 /// `extra` adds one more token with the same logits and values for every centre (the decoder's global token).
+/// Shapes: `out` `[n, d]`, `logits` and `values` `[n·k, d]`, `k ≥ 1`, `extra` two slices of `d`; all
+/// contiguous. Anything else panics (checked in every build: the fast kernel reads through raw pointers).
 pub fn softmax_weighted_sum(
     logits: ArrayView2<f32>,
     values: ArrayView2<f32>,
@@ -48,10 +50,23 @@ pub fn softmax_weighted_sum(
     out: ArrayViewMut2<f32>,
     scratch: &mut Vec<f32>,
 ) {
+    let (n, d) = out.dim();
+    let tokens = n.checked_mul(k).filter(|_| k >= 1);
+    assert!(
+        tokens.is_some_and(|t| logits.dim() == (t, d) && values.dim() == (t, d)),
+        "softmax_weighted_sum: logits {:?} and values {:?} must be [{n} × {k}, {d}] with k ≥ 1",
+        logits.dim(),
+        values.dim()
+    );
+    if let Some((l, v)) = extra {
+        assert!(l.len() == d && v.len() == d, "softmax_weighted_sum: the extra token must have {d} channels");
+    }
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx512f") && out.is_standard_layout() {
-            // SAFETY: feature detected; `softmax_avx512` checks its slices' lengths.
+        let contiguous = logits.is_standard_layout() && values.is_standard_layout() && out.is_standard_layout();
+        if contiguous && d > 0 && crate::simd::avx512() {
+            // SAFETY: AVX-512F is present (`simd::avx512` detected it); the asserts above and the standard
+            // layouts are the kernel's contract (see `avx512::softmax_weighted_sum`).
             unsafe { avx512::softmax_weighted_sum(logits, values, k, extra, out) };
             return;
         }
@@ -140,7 +155,10 @@ mod avx512 {
     }
 
     /// # Safety
-    /// AVX-512F must be available. `logits`/`values` are `[out.nrows() * k, d]`, `out` is `[n, d]`.
+    /// AVX-512F must be available. `out` is `[n, d]`, `logits` and `values` are `[n·k, d]` with `k ≥ 1`,
+    /// all three in standard layout, and `extra`'s slices have `d` values. Then every masked load of
+    /// channels `c .. min(c + 16, d)` of token row `j < n·k` (or of `extra`) and every masked store to row
+    /// `i < n` of `out` stays inside its buffer; masked-off lanes are neither read nor written.
     #[target_feature(enable = "avx512f")]
     pub unsafe fn softmax_weighted_sum(
         logits: ArrayView2<f32>,
@@ -151,7 +169,7 @@ mod avx512 {
     ) {
         let d = logits.ncols();
         let (l, v) = (logits.as_slice().expect("contiguous"), values.as_slice().expect("contiguous"));
-        assert!(l.len() >= out.nrows() * k * d && v.len() >= out.nrows() * k * d);
+        assert!(out.ncols() == d && l.len() == out.nrows() * k * d && v.len() == l.len());
         let o = out.as_slice_mut().expect("contiguous output");
         for i in 0..o.len() / d {
             for c in (0..d).step_by(16) {
@@ -203,7 +221,8 @@ mod tests {
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn vector_exp_is_accurate_on_softmax_arguments() {
-        if !std::arch::is_x86_feature_detected!("avx512f") {
+        if !crate::simd::avx512_detected() {
+            println!("skipped the vector exp test: this CPU has no AVX-512F");
             return;
         }
         let mut worst = 0.0f64;
@@ -225,6 +244,10 @@ mod tests {
 
     #[test]
     fn vector_and_scalar_paths_agree() {
+        if let Some(why) = crate::simd::no_comparison() {
+            println!("skipped the AVX-512 vs portable comparison: {why}");
+            return;
+        }
         let (n, k, d) = (5, 7, 37);
         let mut seed = 9u64;
         let mut next = || {
@@ -242,6 +265,28 @@ mod tests {
             let err = (&fast - &slow).iter().fold(0.0f32, |e, v| e.max(v.abs()));
             assert!(err < 1e-5 * 20.0, "max abs error {err}");
         }
+    }
+
+    #[test]
+    #[should_panic(expected = "must be [2 × 3, 4]")]
+    fn too_few_token_rows_panic_in_release_builds_too() {
+        let (logits, values) = (Array2::zeros((5, 4)), Array2::zeros((5, 4)));
+        softmax_weighted_sum(logits.view(), values.view(), 3, None, Array2::zeros((2, 4)).view_mut(), &mut Vec::new());
+    }
+
+    #[test]
+    #[should_panic(expected = "extra token must have 4 channels")]
+    fn a_short_extra_token_panics_in_release_builds_too() {
+        let (logits, values) = (Array2::zeros((2, 4)), Array2::zeros((2, 4)));
+        let extra = Some((&[0.0f32; 2][..], &[0.0f32; 4][..]));
+        softmax_weighted_sum(logits.view(), values.view(), 1, extra, Array2::zeros((2, 4)).view_mut(), &mut Vec::new());
+    }
+
+    #[test]
+    #[should_panic(expected = "k ≥ 1")]
+    fn zero_tokens_per_centre_panic() {
+        let empty = Array2::<f32>::zeros((0, 4));
+        softmax_weighted_sum(empty.view(), empty.view(), 0, None, Array2::zeros((2, 4)).view_mut(), &mut Vec::new());
     }
 
     #[test]
