@@ -26,6 +26,8 @@ enum Command {
     Eval(EvalArgs),
     /// Show a model's configuration, size and metadata.
     Info(InfoArgs),
+    /// Serve the editor page: open a mesh, pick and drag handles, watch it deform (SPEC 10).
+    Serve(ServeArgs),
 }
 
 #[derive(Parser, Debug)]
@@ -107,6 +109,25 @@ struct InfoArgs {
     model: Option<PathBuf>,
 }
 
+#[derive(Parser, Debug)]
+struct ServeArgs {
+    /// Mesh the page opens first (OBJ); others can be opened or dropped on the page.
+    #[arg(long)]
+    mesh: Option<PathBuf>,
+    /// Model file (safetensors); default: the embedded model.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Address to listen on; the default lets only this machine connect.
+    #[arg(long, default_value = "127.0.0.1")]
+    host: String,
+    /// Port to listen on (0: any free port).
+    #[arg(long, default_value_t = 8321)]
+    port: u16,
+    /// Worker threads of the networks (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+}
+
 #[derive(ValueEnum, Clone, Copy, Debug, PartialEq, Eq)]
 enum MethodArg {
     Nsdp,
@@ -151,11 +172,12 @@ pub fn run(cli: Cli) -> Result<(), Error> {
         Command::Deform(args) => deform(args),
         Command::Eval(args) => eval(args),
         Command::Info(args) => info(args),
+        Command::Serve(args) => serve(args),
     }
 }
 
-fn deform(args: DeformArgs) -> Result<(), Error> {
-    if let Some(threads) = args.threads {
+fn set_threads(threads: Option<usize>) -> Result<(), Error> {
+    if let Some(threads) = threads {
         if threads == 0 || threads > MAX_THREADS {
             return Err(Error::Input(format!("--threads {threads}: must be between 1 and {MAX_THREADS}")));
         }
@@ -164,6 +186,35 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
             .build_global()
             .map_err(|e| Error::Input(format!("--threads: {e}")))?;
     }
+    Ok(())
+}
+
+fn serve(args: ServeArgs) -> Result<(), Error> {
+    set_threads(args.threads)?;
+    let mesh = match &args.mesh {
+        Some(path) => {
+            let text = std::fs::read(path).map_err(|e| Error::Input(format!("{}: {e}", path.display())))?;
+            let text = String::from_utf8_lossy(&text).into_owned();
+            // Refuse a bad --mesh now rather than in the page.
+            Mesh::parse_obj(&text).map_err(|e| Error::Input(format!("{}: {e}", path.display())))?;
+            let name = path.file_name().map_or("mesh.obj".into(), |n| n.to_string_lossy().into_owned());
+            Some((name, text))
+        }
+        None => None,
+    };
+    let deformer = Deformer::new(nsdp::load_model(args.model.as_deref())?);
+    let mut config = nsdp::serve::Config::new(Refine::of_model(deformer.model())?);
+    config.host = args.host;
+    config.port = args.port;
+    config.mesh = mesh;
+    let server = nsdp::serve::Server::bind(deformer, config)?;
+    println!("nsdp: the editor is at {} (Ctrl-C stops it)", server.url());
+    server.run();
+    Ok(())
+}
+
+fn deform(args: DeformArgs) -> Result<(), Error> {
+    set_threads(args.threads)?;
     check_output_dir(&args.output)?;
     let say = |msg: String| {
         if !args.quiet {

@@ -73,6 +73,11 @@ const REGION_NAMES: [(&str, Region); 7] = [
     ("back-right-foot", Region::Foot { left: false, front: false }),
 ];
 
+/// The names of the region presets, in SPEC 5 order.
+pub fn region_names() -> impl Iterator<Item = &'static str> {
+    REGION_NAMES.iter().map(|(name, _)| *name)
+}
+
 impl Region {
     fn contains(self, p: Point3, min: Point3, max: Point3) -> bool {
         let r = REGION_RANGE;

@@ -16,6 +16,7 @@ pub mod error;
 pub mod handles;
 pub mod pipeline;
 pub mod refine;
+pub mod serve;
 
 use std::path::Path;
 

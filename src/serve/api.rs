@@ -1,0 +1,306 @@
+//! The editor's API: sessions of canonicalised meshes (the backward network runs once per upload) and their
+//! deformations (the forward network and the refinement, once per request).
+//!
+//! - `GET /api/info`: the model's refinement, the methods, the limits, the name of the `--mesh` if any.
+//! - `GET /api/initial.obj`: the `--mesh` as OBJ text (404 without one).
+//! - `POST /api/mesh`, OBJ text → `{session, vertices, faces, regions, cloud, ms}` (flat arrays; `regions`:
+//!   the vertex indices of each SPEC 5 region preset).
+//! - `POST /api/deform`, `{session, method, handles}` (`method`: `nsdp` = network + the model's refinement,
+//!   `raw` = the network's field, `arap` / `harmonic` = the baselines; `handles`: a SPEC 5 handle file) →
+//!   a [`DeformReply`].
+//! - `POST /api/export.obj`, the same request → the deformed mesh as OBJ text, the bytes `nsdp deform` writes.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Instant, SystemTime, UNIX_EPOCH};
+
+use nsdp_geom::{splitmix64, Mesh, Point3};
+use serde_json::{json, Value};
+
+use super::{Config, Limits, Reply};
+use crate::error::Error;
+use crate::handles::{region_names, HandleFile, HandleMiss};
+use crate::pipeline::{deform_geometric, Canonical, Deformation, Deformer, Options};
+use crate::refine::{Baseline, Refine, ARAP_ITERATIONS};
+
+/// One uploaded mesh after the backward network.
+pub struct Session {
+    /// The id the page sends back with every deformation.
+    pub id: String,
+    /// The canonicalised source.
+    pub canonical: Canonical,
+}
+
+/// The server's state: the model, the options every session uses, the sessions (least recently used first).
+pub(crate) struct App {
+    deformer: Deformer,
+    options: Options,
+    refine: Refine,
+    limits: Limits,
+    mesh: Option<(String, String)>,
+    sessions: Mutex<VecDeque<Arc<Session>>>,
+    counter: AtomicU64,
+}
+
+/// How a deformation request is answered.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Method {
+    /// The networks, then the model's refinement (`nsdp deform`'s default).
+    Nsdp,
+    /// The networks' field (`--refine none`).
+    Raw,
+    /// The ARAP baseline (`--method arap`).
+    Arap,
+    /// The harmonic baseline (`--method harmonic`).
+    Harmonic,
+}
+
+const METHODS: [(&str, Method); 4] =
+    [("nsdp", Method::Nsdp), ("raw", Method::Raw), ("arap", Method::Arap), ("harmonic", Method::Harmonic)];
+
+/// The answer to `POST /api/deform`, little-endian: a u32 byte length `n`, `n` bytes of JSON
+/// (`{vertices, method, before, after, ms}`: `before`/`after` = [`HandleMiss`] before and after the
+/// refinement, model units), zero padding to a multiple of 4 bytes, then `3·vertices` f32 positions in the
+/// mesh's units. Binary because a drag sends one per frame: 70 KB for the 5.8k-vertex fox, no parsing.
+#[derive(Debug, Clone, PartialEq)]
+pub struct DeformReply {
+    /// The JSON part.
+    pub info: Value,
+    /// The deformed vertices, in the source's units.
+    pub vertices: Vec<Point3>,
+}
+
+impl DeformReply {
+    /// The bytes of this reply.
+    pub fn encode(&self) -> Vec<u8> {
+        let text = self.info.to_string();
+        let header = 4 + text.len().div_ceil(4) * 4;
+        let mut out = Vec::with_capacity(header + self.vertices.len() * 12);
+        out.extend_from_slice(&(text.len() as u32).to_le_bytes());
+        out.extend_from_slice(text.as_bytes());
+        out.resize(header, 0);
+        for c in self.vertices.iter().flatten() {
+            out.extend_from_slice(&c.to_le_bytes());
+        }
+        out
+    }
+
+    /// Parses the bytes of a reply.
+    pub fn decode(bytes: &[u8]) -> Result<DeformReply, String> {
+        let n = bytes.get(..4).ok_or("shorter than its length field")?;
+        let n = u32::from_le_bytes(n.try_into().unwrap()) as usize;
+        let text = bytes.get(4..4 + n).ok_or("shorter than its JSON part")?;
+        let info: Value = serde_json::from_slice(text).map_err(|e| e.to_string())?;
+        let floats = bytes.get(4 + n.div_ceil(4) * 4..).ok_or("no positions")?;
+        if floats.len() % 12 != 0 {
+            return Err(format!("{} bytes of positions: not a multiple of 12", floats.len()));
+        }
+        let f = |b: &[u8]| f32::from_le_bytes(b.try_into().unwrap());
+        let vertices = floats.chunks_exact(12).map(|v| [f(&v[0..4]), f(&v[4..8]), f(&v[8..12])]).collect();
+        Ok(DeformReply { info, vertices })
+    }
+}
+
+impl App {
+    pub(crate) fn new(deformer: Deformer, config: Config) -> App {
+        App {
+            deformer,
+            options: config.options,
+            refine: config.refine,
+            limits: config.limits,
+            mesh: config.mesh,
+            sessions: Mutex::new(VecDeque::new()),
+            counter: AtomicU64::new(0),
+        }
+    }
+
+    pub(crate) fn limits(&self) -> &Limits {
+        &self.limits
+    }
+
+    pub(crate) fn info(&self) -> Reply {
+        let refine = match self.refine {
+            Refine::None => json!({"method": "none"}),
+            Refine::Arap { lambda, iterations } => {
+                json!({"method": "arap", "lambda": lambda, "iterations": iterations})
+            }
+        };
+        Reply::json(&json!({
+            "mesh": self.mesh.as_ref().map(|(name, _)| name),
+            "refine": refine,
+            "methods": METHODS.iter().map(|(name, _)| *name).collect::<Vec<_>>(),
+            "regions": region_names().collect::<Vec<_>>(),
+            "limits": {
+                "max_body": self.limits.max_body,
+                "max_vertices": self.limits.max_vertices,
+                "max_faces": self.limits.max_faces,
+                "max_sessions": self.limits.max_sessions,
+            },
+        }))
+    }
+
+    pub(crate) fn initial_mesh(&self) -> Reply {
+        match &self.mesh {
+            Some((_, text)) => Reply::bytes("text/plain; charset=utf-8", text.as_bytes().to_vec()),
+            None => Reply::error(404, "the server was started without --mesh"),
+        }
+    }
+
+    /// `POST /api/mesh`: parse, check the limits, canonicalise, keep the session.
+    pub(crate) fn open_mesh(&self, body: &[u8]) -> Reply {
+        let text = String::from_utf8_lossy(body);
+        let mesh = match Mesh::parse_obj(&text) {
+            Ok(mesh) => mesh,
+            Err(e) => return Reply::error(400, format!("the mesh is not valid OBJ: {e}")),
+        };
+        let (v, f, limits) = (mesh.vertices.len(), mesh.faces.len(), &self.limits);
+        if v > limits.max_vertices || f > limits.max_faces {
+            return Reply::error(
+                413,
+                format!(
+                    "the mesh has {v} vertices and {f} triangles; this server takes at most {} and {}",
+                    limits.max_vertices, limits.max_faces
+                ),
+            );
+        }
+        let start = Instant::now();
+        let canonical = match self.deformer.canonicalize(mesh, &self.options) {
+            Ok(c) => c,
+            Err(e) => return error_reply(&e),
+        };
+        // The welded surface of the refinement, now rather than on the first drag.
+        canonical.surface();
+        let ms = start.elapsed().as_secs_f64() * 1e3;
+        let source = canonical.source();
+        let regions: serde_json::Map<String, Value> =
+            region_names().map(|name| (name.to_string(), json!(region_vertices(&canonical, name)))).collect();
+        let reply = json!({
+            "vertices": source.vertices.iter().flatten().collect::<Vec<_>>(),
+            "faces": source.faces.iter().flatten().collect::<Vec<_>>(),
+            "regions": regions,
+            "cloud": canonical.cloud_len(),
+            "ms": ms,
+        });
+        let session = self.keep(canonical);
+        let mut reply = reply;
+        reply["session"] = json!(session);
+        Reply::json(&reply)
+    }
+
+    /// `POST /api/deform`.
+    pub(crate) fn deform(&self, body: &[u8]) -> Reply {
+        match self.deformation(body) {
+            Ok((deformation, _, method, ms)) => {
+                let info = json!({
+                    "vertices": deformation.vertices.len(),
+                    "method": method,
+                    "before": miss_json(&deformation.before),
+                    "after": miss_json(&deformation.after),
+                    "ms": ms,
+                });
+                let reply = DeformReply { info, vertices: deformation.vertices };
+                Reply::bytes("application/octet-stream", reply.encode())
+            }
+            Err(reply) => reply,
+        }
+    }
+
+    /// `POST /api/export.obj`.
+    pub(crate) fn export_obj(&self, body: &[u8]) -> Reply {
+        match self.deformation(body) {
+            Ok((deformation, session, _, _)) => {
+                let mesh = Mesh { vertices: deformation.vertices, faces: session.canonical.source().faces.clone() };
+                Reply::bytes("text/plain; charset=utf-8", mesh.to_obj_string().into_bytes())
+                    .with_header("Content-Disposition", "attachment; filename=\"deformed.obj\"".into())
+            }
+            Err(reply) => reply,
+        }
+    }
+
+    /// Parses a deformation request and runs it: the deformation, its session, method name and milliseconds.
+    fn deformation(&self, body: &[u8]) -> Result<(Deformation, Arc<Session>, &'static str, f64), Reply> {
+        let request: Value = serde_json::from_slice(body)
+            .map_err(|e| Reply::error(400, format!("the request is not valid JSON: {e}")))?;
+        let object = request.as_object().ok_or_else(|| Reply::error(400, "the request must be a JSON object"))?;
+        if let Some(key) = object.keys().find(|k| !matches!(k.as_str(), "session" | "method" | "handles")) {
+            return Err(Reply::error(400, format!("unknown key `{key}` (the keys are session, method, handles)")));
+        }
+        let id = object
+            .get("session")
+            .and_then(Value::as_str)
+            .ok_or_else(|| Reply::error(400, "`session` must be a string"))?;
+        let (name, method) = match object.get("method") {
+            None => METHODS[0],
+            Some(m) => *METHODS.iter().find(|(name, _)| Some(*name) == m.as_str()).ok_or_else(|| {
+                let names: Vec<&str> = METHODS.iter().map(|(n, _)| *n).collect();
+                Reply::error(400, format!("`method` {m}: one of {}", names.join(", ")))
+            })?,
+        };
+        let handles =
+            object.get("handles").ok_or_else(|| Reply::error(400, "missing `handles` (a SPEC 5 handle file)"))?;
+        let handles = HandleFile::parse(&handles.to_string()).map_err(|e| error_reply(&Error::Handles(e)))?;
+        let session = self.session(id).ok_or_else(|| {
+            Reply::error(
+                404,
+                format!("unknown session `{id}` (it may have been closed for a newer one: open the mesh again)"),
+            )
+        })?;
+        let start = Instant::now();
+        let canonical = &session.canonical;
+        let deformation = match method {
+            Method::Nsdp => self.deformer.deform_refined(canonical, &handles, self.refine),
+            Method::Raw => self.deformer.deform_refined(canonical, &handles, Refine::None),
+            Method::Arap => deform_geometric(
+                canonical.source(),
+                &handles,
+                &self.options,
+                Baseline::Arap { iterations: ARAP_ITERATIONS },
+            ),
+            Method::Harmonic => deform_geometric(canonical.source(), &handles, &self.options, Baseline::Harmonic),
+        }
+        .map_err(|e| error_reply(&e))?;
+        let ms = start.elapsed().as_secs_f64() * 1e3;
+        Ok((deformation, session, name, ms))
+    }
+
+    /// Keeps `canonical` as a new session, closing the least recently used beyond the limit; its id.
+    fn keep(&self, canonical: Canonical) -> String {
+        let n = self.counter.fetch_add(1, Ordering::Relaxed);
+        let nanos = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+        let id = format!("{:016x}", splitmix64(nanos ^ splitmix64(n)));
+        let mut sessions = self.sessions.lock().unwrap_or_else(|p| p.into_inner());
+        sessions.push_back(Arc::new(Session { id: id.clone(), canonical }));
+        while sessions.len() > self.limits.max_sessions.max(1) {
+            sessions.pop_front();
+        }
+        id
+    }
+
+    /// The session `id`, now the most recently used.
+    fn session(&self, id: &str) -> Option<Arc<Session>> {
+        let mut sessions = self.sessions.lock().unwrap_or_else(|p| p.into_inner());
+        let at = sessions.iter().position(|s| s.id == id)?;
+        let session = sessions.remove(at)?;
+        sessions.push_back(session.clone());
+        Some(session)
+    }
+}
+
+/// The vertices a region preset selects on the source (empty when it selects none).
+fn region_vertices(canonical: &Canonical, name: &str) -> Vec<u32> {
+    let file = HandleFile::parse(&json!({"handles": [{"region": name}]}).to_string());
+    let resolved = file.ok().and_then(|f| f.resolve(canonical.source(), canonical.to_model()).ok());
+    resolved.map_or_else(Vec::new, |h| {
+        h.targets.iter().enumerate().filter(|(_, t)| t.is_some()).map(|(i, _)| i as u32).collect()
+    })
+}
+
+fn miss_json(miss: &HandleMiss) -> Value {
+    json!({"count": miss.count, "rms": miss.rms, "max": miss.max})
+}
+
+/// Bad input → 400 with the library's message; anything else → 500.
+fn error_reply(e: &Error) -> Reply {
+    Reply::error(if e.exit_code() == 2 { 400 } else { 500 }, e.to_string())
+}

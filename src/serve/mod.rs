@@ -1,0 +1,354 @@
+//! `nsdp serve` (SPEC 10): the editor page and the HTTP API behind it, on tiny_http (blocking, a handful of
+//! small dependencies, no async runtime: a request is one deformation on the rayon pool, so a thread per
+//! in-flight request is all the concurrency the server needs).
+//!
+//! Every request passes the same gate before any work: the Host header must name this server (DNS
+//! rebinding), an Origin, when sent, must be this server's, and the body must fit [`Limits::max_body`]. A
+//! handler that panics answers 500 and the server goes on. No request names a file: the page is embedded,
+//! and the only mesh the server reads from disk is the one given on its command line.
+
+mod api;
+
+use std::io::Read;
+use std::net::{IpAddr, SocketAddr};
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::sync::Arc;
+
+use tiny_http::{Header, Method, Request, Response};
+
+use crate::error::Error;
+use crate::pipeline::{Deformer, Options};
+use crate::refine::Refine;
+
+pub use api::{DeformReply, Session};
+
+/// Size limits of the server: requests, meshes and sessions.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    /// Largest request body, bytes (an OBJ upload is the largest).
+    pub max_body: usize,
+    /// Most vertices of an uploaded mesh.
+    pub max_vertices: usize,
+    /// Most triangles of an uploaded mesh (after triangulation).
+    pub max_faces: usize,
+    /// Canonicalised meshes kept; the least recently used goes first.
+    pub max_sessions: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits { max_body: 64 << 20, max_vertices: 500_000, max_faces: 1_000_000, max_sessions: 8 }
+    }
+}
+
+/// What a server serves besides its model.
+#[derive(Debug, Clone)]
+pub struct Config {
+    /// Address to bind (default 127.0.0.1: only this machine can connect).
+    pub host: String,
+    /// Port; 0 picks a free one ([`Server::addr`] tells which).
+    pub port: u16,
+    /// The mesh the page opens first: a display name and its OBJ text.
+    pub mesh: Option<(String, String)>,
+    /// How meshes are brought to model space and sampled (as `nsdp deform`'s defaults, so that an exported
+    /// handle file replays exactly).
+    pub options: Options,
+    /// The refinement of `method: "nsdp"`.
+    pub refine: Refine,
+    /// Request, mesh and session limits.
+    pub limits: Limits,
+    /// Threads taking requests.
+    pub workers: usize,
+}
+
+impl Config {
+    /// The defaults of `nsdp serve`: 127.0.0.1:8321, no mesh, `nsdp deform`'s options, `refine`.
+    pub fn new(refine: Refine) -> Config {
+        Config {
+            host: "127.0.0.1".into(),
+            port: 8321,
+            mesh: None,
+            options: Options::default(),
+            refine,
+            limits: Limits::default(),
+            workers: 4,
+        }
+    }
+}
+
+/// A bound editor server; [`Server::run`] serves until the process ends.
+pub struct Server {
+    http: Arc<tiny_http::Server>,
+    app: Arc<api::App>,
+    guard: Arc<HostGuard>,
+    addr: SocketAddr,
+    workers: usize,
+}
+
+impl Server {
+    /// Binds `config.host:config.port` (the port may be 0) and prepares the API.
+    pub fn bind(deformer: Deformer, config: Config) -> Result<Server, Error> {
+        let ip: IpAddr =
+            match config.host.as_str() {
+                "localhost" => IpAddr::from([127, 0, 0, 1]),
+                h => h.trim_start_matches('[').trim_end_matches(']').parse().map_err(|_| {
+                    Error::Input(format!("--host {h}: not an IP address (use 127.0.0.1, ::1 or 0.0.0.0)"))
+                })?,
+            };
+        let http = tiny_http::Server::http(SocketAddr::new(ip, config.port))
+            .map_err(|e| Error::Input(format!("cannot listen on {}: {e}", SocketAddr::new(ip, config.port))))?;
+        let addr = http
+            .server_addr()
+            .to_ip()
+            .ok_or_else(|| Error::Internal("the server is not bound to an IP address".into()))?;
+        let workers = config.workers.max(1);
+        Ok(Server {
+            http: Arc::new(http),
+            app: Arc::new(api::App::new(deformer, config)),
+            guard: Arc::new(HostGuard { addr }),
+            addr,
+            workers,
+        })
+    }
+
+    /// The bound address.
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// The page's address.
+    pub fn url(&self) -> String {
+        let host = if self.addr.ip().is_unspecified() { "127.0.0.1".to_string() } else { host_name(self.addr.ip()) };
+        format!("http://{host}:{}/", self.addr.port())
+    }
+
+    /// Serves requests on `workers` threads until the process ends.
+    pub fn run(self) {
+        let threads: Vec<_> = (1..self.workers)
+            .map(|_| {
+                let (http, app, guard) = (self.http.clone(), self.app.clone(), self.guard.clone());
+                std::thread::spawn(move || serve_loop(&http, &app, &guard))
+            })
+            .collect();
+        serve_loop(&self.http, &self.app, &self.guard);
+        for t in threads {
+            let _ = t.join();
+        }
+    }
+}
+
+fn serve_loop(http: &tiny_http::Server, app: &api::App, guard: &HostGuard) {
+    while let Ok(request) = http.recv() {
+        handle(app, guard, request);
+    }
+}
+
+/// An HTTP answer before it is written: status, content type, body, extra headers.
+pub(crate) struct Reply {
+    status: u16,
+    content_type: &'static str,
+    body: Vec<u8>,
+    headers: Vec<(&'static str, String)>,
+}
+
+impl Reply {
+    fn new(status: u16, content_type: &'static str, body: impl Into<Vec<u8>>) -> Reply {
+        Reply { status, content_type, body: body.into(), headers: Vec::new() }
+    }
+
+    /// `{"error": message}` with `status`.
+    pub(crate) fn error(status: u16, message: impl Into<String>) -> Reply {
+        let body = serde_json::json!({ "error": message.into() }).to_string();
+        Reply::new(status, "application/json", body)
+    }
+
+    pub(crate) fn json(value: &serde_json::Value) -> Reply {
+        Reply::new(200, "application/json", value.to_string())
+    }
+
+    pub(crate) fn bytes(content_type: &'static str, body: Vec<u8>) -> Reply {
+        Reply::new(200, content_type, body)
+    }
+
+    pub(crate) fn with_header(mut self, name: &'static str, value: String) -> Reply {
+        self.headers.push((name, value));
+        self
+    }
+
+    fn into_response(self) -> Response<std::io::Cursor<Vec<u8>>> {
+        let mut response = Response::from_data(self.body).with_status_code(self.status);
+        let mut add = |name: &str, value: &str| {
+            if let Ok(h) = Header::from_bytes(name.as_bytes(), value.as_bytes()) {
+                response.add_header(h);
+            }
+        };
+        add("Content-Type", self.content_type);
+        add("Cache-Control", "no-store");
+        add("X-Content-Type-Options", "nosniff");
+        add("Referrer-Policy", "no-referrer");
+        if self.content_type.starts_with("text/html") {
+            add(
+                "Content-Security-Policy",
+                "default-src 'self'; img-src 'self' blob: data:; object-src 'none'; frame-ancestors 'none'",
+            );
+        }
+        for (name, value) in &self.headers {
+            add(name, value);
+        }
+        response
+    }
+}
+
+/// The Host (and Origin) rule: a page loaded from another name cannot talk to this server, even when that
+/// name resolves to 127.0.0.1 (DNS rebinding).
+struct HostGuard {
+    addr: SocketAddr,
+}
+
+impl HostGuard {
+    /// Whether `host` (a Host header value) names this server: its address and port, `localhost` when it is
+    /// bound to a loopback address or all addresses, any IP literal when it is bound to all addresses (a DNS name never).
+    fn accepts(&self, host: &str) -> bool {
+        let host = host.trim().to_ascii_lowercase();
+        let Some((name, port)) = host.rsplit_once(':') else { return false };
+        if port.parse::<u16>() != Ok(self.addr.port()) {
+            return false;
+        }
+        let ip = self.addr.ip();
+        if name == host_name(ip) {
+            return true;
+        }
+        match name.trim_start_matches('[').trim_end_matches(']').parse::<IpAddr>() {
+            Ok(literal) => ip.is_unspecified() || literal == ip,
+            Err(_) => name == "localhost" && (ip.is_loopback() || ip.is_unspecified()),
+        }
+    }
+
+    fn check(&self, request: &Request) -> Result<(), Reply> {
+        let header = |name: &str| {
+            request
+                .headers()
+                .iter()
+                .find(|h| h.field.as_str().as_str().eq_ignore_ascii_case(name))
+                .map(|h| h.value.as_str().to_string())
+        };
+        match header("Host") {
+            Some(host) if self.accepts(&host) => {}
+            Some(host) => {
+                return Err(Reply::error(403, format!("Host `{host}` does not name this server (open {})", self.addr)))
+            }
+            None => return Err(Reply::error(403, "the request has no Host header")),
+        }
+        if let Some(origin) = header("Origin") {
+            let accepted = origin.strip_prefix("http://").is_some_and(|o| self.accepts(o));
+            if !accepted {
+                return Err(Reply::error(403, format!("requests from the page at `{origin}` are refused")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `ip` as it appears in a URL or Host header (IPv6 in brackets).
+fn host_name(ip: IpAddr) -> String {
+    match ip {
+        IpAddr::V4(v4) => v4.to_string(),
+        IpAddr::V6(v6) => format!("[{v6}]"),
+    }
+}
+
+fn handle(app: &api::App, guard: &HostGuard, mut request: Request) {
+    let reply = match guard.check(&request).and_then(|()| read_body(&mut request, app.limits().max_body)) {
+        Err(reply) => reply,
+        Ok(body) => {
+            let (method, url) = (request.method().clone(), request.url().to_string());
+            let path = url.split('?').next().unwrap_or("").to_string();
+            catch_unwind(AssertUnwindSafe(|| route(app, &method, &path, &body)))
+                .unwrap_or_else(|_| Reply::error(500, "internal error while handling the request (see the server log)"))
+        }
+    };
+    let close = reply.status == 413;
+    let mut response = reply.into_response();
+    if close {
+        if let Ok(h) = Header::from_bytes(&b"Connection"[..], &b"close"[..]) {
+            response.add_header(h);
+        }
+    }
+    let _ = request.respond(response);
+}
+
+/// The body, or 413 when it is larger than `max` (refused from Content-Length before reading when sent).
+fn read_body(request: &mut Request, max: usize) -> Result<Vec<u8>, Reply> {
+    let too_large =
+        |n: String| Reply::error(413, format!("the request body is {n} bytes; this server takes at most {max} bytes"));
+    if let Some(n) = request.body_length() {
+        if n > max {
+            return Err(too_large(n.to_string()));
+        }
+    }
+    let mut body = Vec::new();
+    request
+        .as_reader()
+        .take(max as u64 + 1)
+        .read_to_end(&mut body)
+        .map_err(|e| Reply::error(400, format!("reading the request body: {e}")))?;
+    if body.len() > max {
+        return Err(too_large(format!("more than {max}")));
+    }
+    Ok(body)
+}
+
+/// The page's files, embedded at build time.
+const PAGE: [(&str, &str, &str); 3] = [
+    ("/", "text/html; charset=utf-8", include_str!("../../web/index.html")),
+    ("/app.js", "text/javascript; charset=utf-8", include_str!("../../web/app.js")),
+    ("/style.css", "text/css; charset=utf-8", include_str!("../../web/style.css")),
+];
+
+fn route(app: &api::App, method: &Method, path: &str, body: &[u8]) -> Reply {
+    if let Some((_, content_type, text)) =
+        PAGE.iter().find(|(p, _, _)| *p == path || (path == "/index.html" && *p == "/"))
+    {
+        return match method {
+            Method::Get | Method::Head => Reply::bytes(content_type, text.as_bytes().to_vec()),
+            _ => Reply::error(405, format!("{path} takes GET")),
+        };
+    }
+    let post = |f: &dyn Fn() -> Reply| match method {
+        Method::Post => f(),
+        _ => Reply::error(405, format!("{path} takes POST")),
+    };
+    let get = |f: &dyn Fn() -> Reply| match method {
+        Method::Get | Method::Head => f(),
+        _ => Reply::error(405, format!("{path} takes GET")),
+    };
+    match path {
+        "/api/info" => get(&|| app.info()),
+        "/api/initial.obj" => get(&|| app.initial_mesh()),
+        "/api/mesh" => post(&|| app.open_mesh(body)),
+        "/api/deform" => post(&|| app.deform(body)),
+        "/api/export.obj" => post(&|| app.export_obj(body)),
+        _ => Reply::error(404, format!("no such page or API: {path}")),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn host_guard_accepts_only_this_servers_names() {
+        let local = HostGuard { addr: "127.0.0.1:8321".parse().unwrap() };
+        for ok in ["127.0.0.1:8321", "localhost:8321", "LOCALHOST:8321"] {
+            assert!(local.accepts(ok), "{ok}");
+        }
+        for bad in ["127.0.0.1:80", "evil.example:8321", "127.0.0.1", "", "10.0.0.1:8321", "localhost.evil:8321"] {
+            assert!(!local.accepts(bad), "{bad}");
+        }
+        let any = HostGuard { addr: "0.0.0.0:9000".parse().unwrap() };
+        assert!(any.accepts("192.168.1.5:9000") && any.accepts("[::1]:9000"));
+        assert!(any.accepts("localhost:9000") && !any.accepts("rebound.example:9000"));
+        let v6 = HostGuard { addr: "[::1]:9000".parse().unwrap() };
+        assert!(v6.accepts("[::1]:9000") && v6.accepts("localhost:9000") && !v6.accepts("127.0.0.1:9000"));
+    }
+}

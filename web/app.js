@@ -1,0 +1,546 @@
+// The nsdp editor page (SPEC 10): WebGL2 view, handle picking and dragging, the server's /api.
+// Handles are kept as a SPEC 5 handle file in mesh units: each group is {vertices, offset} (moving) or
+// {vertices} (pinned), so the exported file replays with `nsdp deform`.
+'use strict';
+
+const $ = (id) => document.getElementById(id);
+const COLORS = { free: [0.78, 0.74, 0.69], move: [1.0, 0.5, 0.08], pin: [0.22, 0.48, 1.0], active: [1.0, 0.85, 0.2] };
+
+const state = {
+  mesh: null,        // {name, source: Float32Array, faces: Uint32Array, regions, session, diag, center}
+  current: null,     // Float32Array: the positions shown
+  groups: [],        // [{vertices: [i...], offset: [x,y,z] | null}]
+  owner: null,       // Int32Array: group of each vertex, -1 = free
+  undo: [],
+  method: 'nsdp',
+  seq: 0,            // handle state generation, bumped on every change
+  shownSeq: -1,
+  inflight: false,
+  pending: false,
+  activeGroup: -1,
+  lastReply: null,
+};
+
+// ---------- small linear algebra (column-major 4x4, as WebGL expects) ----------
+const V = {
+  sub: (a, b) => [a[0] - b[0], a[1] - b[1], a[2] - b[2]],
+  add: (a, b) => [a[0] + b[0], a[1] + b[1], a[2] + b[2]],
+  scale: (a, s) => [a[0] * s, a[1] * s, a[2] * s],
+  dot: (a, b) => a[0] * b[0] + a[1] * b[1] + a[2] * b[2],
+  cross: (a, b) => [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]],
+  norm: (a) => Math.hypot(a[0], a[1], a[2]),
+  unit: (a) => { const n = V.norm(a) || 1; return [a[0] / n, a[1] / n, a[2] / n]; },
+};
+
+function perspective(fovy, aspect, near, far) {
+  const f = 1 / Math.tan(fovy / 2), nf = 1 / (near - far);
+  return [f / aspect, 0, 0, 0, 0, f, 0, 0, 0, 0, (far + near) * nf, -1, 0, 0, 2 * far * near * nf, 0];
+}
+
+function lookAt(eye, target, up) {
+  const z = V.unit(V.sub(eye, target)), x = V.unit(V.cross(up, z)), y = V.cross(z, x);
+  return [x[0], y[0], z[0], 0, x[1], y[1], z[1], 0, x[2], y[2], z[2], 0,
+    -V.dot(x, eye), -V.dot(y, eye), -V.dot(z, eye), 1];
+}
+
+function multiply(a, b) {
+  const out = new Array(16).fill(0);
+  for (let c = 0; c < 4; c++) for (let r = 0; r < 4; r++) for (let k = 0; k < 4; k++) out[c * 4 + r] += a[k * 4 + r] * b[c * 4 + k];
+  return out;
+}
+
+// ---------- camera: orbit around a target, z up (SPEC 4's convention: the animal faces −y) ----------
+const camera = { target: [0, 0, 0], yaw: 0.6, pitch: 0.25, dist: 3, fovy: 0.7 };
+
+function cameraFrame() {
+  const c = Math.cos(camera.pitch), s = Math.sin(camera.pitch);
+  const dir = [c * Math.cos(camera.yaw), c * Math.sin(camera.yaw), s];
+  const eye = V.add(camera.target, V.scale(dir, camera.dist));
+  const forward = V.scale(dir, -1);
+  const right = V.unit(V.cross(forward, [0, 0, 1]));
+  const up = V.cross(right, forward);
+  return { eye, forward, right, up };
+}
+
+function resetView() {
+  if (!state.mesh) return;
+  camera.target = state.mesh.center.slice();
+  camera.dist = state.mesh.diag * 1.25;
+  camera.yaw = 0.6; camera.pitch = 0.25;
+  draw();
+}
+
+// A ray through the canvas pixel (x, y).
+function ray(x, y) {
+  const canvas = $('view'), f = cameraFrame();
+  const h = Math.tan(camera.fovy / 2), w = h * canvas.clientWidth / canvas.clientHeight;
+  const u = (2 * x / canvas.clientWidth - 1) * w, v = (1 - 2 * y / canvas.clientHeight) * h;
+  return { origin: f.eye, dir: V.unit(V.add(f.forward, V.add(V.scale(f.right, u), V.scale(f.up, v)))) };
+}
+
+// The canvas pixel of a world point.
+function project(p) {
+  const canvas = $('view'), f = cameraFrame(), d = V.sub(p, f.eye);
+  const z = V.dot(d, f.forward), h = Math.tan(camera.fovy / 2), w = h * canvas.clientWidth / canvas.clientHeight;
+  return [(V.dot(d, f.right) / z / w + 1) * canvas.clientWidth / 2, (1 - V.dot(d, f.up) / z / h) * canvas.clientHeight / 2];
+}
+
+// ---------- WebGL2 ----------
+const gl = $('view').getContext('webgl2', { antialias: true, preserveDrawingBuffer: true });
+const render = {};
+
+function initGL() {
+  if (!gl) { setStatus('This browser has no WebGL2.', true); return; }
+  const vs = `#version 300 es
+    in vec3 position; in vec3 normal; in vec3 color;
+    uniform mat4 mvp; out vec3 vNormal; out vec3 vColor; out vec3 vPos;
+    void main() { vNormal = normal; vColor = color; vPos = position; gl_Position = mvp * vec4(position, 1.0); }`;
+  const fs = `#version 300 es
+    precision highp float;
+    in vec3 vNormal; in vec3 vColor; in vec3 vPos; uniform vec3 eye; out vec4 outColor;
+    void main() {
+      vec3 n = normalize(vNormal); vec3 l = normalize(eye - vPos);
+      float d = abs(dot(n, l)); float rim = pow(1.0 - d, 3.0) * 0.15;
+      vec3 c = vColor * (0.28 + 0.72 * d) + rim + pow(d, 40.0) * 0.12;
+      outColor = vec4(pow(c, vec3(1.0 / 1.1)), 1.0);
+    }`;
+  const shader = (type, src) => {
+    const s = gl.createShader(type); gl.shaderSource(s, src); gl.compileShader(s);
+    if (!gl.getShaderParameter(s, gl.COMPILE_STATUS)) throw new Error(gl.getShaderInfoLog(s));
+    return s;
+  };
+  const p = gl.createProgram();
+  gl.attachShader(p, shader(gl.VERTEX_SHADER, vs)); gl.attachShader(p, shader(gl.FRAGMENT_SHADER, fs));
+  gl.linkProgram(p);
+  if (!gl.getProgramParameter(p, gl.LINK_STATUS)) throw new Error(gl.getProgramInfoLog(p));
+  render.program = p;
+  render.vao = gl.createVertexArray();
+  gl.bindVertexArray(render.vao);
+  for (const name of ['position', 'normal', 'color']) {
+    render[name] = gl.createBuffer();
+    gl.bindBuffer(gl.ARRAY_BUFFER, render[name]);
+    const loc = gl.getAttribLocation(p, name);
+    gl.enableVertexAttribArray(loc);
+    gl.vertexAttribPointer(loc, 3, gl.FLOAT, false, 0, 0);
+  }
+  render.index = gl.createBuffer();
+  render.mvp = gl.getUniformLocation(p, 'mvp');
+  render.eye = gl.getUniformLocation(p, 'eye');
+  gl.enable(gl.DEPTH_TEST);
+}
+
+function vertexNormals(pos, faces) {
+  const n = new Float32Array(pos.length);
+  for (let f = 0; f < faces.length; f += 3) {
+    const a = faces[f] * 3, b = faces[f + 1] * 3, c = faces[f + 2] * 3;
+    const e1 = [pos[b] - pos[a], pos[b + 1] - pos[a + 1], pos[b + 2] - pos[a + 2]];
+    const e2 = [pos[c] - pos[a], pos[c + 1] - pos[a + 1], pos[c + 2] - pos[a + 2]];
+    const fn = V.cross(e1, e2);
+    for (const v of [a, b, c]) { n[v] += fn[0]; n[v + 1] += fn[1]; n[v + 2] += fn[2]; }
+  }
+  return n;
+}
+
+function uploadGeometry() {
+  const m = state.mesh;
+  gl.bindVertexArray(render.vao);
+  gl.bindBuffer(gl.ARRAY_BUFFER, render.position);
+  gl.bufferData(gl.ARRAY_BUFFER, state.current, gl.DYNAMIC_DRAW);
+  gl.bindBuffer(gl.ARRAY_BUFFER, render.normal);
+  gl.bufferData(gl.ARRAY_BUFFER, vertexNormals(state.current, m.faces), gl.DYNAMIC_DRAW);
+  gl.bindBuffer(gl.ELEMENT_ARRAY_BUFFER, render.index);
+  gl.bufferData(gl.ELEMENT_ARRAY_BUFFER, m.faces, gl.STATIC_DRAW);
+  uploadColors();
+}
+
+function uploadColors() {
+  const n = state.owner.length, colors = new Float32Array(n * 3);
+  for (let i = 0; i < n; i++) {
+    const g = state.owner[i];
+    const c = g < 0 ? COLORS.free : g === state.activeGroup ? COLORS.active : state.groups[g].offset ? COLORS.move : COLORS.pin;
+    colors.set(c, i * 3);
+  }
+  gl.bindBuffer(gl.ARRAY_BUFFER, render.color);
+  gl.bufferData(gl.ARRAY_BUFFER, colors, gl.DYNAMIC_DRAW);
+}
+
+function draw() {
+  const canvas = $('view'), dpr = window.devicePixelRatio || 1;
+  const w = Math.round(canvas.clientWidth * dpr), h = Math.round(canvas.clientHeight * dpr);
+  if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
+  gl.viewport(0, 0, w, h);
+  gl.clearColor(0.125, 0.14, 0.17, 1);
+  gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
+  if (!state.mesh) return;
+  const f = cameraFrame(), d = state.mesh.diag;
+  const mvp = multiply(perspective(camera.fovy, w / h, camera.dist * 0.01 + d * 0.001, camera.dist + d * 4),
+    lookAt(f.eye, camera.target, [0, 0, 1]));
+  gl.useProgram(render.program);
+  gl.uniformMatrix4fv(render.mvp, false, mvp);
+  gl.uniform3fv(render.eye, f.eye);
+  gl.bindVertexArray(render.vao);
+  gl.drawElements(gl.TRIANGLES, state.mesh.faces.length, gl.UNSIGNED_INT, 0);
+}
+
+// ---------- picking: the nearest triangle the ray hits (Möller–Trumbore), on the shown positions ----------
+function pick(x, y) {
+  if (!state.mesh) return null;
+  const { origin, dir } = ray(x, y), p = state.current, faces = state.mesh.faces;
+  let best = null;
+  for (let f = 0; f < faces.length; f += 3) {
+    const a = faces[f] * 3, b = faces[f + 1] * 3, c = faces[f + 2] * 3;
+    const e1 = [p[b] - p[a], p[b + 1] - p[a + 1], p[b + 2] - p[a + 2]];
+    const e2 = [p[c] - p[a], p[c + 1] - p[a + 1], p[c + 2] - p[a + 2]];
+    const pv = V.cross(dir, e2), det = V.dot(e1, pv);
+    if (Math.abs(det) < 1e-12) continue;
+    const tv = [origin[0] - p[a], origin[1] - p[a + 1], origin[2] - p[a + 2]];
+    const u = V.dot(tv, pv) / det;
+    if (u < 0 || u > 1) continue;
+    const qv = V.cross(tv, e1), v = V.dot(dir, qv) / det;
+    if (v < 0 || u + v > 1) continue;
+    const t = V.dot(e2, qv) / det;
+    if (t > 0 && (!best || t < best.t)) best = { t, face: f / 3, bary: [1 - u - v, u, v] };
+  }
+  if (!best) return null;
+  const ids = [0, 1, 2].map((k) => faces[best.face * 3 + k]);
+  const at = (arr) => [0, 1, 2].map((k) => ids.reduce((s, id, j) => s + best.bary[j] * arr[id * 3 + k], 0));
+  const nearest = ids[best.bary.indexOf(Math.max(...best.bary))];
+  return { point: at(state.current), sourcePoint: at(state.mesh.source), vertex: nearest, ids };
+}
+
+// ---------- handles ----------
+function snapshot() { return JSON.stringify(state.groups); }
+
+function pushUndo() {
+  state.undo.push(snapshot());
+  if (state.undo.length > 200) state.undo.shift();
+}
+
+function rebuildOwner() {
+  state.owner.fill(-1);
+  state.groups.forEach((g, gi) => g.vertices.forEach((v) => { state.owner[v] = gi; }));
+}
+
+// Puts `vertices` in group `target` (a new one when target is -1): a vertex belongs to one group only.
+function assign(vertices, moving, target) {
+  const set = new Set(vertices);
+  for (const g of state.groups) g.vertices = g.vertices.filter((v) => !set.has(v));
+  let group = target >= 0 ? state.groups[target] : null;
+  if (!group) { group = { vertices: [], offset: moving ? [0, 0, 0] : null }; state.groups.push(group); }
+  group.vertices.push(...set);
+  state.groups = state.groups.filter((g) => g.vertices.length > 0);
+  rebuildOwner();
+}
+
+function brushVertices(sourcePoint, nearest) {
+  const r = Number($('brush').value) / 100 * state.mesh.diag, src = state.mesh.source, out = [nearest];
+  if (r <= 0) return out;
+  for (let i = 0; i < src.length / 3; i++) {
+    const d = Math.hypot(src[3 * i] - sourcePoint[0], src[3 * i + 1] - sourcePoint[1], src[3 * i + 2] - sourcePoint[2]);
+    if (d <= r && i !== nearest) out.push(i);
+  }
+  return out;
+}
+
+function handleFile() {
+  const round = (x) => Math.round(x * 1e6) / 1e6;
+  return {
+    space: 'mesh',
+    handles: state.groups.map((g) => g.offset
+      ? { vertices: g.vertices.slice().sort((a, b) => a - b), offset: g.offset.map(round) }
+      : { vertices: g.vertices.slice().sort((a, b) => a - b) }),
+  };
+}
+
+function handlesChanged() {
+  state.seq++;
+  uploadColors();
+  updateReplay();
+  if (state.groups.length === 0) {
+    state.current = state.mesh.source.slice();
+    uploadGeometry(); draw();
+    setStatus('no handles: the source as it is');
+    return;
+  }
+  requestDeform();
+}
+
+// ---------- server ----------
+async function api(path, body) {
+  const init = body === undefined ? {} : { method: 'POST', body, headers: { 'Content-Type': typeof body === 'string' && path === '/api/mesh' ? 'text/plain' : 'application/json' } };
+  const r = await fetch(path, init);
+  if (!r.ok) {
+    let message = `${r.status} ${r.statusText}`;
+    try { message = (await r.json()).error || message; } catch (_) { /* not JSON */ }
+    throw new Error(message);
+  }
+  return r;
+}
+
+function busy(text) {
+  $('busy').hidden = !text;
+  $('busytext').textContent = text || '';
+}
+
+async function openMesh(text, name) {
+  busy(`Opening ${name}: the backward network canonicalises it once…`);
+  try {
+    const r = await (await api('/api/mesh', text)).json();
+    const source = new Float32Array(r.vertices), n = source.length / 3;
+    const lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
+    for (let i = 0; i < n; i++) for (let k = 0; k < 3; k++) { lo[k] = Math.min(lo[k], source[3 * i + k]); hi[k] = Math.max(hi[k], source[3 * i + k]); }
+    state.mesh = { name, source, faces: new Uint32Array(r.faces), regions: r.regions, session: r.session,
+      diag: V.norm(V.sub(hi, lo)) || 1, center: V.scale(V.add(lo, hi), 0.5) };
+    state.current = source.slice();
+    state.owner = new Int32Array(n).fill(-1);
+    state.groups = []; state.undo = []; state.activeGroup = -1; state.seq++;
+    $('meshname').textContent = `${name}: ${n} vertices, ${r.faces.length / 3} triangles`;
+    const select = $('region');
+    select.innerHTML = '';
+    for (const [region, ids] of Object.entries(r.regions)) {
+      const o = document.createElement('option');
+      o.value = region; o.textContent = `${region} (${ids.length})`; o.disabled = ids.length === 0;
+      select.appendChild(o);
+    }
+    uploadGeometry(); resetView(); updateReplay();
+    setStatus(`canonicalised in ${r.ms.toFixed(0)} ms (${r.cloud}-point cloud)`);
+  } catch (e) {
+    setStatus(`could not open ${name}: ${e.message}`, true);
+  } finally {
+    busy(null);
+  }
+}
+
+// One request at a time; while it runs, changes only mark the state pending, and the newest state is sent
+// next (latest wins: intermediate drag positions are skipped, a reply for an older state is not shown once
+// a newer one has been).
+function requestDeform() {
+  state.pending = true;
+  if (!state.inflight) pump();
+}
+
+async function pump() {
+  state.inflight = true;
+  while (state.pending && state.mesh) {
+    state.pending = false;
+    const seq = state.seq, session = state.mesh.session, method = state.method;
+    const body = JSON.stringify({ session, method, handles: handleFile() });
+    const t0 = performance.now();
+    try {
+      const buf = await (await api('/api/deform', body)).arrayBuffer();
+      if (!state.mesh || state.mesh.session !== session || seq < state.shownSeq) continue;
+      const n = new DataView(buf).getUint32(0, true);
+      const info = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
+      const positions = new Float32Array(buf, 4 + Math.ceil(n / 4) * 4, info.vertices * 3);
+      state.current = positions.slice();
+      state.shownSeq = seq;
+      state.lastReply = info;
+      uploadGeometry(); draw();
+      showReply(info, performance.now() - t0, seq === state.seq && !state.pending);
+    } catch (e) {
+      setStatus(e.message, true);
+    }
+  }
+  state.inflight = false;
+  document.body.dataset.settled = String(state.shownSeq === state.seq);
+}
+
+const METHOD_NAMES = { nsdp: 'nsdp + refinement', raw: 'network only', arap: 'ARAP', harmonic: 'harmonic' };
+
+function showReply(info, roundTrip, settled) {
+  const b = info.before, a = info.after;
+  const missBefore = info.method === 'nsdp' ? `network missed by ${b.rms.toFixed(4)} RMS, ${b.max.toFixed(4)} max\n` : '';
+  setStatus(`${METHOD_NAMES[info.method]}: ${info.ms.toFixed(0)} ms on the server, ${roundTrip.toFixed(0)} ms round trip${settled ? '' : ' …'}\n` +
+    `${a.count} handle vertices; ${missBefore}miss ${a.rms.toFixed(4)} RMS, ${a.max.toFixed(4)} max (model units)`);
+}
+
+function setStatus(text, error) {
+  $('status').textContent = text;
+  $('status').classList.toggle('error', !!error);
+}
+
+function updateReplay() {
+  const name = state.mesh ? state.mesh.name : 'MESH.obj';
+  const extra = { nsdp: '', raw: ' --refine none', arap: ' --method arap', harmonic: ' --method harmonic' }[state.method];
+  $('replay').textContent = `replay: nsdp deform --mesh ${name} --handles handles.json -o out.obj${extra}`;
+}
+
+function download(blob, filename) {
+  const a = document.createElement('a');
+  a.href = URL.createObjectURL(blob); a.download = filename;
+  document.body.appendChild(a); a.click(); a.remove();
+  setTimeout(() => URL.revokeObjectURL(a.href), 1000);
+}
+
+// ---------- pointer interaction ----------
+const drag = { mode: null, x: 0, y: 0, moved: false, group: -1, plane: null, startOffset: null, button: 0 };
+
+function onPointerDown(e) {
+  if (!state.mesh) return;
+  $('view').setPointerCapture(e.pointerId);
+  Object.assign(drag, { x: e.offsetX, y: e.offsetY, moved: false, button: e.button, mode: 'pending' });
+  if (e.button === 0 && !e.shiftKey && !e.altKey) {
+    const hit = pick(e.offsetX, e.offsetY) || nearHandle(e.offsetX, e.offsetY);
+    const g = hit ? hitGroup(hit) : -1;
+    if (g >= 0 && state.groups[g].offset) {
+      pushUndo();
+      Object.assign(drag, { mode: 'handle', group: g, plane: hit.point, startOffset: state.groups[g].offset.slice() });
+      state.activeGroup = g; uploadColors(); draw();
+      return;
+    }
+  }
+  drag.mode = e.button === 2 || e.shiftKey ? 'pan' : 'orbit';
+}
+
+// A moving handle vertex within 8 pixels of (x, y), as a hit: thin parts are easy to miss by a pixel.
+function nearHandle(x, y) {
+  let best = null, bestD = 64;
+  state.groups.forEach((g) => {
+    if (!g.offset) return;
+    for (const v of g.vertices) {
+      const p = [0, 1, 2].map((k) => state.current[3 * v + k]), [px, py] = project(p);
+      const d = (px - x) ** 2 + (py - y) ** 2;
+      if (d < bestD) { bestD = d; best = { point: p, vertex: v, ids: [v] }; }
+    }
+  });
+  return best;
+}
+
+// The moving group under the hit: one of the triangle's vertices, or any within a brush of the hit point.
+function hitGroup(hit) {
+  for (const v of [hit.vertex, ...hit.ids]) if (state.owner[v] >= 0) return state.owner[v];
+  return -1;
+}
+
+function onPointerMove(e) {
+  if (!drag.mode) return;
+  const dx = e.offsetX - drag.x, dy = e.offsetY - drag.y;
+  if (Math.abs(dx) + Math.abs(dy) > 3) drag.moved = true;
+  if (drag.mode === 'handle') {
+    const f = cameraFrame(), r = ray(e.offsetX, e.offsetY);
+    const t = V.dot(V.sub(drag.plane, r.origin), f.forward) / V.dot(r.dir, f.forward);
+    const delta = V.sub(V.add(r.origin, V.scale(r.dir, t)), drag.plane);
+    state.groups[drag.group].offset = V.add(drag.startOffset, delta);
+    state.seq++;
+    requestDeform();
+    return;
+  }
+  if (!drag.moved) return;
+  drag.x = e.offsetX; drag.y = e.offsetY;
+  if (drag.mode === 'orbit') {
+    camera.yaw -= dx * 0.008;
+    camera.pitch = Math.max(-1.5, Math.min(1.5, camera.pitch + dy * 0.008));
+  } else {
+    const f = cameraFrame(), s = camera.dist * Math.tan(camera.fovy / 2) * 2 / $('view').clientHeight;
+    camera.target = V.add(camera.target, V.add(V.scale(f.right, -dx * s), V.scale(f.up, dy * s)));
+  }
+  draw();
+}
+
+function onPointerUp(e) {
+  const mode = drag.mode;
+  drag.mode = null;
+  if (mode === 'handle') {
+    state.activeGroup = -1;
+    if (!drag.moved) state.undo.pop();
+    updateReplay();
+    uploadColors(); draw();
+    requestDeform();   // the release position is always computed (settles)
+    return;
+  }
+  if (drag.moved || e.button !== 0 || !state.mesh) return;
+  const hit = pick(e.offsetX, e.offsetY);
+  if (!hit) return;
+  if (e.altKey) {
+    const g = hitGroup(hit);
+    if (g < 0) return;
+    pushUndo();
+    state.groups.splice(g, 1); rebuildOwner(); handlesChanged();
+    return;
+  }
+  const moving = document.querySelector('input[name=tool]:checked').value === 'move';
+  pushUndo();
+  const last = e.shiftKey ? state.groups.length - 1 : -1;
+  assign(brushVertices(hit.sourcePoint, hit.vertex), moving, last);
+  handlesChanged();
+}
+
+function onWheel(e) {
+  e.preventDefault();
+  camera.dist *= Math.exp(e.deltaY * 0.001);
+  draw();
+}
+
+// ---------- wiring ----------
+function undo() {
+  if (!state.undo.length) return;
+  state.groups = JSON.parse(state.undo.pop());
+  rebuildOwner();
+  handlesChanged();
+}
+
+function addRegion(moving) {
+  const name = $('region').value, ids = state.mesh && state.mesh.regions[name];
+  if (!ids || !ids.length) return;
+  pushUndo();
+  assign(ids, moving, -1);
+  handlesChanged();
+}
+
+async function exportObj() {
+  if (!state.mesh) return;
+  try {
+    const body = JSON.stringify({ session: state.mesh.session, method: state.method, handles: handleFile() });
+    const text = await (await api('/api/export.obj', body)).text();
+    download(new Blob([text], { type: 'text/plain' }), state.mesh.name.replace(/\.obj$/i, '') + '_deformed.obj');
+  } catch (e) { setStatus(e.message, true); }
+}
+
+function readFile(file) {
+  const reader = new FileReader();
+  reader.onload = () => openMesh(reader.result, file.name);
+  reader.readAsText(file);
+}
+
+function wire() {
+  const canvas = $('view');
+  canvas.addEventListener('pointerdown', onPointerDown);
+  canvas.addEventListener('pointermove', onPointerMove);
+  canvas.addEventListener('pointerup', onPointerUp);
+  canvas.addEventListener('pointercancel', onPointerUp);
+  canvas.addEventListener('wheel', onWheel, { passive: false });
+  canvas.addEventListener('contextmenu', (e) => e.preventDefault());
+  window.addEventListener('resize', draw);
+  window.addEventListener('keydown', (e) => { if ((e.ctrlKey || e.metaKey) && e.key === 'z') { e.preventDefault(); undo(); } });
+  $('file').addEventListener('change', (e) => e.target.files[0] && readFile(e.target.files[0]));
+  window.addEventListener('dragover', (e) => { e.preventDefault(); document.body.classList.add('dragover'); });
+  window.addEventListener('dragleave', () => document.body.classList.remove('dragover'));
+  window.addEventListener('drop', (e) => {
+    e.preventDefault(); document.body.classList.remove('dragover');
+    if (e.dataTransfer.files[0]) readFile(e.dataTransfer.files[0]);
+  });
+  const showBrush = () => { $('brushval').textContent = `${$('brush').value} % of the size`; };
+  $('brush').addEventListener('input', showBrush); showBrush();
+  $('regionmove').addEventListener('click', () => addRegion(true));
+  $('regionpin').addEventListener('click', () => addRegion(false));
+  $('undo').addEventListener('click', undo);
+  $('clear').addEventListener('click', () => { if (state.mesh && state.groups.length) { pushUndo(); state.groups = []; rebuildOwner(); handlesChanged(); } });
+  $('reset').addEventListener('click', resetView);
+  $('method').addEventListener('change', (e) => { state.method = e.target.value; state.seq++; updateReplay(); if (state.mesh && state.groups.length) requestDeform(); });
+  $('exportobj').addEventListener('click', exportObj);
+  $('exporthandles').addEventListener('click', () => download(new Blob([JSON.stringify(handleFile(), null, 1)], { type: 'application/json' }), 'handles.json'));
+}
+
+async function main() {
+  initGL(); wire(); draw(); updateReplay();
+  try {
+    const info = await (await api('/api/info')).json();
+    if (info.mesh) await openMesh(await (await api('/api/initial.obj')).text(), info.mesh);
+    else setStatus('Open or drop an OBJ mesh to start.');
+  } catch (e) { setStatus(e.message, true); }
+  document.body.dataset.ready = 'true';
+}
+
+// The page's own test hooks (tools/web_smoke.sh drives the page through them).
+window.nsdpEditor = { state, project, pick };
+main();
