@@ -1,0 +1,286 @@
+#!/usr/bin/env python3
+"""Real-browser test of the `nsdp serve` page (SPEC 10) in headless Chromium, driven over the DevTools
+protocol with the standard library only: start the server on a free port with the example fox, load the page,
+pin three feet with the region presets, click the front-left foot (a moving handle), drag it up with mouse
+input events (the page sees real pointer events), check that the handle and the mesh moved and the page
+settled, and save a screenshot.
+
+    python3 tools/web_smoke.py [--nsdp target/release/nsdp] [--mesh examples/fox_pose.obj] [--out F.png]
+
+Exit 0 on success, 1 on a failed check, 77 when no Chromium is installed (CI prints that it skipped).
+"""
+
+import argparse
+import base64
+import json
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+import urllib.request
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def parse_args():
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--nsdp", default=str(ROOT / "target/release/nsdp"), help="the nsdp binary")
+    p.add_argument("--mesh", default=str(ROOT / "examples/fox_pose.obj"), help="mesh the page opens")
+    p.add_argument("--out", default=str(ROOT / "target/web_smoke.png"), help="screenshot (PNG)")
+    p.add_argument("--size", default="1200,760", help="window size W,H")
+    p.add_argument("--timeout", type=float, default=120.0, help="seconds for the whole test")
+    return p.parse_args()
+
+
+class WebSocket:
+    """The client side of RFC 6455, enough for the DevTools protocol: text frames, masked, one at a time."""
+
+    def __init__(self, url):
+        assert url.startswith("ws://")
+        hostport, path = url[5:].split("/", 1)
+        host, port = hostport.rsplit(":", 1)
+        self.sock = socket.create_connection((host, int(port)), timeout=60)
+        key = base64.b64encode(os.urandom(16)).decode()
+        self.sock.sendall(
+            (
+                f"GET /{path} HTTP/1.1\r\nHost: {hostport}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n"
+                f"Sec-WebSocket-Key: {key}\r\nSec-WebSocket-Version: 13\r\n\r\n"
+            ).encode()
+        )
+        head = b""
+        while b"\r\n\r\n" not in head:
+            chunk = self.sock.recv(1)
+            if not chunk:
+                raise RuntimeError("DevTools closed the WebSocket handshake")
+            head += chunk
+        if b" 101 " not in head.split(b"\r\n")[0]:
+            raise RuntimeError(f"DevTools refused the WebSocket: {head[:200]!r}")
+
+    def send(self, text):
+        data = text.encode()
+        n = len(data)
+        header = bytes([0x81])
+        if n < 126:
+            header += bytes([0x80 | n])
+        elif n < 1 << 16:
+            header += bytes([0x80 | 126]) + n.to_bytes(2, "big")
+        else:
+            header += bytes([0x80 | 127]) + n.to_bytes(8, "big")
+        mask = os.urandom(4)
+        self.sock.sendall(header + mask + bytes(b ^ mask[i % 4] for i, b in enumerate(data)))
+
+    def _exact(self, n):
+        out = b""
+        while len(out) < n:
+            chunk = self.sock.recv(n - len(out))
+            if not chunk:
+                raise RuntimeError("DevTools closed the WebSocket")
+            out += chunk
+        return out
+
+    def recv(self):
+        message = b""
+        while True:
+            b0, b1 = self._exact(2)
+            n = b1 & 0x7F
+            if n == 126:
+                n = int.from_bytes(self._exact(2), "big")
+            elif n == 127:
+                n = int.from_bytes(self._exact(8), "big")
+            payload = self._exact(n)
+            opcode = b0 & 0x0F
+            if opcode == 8:
+                raise RuntimeError("DevTools closed the WebSocket")
+            if opcode in (0, 1, 2):
+                message += payload
+                if b0 & 0x80:
+                    return message.decode()
+
+
+class Page:
+    """One page target: `call` sends a command and waits for its answer (events are dropped)."""
+
+    def __init__(self, ws_url):
+        self.ws = WebSocket(ws_url)
+        self.next_id = 0
+
+    def call(self, method, **params):
+        self.next_id += 1
+        self.ws.send(json.dumps({"id": self.next_id, "method": method, "params": params}))
+        while True:
+            reply = json.loads(self.ws.recv())
+            if reply.get("id") == self.next_id:
+                if "error" in reply:
+                    raise RuntimeError(f"{method}: {reply['error']}")
+                return reply["result"]
+
+    def js(self, expression):
+        result = self.call("Runtime.evaluate", expression=expression, returnByValue=True, awaitPromise=True)
+        if "exceptionDetails" in result:
+            raise RuntimeError(f"page error in `{expression[:80]}`: {result['exceptionDetails']}")
+        return result["result"].get("value")
+
+    def mouse(self, kind, x, y, buttons=0):
+        self.call(
+            "Input.dispatchMouseEvent",
+            type=kind,
+            x=x,
+            y=y,
+            button="left" if kind != "mouseMoved" or buttons else "none",
+            buttons=buttons,
+            clickCount=1 if kind != "mouseMoved" else 0,
+        )
+
+
+def wait_for(page, expression, what, deadline):
+    while time.time() < deadline:
+        if page.js(expression):
+            return
+        time.sleep(0.1)
+    raise RuntimeError(f"timed out waiting for {what}")
+
+
+def settled(page, deadline):
+    expr = "(() => { const s = nsdpEditor.state; return !s.inflight && !s.pending && s.shownSeq === s.seq; })()"
+    wait_for(page, expr, "the page to settle", deadline)
+
+
+def start_server(args):
+    server = subprocess.Popen(
+        [args.nsdp, "serve", "--mesh", args.mesh, "--port", "0"], stdout=subprocess.PIPE, text=True
+    )
+    line = server.stdout.readline()
+    if "http://" not in line:
+        server.kill()
+        raise RuntimeError(f"nsdp serve printed `{line.strip()}`, not its URL")
+    return server, line[line.index("http://") :].split()[0]
+
+
+def start_browser(chromium, url, size, profile):
+    browser = subprocess.Popen(
+        [
+            chromium,
+            "--headless=new",
+            "--no-sandbox",
+            "--use-angle=swiftshader",
+            "--enable-unsafe-swiftshader",
+            "--remote-debugging-port=0",
+            f"--user-data-dir={profile}",
+            f"--window-size={size}",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            url,
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    port_file = Path(profile) / "DevToolsActivePort"
+    for _ in range(300):
+        if port_file.exists() and port_file.read_text().strip():
+            break
+        time.sleep(0.1)
+    port = port_file.read_text().split()[0]
+    for _ in range(100):
+        targets = json.load(urllib.request.urlopen(f"http://127.0.0.1:{port}/json/list"))
+        pages = [t for t in targets if t.get("type") == "page" and t.get("url", "").startswith(url)]
+        if pages:
+            return browser, pages[0]["webSocketDebuggerUrl"]
+        time.sleep(0.1)
+    raise RuntimeError("the browser did not open the page")
+
+
+# In the page: the visible front-left-foot vertex nearest the middle of the foot on screen, and its pixel.
+FIND_FOOT = """(() => {
+  const s = nsdpEditor.state, ids = s.mesh.regions['front-left-foot'];
+  const at = (i) => nsdpEditor.project([0, 1, 2].map((k) => s.current[3 * i + k]));
+  const px = ids.map(at), mid = [0, 1].map((k) => px.reduce((a, p) => a + p[k], 0) / px.length);
+  let best = null;
+  ids.forEach((i, j) => {
+    const [x, y] = px[j], hit = nsdpEditor.pick(x, y), d = Math.hypot(x - mid[0], y - mid[1]);
+    if (hit && ids.includes(hit.vertex) && (!best || d < best.d)) best = { x, y, d, vertex: i };
+  });
+  return best;
+})()"""
+PIXEL_OF = "nsdpEditor.project(Array.from(nsdpEditor.state.current.slice({0}, {0} + 3)))"
+
+
+def run(args, chromium):
+    deadline = time.time() + args.timeout
+    profile = tempfile.mkdtemp(prefix="nsdp-web-smoke-")
+    server, url = start_server(args)
+    browser = None
+    try:
+        browser, ws_url = start_browser(chromium, url, args.size, profile)
+        page = Page(ws_url)
+        wait_for(page, "document.body.dataset.ready === 'true' && !!nsdpEditor.state.mesh", "the mesh", deadline)
+        # Pin the three other feet with the region presets.
+        for region in ["front-right-foot", "back-left-foot", "back-right-foot"]:
+            page.js(f"document.getElementById('region').value = '{region}'; document.getElementById('regionpin').click()")
+        settled(page, deadline)
+        foot = page.js(FIND_FOOT)
+        if not foot:
+            raise RuntimeError("no visible vertex of the front-left foot")
+        x, y = foot["x"], foot["y"]
+        page.mouse("mousePressed", x, y, 1)
+        page.mouse("mouseReleased", x, y)
+        settled(page, deadline)
+        groups = page.js("nsdpEditor.state.groups.map((g) => [g.vertices.length, !!g.offset])")
+        if len(groups) != 4 or groups[-1][1] is not True:
+            raise RuntimeError(f"the click did not place a moving handle: groups {groups}")
+        x, y = page.js(PIXEL_OF.format(3 * foot["vertex"]))
+        before = page.js(f"Array.from(nsdpEditor.state.current.slice({3 * foot['vertex']}, {3 * foot['vertex'] + 3}))")
+        source_sum = page.js("nsdpEditor.state.current.reduce((a, b) => a + Math.abs(b), 0)")
+        page.mouse("mousePressed", x, y, 1)
+        steps = 12
+        for k in range(1, steps + 1):
+            page.mouse("mouseMoved", x - 2 * k, y - 6 * k, 1)
+            time.sleep(0.05)
+        page.mouse("mouseReleased", x - 2 * steps, y - 6 * steps)
+        settled(page, deadline)
+        after = page.js(f"Array.from(nsdpEditor.state.current.slice({3 * foot['vertex']}, {3 * foot['vertex'] + 3}))")
+        moved_sum = page.js("nsdpEditor.state.current.reduce((a, b) => a + Math.abs(b), 0)")
+        diag = page.js("nsdpEditor.state.mesh.diag")
+        lift = after[2] - before[2]
+        status = page.js("document.getElementById('status').textContent")
+        shot = page.call("Page.captureScreenshot", format="png")
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_bytes(base64.b64decode(shot["data"]))
+        offsets = page.js("JSON.stringify(nsdpEditor.state.groups.map((g) => g.offset))")
+        if not lift > 0.02 * diag:
+            raise RuntimeError(f"the dragged foot vertex rose by {lift:.4f} (diagonal {diag:.3f}; offsets {offsets}): {status}")
+        if moved_sum == source_sum:
+            raise RuntimeError("the mesh did not change")
+        print(f"web smoke: the foot rose by {lift:.4f} of a {diag:.3f} diagonal; status: {status!r}")
+        print(f"web smoke: screenshot {args.out}")
+        print("1 passed, 0 failed")
+    finally:
+        if browser:
+            browser.kill()
+            browser.wait()
+        server.kill()
+        server.wait()
+        shutil.rmtree(profile, ignore_errors=True)
+
+
+def main():
+    args = parse_args()
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+    if not chromium:
+        print("web smoke: skipped (no chromium on PATH; `apt-get install chromium` to run it)")
+        return 77
+    try:
+        run(args, chromium)
+    except RuntimeError as e:
+        print(f"web smoke: FAILED: {e}")
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
