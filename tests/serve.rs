@@ -242,3 +242,36 @@ fn oversize_bodies_and_meshes_are_refused_and_old_sessions_closed() {
     assert_eq!(post(addr, "/api/deform", request(&first).as_bytes()).0, 404);
     assert_eq!(post(addr, "/api/deform", request(&second).as_bytes()).0, 200);
 }
+
+#[test]
+fn nsdp_serve_prints_its_url_and_refuses_bad_options() {
+    let dir = std::env::temp_dir().join(format!("nsdp-serve-{}-cli", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let (mesh, bad) = (dir.join("mesh.obj"), dir.join("bad.obj"));
+    std::fs::write(&mesh, golden_obj()).unwrap();
+    std::fs::write(&bad, "v 0 0 0\nf 1 2 3\n").unwrap();
+    let model = model_path();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_nsdp"))
+        .args(["serve", "--port", "0", "--mesh", mesh.to_str().unwrap(), "--model", model.to_str().unwrap()])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut std::io::BufReader::new(child.stdout.take().unwrap()), &mut line).unwrap();
+    let url = line.split_whitespace().find(|w| w.starts_with("http://127.0.0.1:")).expect(&line).to_string();
+    let addr: SocketAddr = url.trim_start_matches("http://").trim_end_matches('/').parse().unwrap();
+    let (status, body) = http(addr, "GET", "/api/info", &host(addr), b"");
+    let _ = child.kill();
+    let _ = child.wait();
+    assert_eq!(status, 200);
+    assert_eq!(serde_json::from_slice::<Value>(&body).unwrap()["mesh"], "mesh.obj");
+    for (args, says) in [
+        (vec!["serve", "--mesh", bad.to_str().unwrap()], "bad.obj"),
+        (vec!["serve", "--host", "example.com", "--port", "0"], "not an IP address"),
+    ] {
+        let run = Command::new(env!("CARGO_BIN_EXE_nsdp")).args(&args).output().unwrap();
+        let stderr = String::from_utf8_lossy(&run.stderr);
+        assert_eq!(run.status.code(), Some(2), "{args:?}: {stderr}");
+        assert!(stderr.contains(says) && stderr.trim_end().lines().count() == 1, "{args:?}: {stderr}");
+    }
+}

@@ -3,7 +3,8 @@
 protocol with the standard library only: start the server on a free port with the example fox, load the page,
 pin three feet with the region presets, click the front-left foot (a moving handle), drag it up with mouse
 input events (the page sees real pointer events), check that the handle and the mesh moved and the page
-settled, and save a screenshot.
+settled, save a screenshot, replay the page's handle file with `nsdp deform` (the page's OBJ export must be
+the same bytes), switch the method, undo.
 
     python3 tools/web_smoke.py [--nsdp target/release/nsdp] [--mesh examples/fox_pose.obj] [--out F.png]
 
@@ -210,6 +211,46 @@ FIND_FOOT = """(() => {
 PIXEL_OF = "nsdpEditor.project(Array.from(nsdpEditor.state.current.slice({0}, {0} + 3)))"
 
 
+# In the page: what Export OBJ downloads for the current handles and method.
+EXPORT = """(async () => {
+  const s = nsdpEditor.state;
+  const body = JSON.stringify({ session: s.mesh.session, method: s.method, handles: nsdpEditor.handleFile() });
+  return await (await fetch('/api/export.obj', { method: 'POST', body })).text();
+})()"""
+
+
+def check_replay(page, args, scratch):
+    """The page's handle file (what Export handles saves) replayed by `nsdp deform` gives the page's OBJ."""
+    handles = Path(scratch) / "handles.json"
+    handles.write_text(json.dumps(page.js("nsdpEditor.handleFile()")))
+    out = Path(scratch) / "replayed.obj"
+    run = subprocess.run(
+        [args.nsdp, "deform", "--mesh", args.mesh, "--handles", str(handles), "-o", str(out), "-q"],
+        capture_output=True,
+        text=True,
+    )
+    if run.returncode != 0:
+        raise RuntimeError(f"nsdp deform refused the exported handles: {run.stderr.strip()}")
+    if out.read_text() != page.js(EXPORT):
+        raise RuntimeError("nsdp deform with the exported handles differs from the page's Export OBJ")
+
+
+def check_method_and_undo(page, deadline):
+    """The method switch reaches the server; undo puts the dragged handle back."""
+    page.js("{ const m = document.getElementById('method'); m.value = 'arap'; m.dispatchEvent(new Event('change')); }")
+    settled(page, deadline)
+    if page.js("nsdpEditor.state.lastReply.method") != "arap":
+        raise RuntimeError("the method switch did not reach the server")
+    page.js("{ const m = document.getElementById('method'); m.value = 'nsdp'; m.dispatchEvent(new Event('change')); }")
+    settled(page, deadline)
+    page.js("document.getElementById('undo').click()")
+    settled(page, deadline)
+    offset = page.js("nsdpEditor.state.groups[nsdpEditor.state.groups.length - 1].offset")
+    if offset != [0, 0, 0]:
+        raise RuntimeError(f"undo left the dragged handle at offset {offset}")
+    page.js("document.getElementById('undo').click()")
+
+
 def run(args, chromium):
     deadline = time.time() + args.timeout
     profile = tempfile.mkdtemp(prefix="nsdp-web-smoke-")
@@ -218,7 +259,7 @@ def run(args, chromium):
     try:
         browser, ws_url = start_browser(chromium, url, args.size, profile)
         page = Page(ws_url)
-        wait_for(page, "document.body.dataset.ready === 'true' && !!nsdpEditor.state.mesh", "the mesh", deadline)
+        wait_for(page, "!!document.body && document.body.dataset.ready === 'true' && !!window.nsdpEditor && !!nsdpEditor.state.mesh", "the mesh", deadline)
         # Pin the three other feet with the region presets.
         for region in ["front-right-foot", "back-left-foot", "back-right-foot"]:
             page.js(f"document.getElementById('region').value = '{region}'; document.getElementById('regionpin').click()")
@@ -251,6 +292,8 @@ def run(args, chromium):
         shot = page.call("Page.captureScreenshot", format="png")
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_bytes(base64.b64decode(shot["data"]))
+        check_replay(page, args, profile)
+        check_method_and_undo(page, deadline)
         offsets = page.js("JSON.stringify(nsdpEditor.state.groups.map((g) => g.offset))")
         if not lift > 0.02 * diag:
             raise RuntimeError(f"the dragged foot vertex rose by {lift:.4f} (diagonal {diag:.3f}; offsets {offsets}): {status}")

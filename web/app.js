@@ -542,5 +542,5 @@ async function main() {
 }
 
 // The page's own test hooks (tools/web_smoke.sh drives the page through them).
-window.nsdpEditor = { state, project, pick };
+window.nsdpEditor = { state, project, pick, handleFile };
 main();
