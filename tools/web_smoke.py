@@ -4,7 +4,7 @@ protocol with the standard library only: start the server on a free port with th
 pin three feet with the region presets, click the front-left foot (a moving handle), drag it up with mouse
 input events (the page sees real pointer events), check that the handle and the mesh moved and the page
 settled, save a screenshot, replay the page's handle file with `nsdp deform` (the page's OBJ export must be
-the same bytes), switch the method, undo.
+the same bytes), switch the method, undo, open the mesh again with Open OBJ….
 
     python3 tools/web_smoke.py [--nsdp target/release/nsdp] [--mesh examples/fox_pose.obj] [--out F.png]
 
@@ -251,6 +251,17 @@ def check_method_and_undo(page, deadline):
     page.js("document.getElementById('undo').click()")
 
 
+def check_open(page, args, deadline):
+    """Open OBJ… with a file opens a new session (the backward network runs again)."""
+    before = page.js("nsdpEditor.state.mesh.session")
+    root = page.call("DOM.getDocument")["root"]["nodeId"]
+    node = page.call("DOM.querySelector", nodeId=root, selector="#file")["nodeId"]
+    page.call("DOM.setFileInputFiles", files=[str(Path(args.mesh).resolve())], nodeId=node)
+    wait_for(page, f"nsdpEditor.state.mesh.session !== '{before}' && document.getElementById('busy').hidden", "the opened file", deadline)
+    if page.js("nsdpEditor.state.groups.length") != 0:
+        raise RuntimeError("a newly opened mesh kept the old handles")
+
+
 def run(args, chromium):
     deadline = time.time() + args.timeout
     profile = tempfile.mkdtemp(prefix="nsdp-web-smoke-")
@@ -294,6 +305,7 @@ def run(args, chromium):
         Path(args.out).write_bytes(base64.b64decode(shot["data"]))
         check_replay(page, args, profile)
         check_method_and_undo(page, deadline)
+        check_open(page, args, deadline)
         offsets = page.js("JSON.stringify(nsdpEditor.state.groups.map((g) => g.offset))")
         if not lift > 0.02 * diag:
             raise RuntimeError(f"the dragged foot vertex rose by {lift:.4f} (diagonal {diag:.3f}; offsets {offsets}): {status}")

@@ -252,6 +252,15 @@ function handleFile() {
   };
 }
 
+// Moving handle vertices shown at source + offset (where the next answer will put them).
+function placeHandles() {
+  const src = state.mesh.source;
+  for (const g of state.groups) {
+    if (!g.offset) continue;
+    for (const v of g.vertices) for (let k = 0; k < 3; k++) state.current[3 * v + k] = src[3 * v + k] + g.offset[k];
+  }
+}
+
 function handlesChanged() {
   state.seq++;
   uploadColors();
@@ -333,6 +342,7 @@ async function pump() {
       const info = JSON.parse(new TextDecoder().decode(new Uint8Array(buf, 4, n)));
       const positions = new Float32Array(buf, 4 + Math.ceil(n / 4) * 4, info.vertices * 3);
       state.current = positions.slice();
+      if (seq !== state.seq) placeHandles();   // an older state: keep the handles where the pointer put them
       state.shownSeq = seq;
       state.lastReply = info;
       uploadGeometry(); draw();
@@ -421,6 +431,8 @@ function onPointerMove(e) {
     const t = V.dot(V.sub(drag.plane, r.origin), f.forward) / V.dot(r.dir, f.forward);
     const delta = V.sub(V.add(r.origin, V.scale(r.dir, t)), drag.plane);
     state.groups[drag.group].offset = V.add(drag.startOffset, delta);
+    // The handle follows the pointer at once; the server's answer then moves the rest.
+    placeHandles(); uploadGeometry(); draw();
     state.seq++;
     requestDeform();
     return;
