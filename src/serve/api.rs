@@ -25,11 +25,11 @@ use crate::pipeline::{deform_geometric, Canonical, Deformation, Deformer, Option
 use crate::refine::{Baseline, Refine, ARAP_ITERATIONS};
 
 /// One uploaded mesh after the backward network.
-pub struct Session {
+pub(crate) struct Session {
     /// The id the page sends back with every deformation.
-    pub id: String,
+    id: String,
     /// The canonicalised source.
-    pub canonical: Canonical,
+    canonical: Canonical,
 }
 
 /// The server's state: the model, the options every session uses, the sessions (least recently used first).
@@ -175,16 +175,14 @@ impl App {
         let source = canonical.source();
         let regions: serde_json::Map<String, Value> =
             region_names().map(|name| (name.to_string(), json!(region_vertices(&canonical, name)))).collect();
-        let reply = json!({
+        let mut reply = json!({
             "vertices": source.vertices.iter().flatten().collect::<Vec<_>>(),
             "faces": source.faces.iter().flatten().collect::<Vec<_>>(),
             "regions": regions,
             "cloud": canonical.cloud_len(),
             "ms": ms,
         });
-        let session = self.keep(canonical);
-        let mut reply = reply;
-        reply["session"] = json!(session);
+        reply["session"] = json!(self.keep(canonical));
         Reply::json(&reply)
     }
 

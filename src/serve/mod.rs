@@ -20,7 +20,7 @@ use crate::error::Error;
 use crate::pipeline::{Deformer, Options};
 use crate::refine::Refine;
 
-pub use api::{DeformReply, Session};
+pub use api::DeformReply;
 
 /// Size limits of the server: requests, meshes and sessions.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
