@@ -4,7 +4,7 @@ protocol with the standard library only: start the server on a free port with th
 pin three feet with the region presets, click the front-left foot (a moving handle), drag it up with mouse
 input events (the page sees real pointer events), check that the handle and the mesh moved and the page
 settled, save a screenshot, replay the page's handle file with `nsdp deform` (the page's OBJ export must be
-the same bytes), switch the method, undo, open the mesh again with Open OBJ….
+the same bytes), switch the method, undo, pin the head by a click and remove it by Alt-click, open the mesh again with Open OBJ…, orbit, pan and zoom.
 
     python3 tools/web_smoke.py [--nsdp target/release/nsdp] [--mesh examples/fox_pose.obj] [--out F.png]
 
@@ -197,8 +197,8 @@ def start_browser(chromium, url, size, profile):
 
 
 # In the page: the visible front-left-foot vertex nearest the middle of the foot on screen, and its pixel.
-FIND_FOOT = """(() => {
-  const s = nsdpEditor.state, ids = s.mesh.regions['front-left-foot'];
+FIND_REGION = """(() => {
+  const s = nsdpEditor.state, ids = s.mesh.regions['REGION'];
   const at = (i) => nsdpEditor.project([0, 1, 2].map((k) => s.current[3 * i + k]));
   const px = ids.map(at), mid = [0, 1].map((k) => px.reduce((a, p) => a + p[k], 0) / px.length);
   let best = null;
@@ -262,6 +262,51 @@ def check_open(page, args, deadline):
         raise RuntimeError("a newly opened mesh kept the old handles")
 
 
+def check_camera(page):
+    """A drag on the background orbits, a right-drag pans, the wheel zooms (the page's camera changes)."""
+    camera = "JSON.stringify(nsdpEditor.camera)"
+    start = page.js(camera)
+    page.mouse("mousePressed", 1100, 80, 1)
+    for k in range(1, 6):
+        page.mouse("mouseMoved", 1100 - 10 * k, 80 + 4 * k, 1)
+    page.mouse("mouseReleased", 1050, 100)
+    orbited = json.loads(page.js(camera))
+    if orbited["yaw"] == json.loads(start)["yaw"]:
+        raise RuntimeError("a drag on the background did not orbit")
+    page.call("Input.dispatchMouseEvent", type="mousePressed", x=1100, y=80, button="right", buttons=2, clickCount=1)
+    page.call("Input.dispatchMouseEvent", type="mouseMoved", x=1080, y=90, button="right", buttons=2)
+    page.call("Input.dispatchMouseEvent", type="mouseReleased", x=1080, y=90, button="right", buttons=0, clickCount=1)
+    panned = json.loads(page.js(camera))
+    if panned["target"] == orbited["target"]:
+        raise RuntimeError("a right-drag did not pan")
+    page.call("Input.dispatchMouseEvent", type="mouseWheel", x=600, y=300, deltaX=0, deltaY=200)
+    if json.loads(page.js(camera))["dist"] <= panned["dist"]:
+        raise RuntimeError("the wheel did not zoom out")
+    page.js("document.getElementById('reset').click()")
+
+
+def check_pin_click(page, deadline):
+    """With "a pin" chosen, a click on the head places a pin; Alt-click removes it."""
+    count = "nsdpEditor.state.groups.length"
+    before = page.js(count)
+    page.js("document.querySelector('input[name=tool][value=pin]').click()")
+    head = page.js(FIND_REGION.replace("REGION", "head"))
+    if not head:
+        raise RuntimeError("no visible vertex of the head")
+    page.mouse("mousePressed", head["x"], head["y"], 1)
+    page.mouse("mouseReleased", head["x"], head["y"])
+    settled(page, deadline)
+    if page.js(count) != before + 1 or page.js(f"nsdpEditor.state.groups[{before}].offset") is not None:
+        raise RuntimeError("a click with the pin tool did not place a pin")
+    x, y = page.js(PIXEL_OF.format(3 * head["vertex"]))
+    for kind in ["mousePressed", "mouseReleased"]:
+        page.call("Input.dispatchMouseEvent", type=kind, x=x, y=y, button="left", modifiers=1, clickCount=1)
+    settled(page, deadline)
+    if page.js(count) != before:
+        raise RuntimeError("Alt-click did not remove the pin")
+    page.js("document.querySelector('input[name=tool][value=move]').click()")
+
+
 def run(args, chromium):
     deadline = time.time() + args.timeout
     profile = tempfile.mkdtemp(prefix="nsdp-web-smoke-")
@@ -275,7 +320,7 @@ def run(args, chromium):
         for region in ["front-right-foot", "back-left-foot", "back-right-foot"]:
             page.js(f"document.getElementById('region').value = '{region}'; document.getElementById('regionpin').click()")
         settled(page, deadline)
-        foot = page.js(FIND_FOOT)
+        foot = page.js(FIND_REGION.replace("REGION", "front-left-foot"))
         if not foot:
             raise RuntimeError("no visible vertex of the front-left foot")
         x, y = foot["x"], foot["y"]
@@ -305,7 +350,9 @@ def run(args, chromium):
         Path(args.out).write_bytes(base64.b64decode(shot["data"]))
         check_replay(page, args, profile)
         check_method_and_undo(page, deadline)
+        check_pin_click(page, deadline)
         check_open(page, args, deadline)
+        check_camera(page)
         offsets = page.js("JSON.stringify(nsdpEditor.state.groups.map((g) => g.offset))")
         if not lift > 0.02 * diag:
             raise RuntimeError(f"the dragged foot vertex rose by {lift:.4f} (diagonal {diag:.3f}; offsets {offsets}): {status}")

@@ -402,11 +402,12 @@ function onPointerDown(e) {
   drag.mode = e.button === 2 || e.shiftKey ? 'pan' : 'orbit';
 }
 
-// A moving handle vertex within 8 pixels of (x, y), as a hit: thin parts are easy to miss by a pixel.
-function nearHandle(x, y) {
+// A handle vertex (moving ones only unless `pins`) within 8 pixels of (x, y), as a hit: thin parts are
+// easy to miss by a pixel.
+function nearHandle(x, y, pins) {
   let best = null, bestD = 64;
   state.groups.forEach((g) => {
-    if (!g.offset) return;
+    if (!g.offset && !pins) return;
     for (const v of g.vertices) {
       const p = [0, 1, 2].map((k) => state.current[3 * v + k]), [px, py] = project(p);
       const d = (px - x) ** 2 + (py - y) ** 2;
@@ -461,10 +462,11 @@ function onPointerUp(e) {
     return;
   }
   if (drag.moved || e.button !== 0 || !state.mesh) return;
-  const hit = pick(e.offsetX, e.offsetY);
+  const hit = pick(e.offsetX, e.offsetY) || (e.altKey ? nearHandle(e.offsetX, e.offsetY, true) : null);
   if (!hit) return;
   if (e.altKey) {
-    const g = hitGroup(hit);
+    const near = nearHandle(e.offsetX, e.offsetY, true);
+    const g = near ? hitGroup(near) : hitGroup(hit);
     if (g < 0) return;
     pushUndo();
     state.groups.splice(g, 1); rebuildOwner(); handlesChanged();
@@ -554,5 +556,5 @@ async function main() {
 }
 
 // The page's own test hooks (tools/web_smoke.sh drives the page through them).
-window.nsdpEditor = { state, project, pick, handleFile };
+window.nsdpEditor = { state, camera, project, pick, handleFile };
 main();
