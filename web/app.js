@@ -265,13 +265,7 @@ function handlesChanged() {
   state.seq++;
   uploadColors();
   updateReplay();
-  if (state.groups.length === 0) {
-    state.current = state.mesh.source.slice();
-    uploadGeometry(); draw();
-    setStatus('no handles: the source as it is');
-    return;
-  }
-  requestDeform();
+  requestDeform();   // with no handles too: what Export OBJ and `nsdp deform` give for an empty handle list
 }
 
 // ---------- server ----------
