@@ -19,6 +19,7 @@ const state = {
   pending: false,
   activeGroup: -1,
   lastReply: null,
+  regionNames: null, // the region presets in SPEC 5 order (from /api/info)
 };
 
 // ---------- small linear algebra (column-major 4x4, as WebGL expects) ----------
@@ -300,7 +301,8 @@ async function openMesh(text, name) {
     $('meshname').textContent = `${name}: ${n} vertices, ${r.faces.length / 3} triangles`;
     const select = $('region');
     select.innerHTML = '';
-    for (const [region, ids] of Object.entries(r.regions)) {
+    for (const region of state.regionNames || Object.keys(r.regions)) {
+      const ids = r.regions[region] || [];
       const o = document.createElement('option');
       o.value = region; o.textContent = `${region} (${ids.length})`; o.disabled = ids.length === 0;
       select.appendChild(o);
@@ -543,6 +545,7 @@ async function main() {
   initGL(); wire(); draw(); updateReplay();
   try {
     const info = await (await api('/api/info')).json();
+    state.regionNames = info.regions;   // SPEC 5 order
     if (info.mesh) await openMesh(await (await api('/api/initial.obj')).text(), info.mesh);
     else setStatus('Open or drop an OBJ mesh to start.');
   } catch (e) { setStatus(e.message, true); }
