@@ -114,6 +114,25 @@ impl Canonical {
         self.samples.as_ref().map_or(self.model_vertices.len(), Vec::len)
     }
 
+    /// `handles` resolved on this source, targets in model space.
+    pub fn resolve(&self, handles: &HandleFile) -> Result<VertexHandles, Error> {
+        Ok(handles.resolve(&self.source, &self.to_model)?)
+    }
+
+    /// A prediction `y` of the source's vertices (model space) finished by `refine` for `handles` (resolved on
+    /// this source): y is the start and the data term of the refinement (SPEC 8), the output in the source's
+    /// units. `y` may come from other handles than these (the editor refines the last prediction while a
+    /// handle is dragged).
+    pub fn finish(&self, handles: &VertexHandles, y: Vec<Point3>, refine: Refine) -> Result<Deformation, Error> {
+        let before = handles.miss(&y);
+        let vertices = match refine {
+            Refine::None => y,
+            _ => refine::refine(self.surface(), &handles.targets, y, refine)?,
+        };
+        let after = handles.miss(&vertices);
+        Ok(Deformation { vertices: to_source_units(self, vertices), before, after })
+    }
+
     /// The welded surface of the source in model space (SPEC 8), built once.
     pub fn surface(&self) -> &Surface {
         self.surface.get_or_init(|| {
@@ -249,15 +268,16 @@ impl Deformer {
         handles: &HandleFile,
         refine: Refine,
     ) -> Result<Deformation, Error> {
+        let (vertex_handles, predicted) = self.predict(canonical, handles)?;
+        canonical.finish(&vertex_handles, predicted, refine)
+    }
+
+    /// The network's prediction for `handles` at every vertex, in model space, and the handles resolved on
+    /// the source; [`Canonical::finish`] makes it a [`Deformation`].
+    pub fn predict(&self, canonical: &Canonical, handles: &HandleFile) -> Result<(VertexHandles, Vec<Point3>), Error> {
         let input = self.forward_input(canonical, handles)?;
         let predicted = self.deform_model_space(&input, &canonical.canonical_vertices);
-        let before = input.handles.miss(&predicted);
-        let vertices = match refine {
-            Refine::None => predicted,
-            _ => refine::refine(canonical.surface(), &input.handles.targets, predicted, refine)?,
-        };
-        let after = input.handles.miss(&vertices);
-        Ok(Deformation { vertices: to_source_units(canonical, vertices), before, after })
+        Ok((input.handles, predicted))
     }
 
     /// Ω_f of `queries` (canonical positions) conditioned on `input`, in model space.

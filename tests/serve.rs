@@ -275,3 +275,32 @@ fn nsdp_serve_prints_its_url_and_refuses_bad_options() {
         assert!(stderr.contains(says) && stderr.trim_end().lines().count() == 1, "{args:?}: {stderr}");
     }
 }
+
+#[test]
+fn a_preview_refines_the_last_prediction_without_the_network() {
+    let addr = server();
+    let (session, _) = open_session(addr);
+    let deform = |method: &str, preview: bool| {
+        let request = json!({"session": session, "method": method, "handles": golden_handles(), "preview": preview});
+        let (status, body) = post(addr, "/api/deform", request.to_string().as_bytes());
+        assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
+        DeformReply::decode(&body).unwrap()
+    };
+    // No prediction yet: the network runs.
+    let first = deform("nsdp", true);
+    assert_eq!(first.info["preview"], false);
+    let full = deform("nsdp", false);
+    assert_eq!(full.vertices, first.vertices);
+    // The same handles refined from the cached prediction: the full result, without the network.
+    let preview = deform("nsdp", true);
+    assert_eq!(preview.info["preview"], true);
+    assert_eq!(preview.vertices, full.vertices);
+    assert_eq!(deform("raw", true).info["preview"], false, "only nsdp has a refinement to preview");
+    let (status, body) = post(
+        addr,
+        "/api/deform",
+        json!({"session": session, "handles": golden_handles(), "preview": 1}).to_string().as_bytes(),
+    );
+    assert_eq!(status, 400);
+    assert!(error_of(&body).contains("`preview`"));
+}

@@ -5,7 +5,7 @@ the moving handle a little further each frame — one after another, as the page
 and 95th percentile of the server's time and of the round trip.
 
     python3 tools/bench_serve.py [--nsdp target/release/nsdp] [--mesh examples/fox_pose.obj] [--threads 2]
-        [--frames 60] [--method nsdp] [--json OUT]
+        [--frames 60] [--method nsdp] [--preview] [--json OUT]
 
 The handles are those of examples/lift_front_left_foot.json as the page sends them (vertex lists in mesh
 units): the front-left foot moves, the other feet, the head and the tail are pinned.
@@ -33,6 +33,12 @@ def parse_args():
     p.add_argument("--frames", type=int, default=60, help="timed drag updates")
     p.add_argument("--warmup", type=int, default=3, help="untimed updates first")
     p.add_argument("--method", default="nsdp", help="nsdp | raw | arap | harmonic")
+    p.add_argument(
+        "--preview",
+        action="store_true",
+        help="time the page's drag updates (`preview`: the last prediction refined, no network); the warm-up "
+        "updates are full ones",
+    )
     p.add_argument("--json", help="write the numbers here too")
     return p.parse_args()
 
@@ -73,6 +79,7 @@ def main():
             handles = [{"vertices": regions["front-left-foot"], "offset": [c * s for c in lift]}]
             handles += [{"vertices": regions[r]} for r in pinned]
             body = {"session": opened["session"], "method": args.method, "handles": {"handles": handles}}
+            body["preview"] = args.preview and k >= args.warmup
             return json.dumps(body)
 
         server_ms, round_ms = [], []
@@ -91,6 +98,7 @@ def main():
             "vertices": len(opened["vertices"]) // 3,
             "handle_vertices": info["after"]["count"],
             "method": args.method,
+            "preview": info.get("preview", False),
             "threads": args.threads,
             "frames": args.frames,
             "open_ms": round(open_ms, 1),

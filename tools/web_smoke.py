@@ -2,8 +2,8 @@
 """Real-browser test of the `nsdp serve` page (SPEC 10) in headless Chromium, driven over the DevTools
 protocol with the standard library only: start the server on a free port with the example fox, load the page,
 pin three feet with the region presets, click the front-left foot (a moving handle), drag it up with mouse
-input events (the page sees real pointer events), check that the handle and the mesh moved and the page
-settled, save a screenshot, replay the page's handle file with `nsdp deform` (the page's OBJ export must be
+input events (the page sees real pointer events), check that the handle and the mesh moved, that the drag
+showed previews and the page settled on a full update, save a screenshot, replay the page's handle file with `nsdp deform` (the page's OBJ export must be
 the same bytes), switch the method, undo, pin the head by a click and remove it by Alt-click, open the mesh again with Open OBJ…, orbit, pan and zoom.
 
     python3 tools/web_smoke.py [--nsdp target/release/nsdp] [--mesh examples/fox_pose.obj] [--out F.png]
@@ -340,6 +340,9 @@ def run(args, chromium):
             time.sleep(0.05)
         page.mouse("mouseReleased", x - 2 * steps, y - 6 * steps)
         settled(page, deadline)
+        previews = page.js("nsdpEditor.state.previews")
+        if not previews or page.js("nsdpEditor.state.lastReply.preview"):
+            raise RuntimeError(f"the drag showed {previews} previews and did not settle on a full update")
         after = page.js(f"Array.from(nsdpEditor.state.current.slice({3 * foot['vertex']}, {3 * foot['vertex'] + 3}))")
         moved_sum = page.js("nsdpEditor.state.current.reduce((a, b) => a + Math.abs(b), 0)")
         diag = page.js("nsdpEditor.state.mesh.diag")

@@ -20,6 +20,7 @@ const state = {
   activeGroup: -1,
   lastReply: null,
   regionNames: null, // the region presets in SPEC 5 order (from /api/info)
+  previews: 0,       // answers shown that were previews (drag updates without the network)
 };
 
 // ---------- small linear algebra (column-major 4x4, as WebGL expects) ----------
@@ -329,7 +330,10 @@ async function pump() {
   while (state.pending && state.mesh) {
     state.pending = false;
     const seq = state.seq, session = state.mesh.session, method = state.method;
-    const body = JSON.stringify({ session, method, handles: handleFile() });
+    // While a handle is dragged the server refines its last network prediction toward the new handle
+    // positions (fast); on release the network runs again and the mesh settles.
+    const preview = drag.mode === 'handle';
+    const body = JSON.stringify({ session, method, handles: handleFile(), preview });
     const t0 = performance.now();
     try {
       const buf = await (await api('/api/deform', body)).arrayBuffer();
@@ -341,6 +345,7 @@ async function pump() {
       if (seq !== state.seq) placeHandles();   // an older state: keep the handles where the pointer put them
       state.shownSeq = seq;
       state.lastReply = info;
+      if (info.preview) state.previews++;
       uploadGeometry(); draw();
       showReply(info, performance.now() - t0, seq === state.seq && !state.pending);
     } catch (e) {
@@ -355,8 +360,9 @@ const METHOD_NAMES = { nsdp: 'nsdp + refinement', raw: 'network only', arap: 'AR
 
 function showReply(info, roundTrip, settled) {
   const b = info.before, a = info.after;
-  const missBefore = info.method === 'nsdp' ? `network missed by ${b.rms.toFixed(4)} RMS, ${b.max.toFixed(4)} max\n` : '';
-  setStatus(`${METHOD_NAMES[info.method]}: ${info.ms.toFixed(0)} ms on the server, ${roundTrip.toFixed(0)} ms round trip${settled ? '' : ' …'}\n` +
+  const missBefore = info.method === 'nsdp' && !info.preview ? `network missed by ${b.rms.toFixed(4)} RMS, ${b.max.toFixed(4)} max\n` : '';
+  const what = info.preview ? `${METHOD_NAMES[info.method]} (dragging: the last prediction refined)` : METHOD_NAMES[info.method];
+  setStatus(`${what}: ${info.ms.toFixed(0)} ms on the server, ${roundTrip.toFixed(0)} ms round trip${settled ? '' : ' …'}\n` +
     `${a.count} handle vertices; ${missBefore}miss ${a.rms.toFixed(4)} RMS, ${a.max.toFixed(4)} max (model units)`);
 }
 

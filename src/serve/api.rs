@@ -8,6 +8,9 @@
 //! - `POST /api/deform`, `{session, method, handles}` (`method`: `nsdp` = network + the model's refinement,
 //!   `raw` = the network's field, `arap` / `harmonic` = the baselines; `handles`: a SPEC 5 handle file) →
 //!   a [`DeformReply`].
+//!   With `"preview": true` (`nsdp` only, what the page sends while a handle is dragged) the network does
+//!   not run: its latest prediction on the session is refined toward the new handle positions (the
+//!   refinement alone, tens of ms); the reply's `preview` says whether that happened.
 //! - `POST /api/export.obj`, the same request → the deformed mesh as OBJ text, the bytes `nsdp deform` writes.
 
 use std::collections::VecDeque;
@@ -30,6 +33,8 @@ pub(crate) struct Session {
     id: String,
     /// The canonicalised source.
     canonical: Canonical,
+    /// The network's latest prediction on this source (model space), refined by `preview` requests.
+    prediction: Mutex<Option<Vec<Point3>>>,
 }
 
 /// The server's state: the model, the options every session uses, the sessions (least recently used first).
@@ -189,10 +194,11 @@ impl App {
     /// `POST /api/deform`.
     pub(crate) fn deform(&self, body: &[u8]) -> Reply {
         match self.deformation(body) {
-            Ok((deformation, _, method, ms)) => {
+            Ok((deformation, _, method, ms, preview)) => {
                 let info = json!({
                     "vertices": deformation.vertices.len(),
                     "method": method,
+                    "preview": preview,
                     "before": miss_json(&deformation.before),
                     "after": miss_json(&deformation.after),
                     "ms": ms,
@@ -207,7 +213,7 @@ impl App {
     /// `POST /api/export.obj`.
     pub(crate) fn export_obj(&self, body: &[u8]) -> Reply {
         match self.deformation(body) {
-            Ok((deformation, session, _, _)) => {
+            Ok((deformation, session, _, _, _)) => {
                 let mesh = Mesh { vertices: deformation.vertices, faces: session.canonical.source().faces.clone() };
                 Reply::bytes("text/plain; charset=utf-8", mesh.to_obj_string().into_bytes())
                     .with_header("Content-Disposition", "attachment; filename=\"deformed.obj\"".into())
@@ -216,14 +222,22 @@ impl App {
         }
     }
 
-    /// Parses a deformation request and runs it: the deformation, its session, method name and milliseconds.
-    fn deformation(&self, body: &[u8]) -> Result<(Deformation, Arc<Session>, &'static str, f64), Reply> {
+    /// Parses a deformation request and runs it: the deformation, its session, method name, milliseconds,
+    /// and whether it was a preview.
+    fn deformation(&self, body: &[u8]) -> Result<(Deformation, Arc<Session>, &'static str, f64, bool), Reply> {
         let request: Value = serde_json::from_slice(body)
             .map_err(|e| Reply::error(400, format!("the request is not valid JSON: {e}")))?;
         let object = request.as_object().ok_or_else(|| Reply::error(400, "the request must be a JSON object"))?;
-        if let Some(key) = object.keys().find(|k| !matches!(k.as_str(), "session" | "method" | "handles")) {
-            return Err(Reply::error(400, format!("unknown key `{key}` (the keys are session, method, handles)")));
+        if let Some(key) = object.keys().find(|k| !matches!(k.as_str(), "session" | "method" | "handles" | "preview")) {
+            return Err(Reply::error(
+                400,
+                format!("unknown key `{key}` (the keys are session, method, handles, preview)"),
+            ));
         }
+        let preview = match object.get("preview") {
+            None => false,
+            Some(p) => p.as_bool().ok_or_else(|| Reply::error(400, "`preview` must be true or false"))?,
+        };
         let id = object
             .get("session")
             .and_then(Value::as_str)
@@ -246,20 +260,33 @@ impl App {
         })?;
         let start = Instant::now();
         let canonical = &session.canonical;
-        let deformation = match method {
-            Method::Nsdp => self.deformer.deform_refined(canonical, &handles, self.refine),
-            Method::Raw => self.deformer.deform_refined(canonical, &handles, Refine::None),
-            Method::Arap => deform_geometric(
+        let cached = match (method, preview) {
+            (Method::Nsdp, true) => session.prediction.lock().unwrap_or_else(|p| p.into_inner()).clone(),
+            _ => None,
+        };
+        let preview = cached.is_some();
+        let deformation = match (method, cached) {
+            (Method::Nsdp, Some(y)) => {
+                canonical.resolve(&handles).and_then(|vertex_handles| canonical.finish(&vertex_handles, y, self.refine))
+            }
+            (Method::Nsdp | Method::Raw, _) => {
+                let refine = if method == Method::Nsdp { self.refine } else { Refine::None };
+                self.deformer.predict(canonical, &handles).and_then(|(vertex_handles, y)| {
+                    *session.prediction.lock().unwrap_or_else(|p| p.into_inner()) = Some(y.clone());
+                    canonical.finish(&vertex_handles, y, refine)
+                })
+            }
+            (Method::Arap, _) => deform_geometric(
                 canonical.source(),
                 &handles,
                 &self.options,
                 Baseline::Arap { iterations: ARAP_ITERATIONS },
             ),
-            Method::Harmonic => deform_geometric(canonical.source(), &handles, &self.options, Baseline::Harmonic),
+            (Method::Harmonic, _) => deform_geometric(canonical.source(), &handles, &self.options, Baseline::Harmonic),
         }
         .map_err(|e| error_reply(&e))?;
         let ms = start.elapsed().as_secs_f64() * 1e3;
-        Ok((deformation, session, name, ms))
+        Ok((deformation, session, name, ms, preview))
     }
 
     /// Keeps `canonical` as a new session, closing the least recently used beyond the limit; its id.
@@ -268,7 +295,7 @@ impl App {
         let nanos = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
         let id = format!("{:016x}", splitmix64(nanos ^ splitmix64(n)));
         let mut sessions = self.sessions.lock().unwrap_or_else(|p| p.into_inner());
-        sessions.push_back(Arc::new(Session { id: id.clone(), canonical }));
+        sessions.push_back(Arc::new(Session { id: id.clone(), canonical, prediction: Mutex::new(None) }));
         while sessions.len() > self.limits.max_sessions.max(1) {
             sessions.pop_front();
         }
