@@ -21,6 +21,7 @@ const state = {
   lastReply: null,
   regionNames: null, // the region presets in SPEC 5 order (from /api/info)
   previews: 0,       // answers shown that were previews (drag updates without the network)
+  lastFull: 0,       // when the last full answer (network + refinement) was shown, performance.now()
 };
 
 // ---------- small linear algebra (column-major 4x4, as WebGL expects) ----------
@@ -331,8 +332,9 @@ async function pump() {
     state.pending = false;
     const seq = state.seq, session = state.mesh.session, method = state.method;
     // While a handle is dragged the server refines its last network prediction toward the new handle
-    // positions (fast); on release the network runs again and the mesh settles.
-    const preview = drag.mode === 'handle';
+    // positions (fast), with a full update (the network) every FULL_EVERY_MS so a long drag shows the
+    // network's shape; on release the network runs again and the mesh settles.
+    const preview = drag.mode === 'handle' && performance.now() - state.lastFull < FULL_EVERY_MS;
     const body = JSON.stringify({ session, method, handles: handleFile(), preview });
     const t0 = performance.now();
     try {
@@ -346,6 +348,7 @@ async function pump() {
       state.shownSeq = seq;
       state.lastReply = info;
       if (info.preview) state.previews++;
+      else state.lastFull = performance.now();
       uploadGeometry(); draw();
       showReply(info, performance.now() - t0, seq === state.seq && !state.pending);
     } catch (e) {
@@ -355,6 +358,8 @@ async function pump() {
   state.inflight = false;
   document.body.dataset.settled = String(state.shownSeq === state.seq);
 }
+
+const FULL_EVERY_MS = 1500;
 
 const METHOD_NAMES = { nsdp: 'nsdp + refinement', raw: 'network only', arap: 'ARAP', harmonic: 'harmonic' };
 
@@ -398,6 +403,7 @@ function onPointerDown(e) {
       pushUndo();
       Object.assign(drag, { mode: 'handle', group: g, plane: hit.point, startOffset: state.groups[g].offset.slice() });
       state.activeGroup = g; uploadColors(); draw();
+      state.lastFull = performance.now();   // the shown prediction is for these handles: preview from it first
       return;
     }
   }
