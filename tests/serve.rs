@@ -295,6 +295,7 @@ fn a_preview_refines_the_last_prediction_without_the_network() {
     let preview = deform("nsdp", true);
     assert_eq!(preview.info["preview"], true);
     assert_eq!(preview.vertices, full.vertices);
+    assert_eq!(deform("nsdp", true).vertices, full.vertices, "again, on the factorisation kept from the first");
     assert_eq!(deform("raw", true).info["preview"], false, "only nsdp has a refinement to preview");
     let (status, body) = post(
         addr,

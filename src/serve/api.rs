@@ -10,7 +10,8 @@
 //!   a [`DeformReply`].
 //!   With `"preview": true` (`nsdp` only, what the page sends while a handle is dragged) the network does
 //!   not run: its latest prediction on the session is refined toward the new handle positions (the
-//!   refinement alone, tens of ms); the reply's `preview` says whether that happened.
+//!   refinement alone, its factorisation kept while the handle set stays the same: tens of ms); the reply's
+//!   `preview` says whether that happened.
 //! - `POST /api/export.obj`, the same request → the deformed mesh as OBJ text, the bytes `nsdp deform` writes.
 
 use std::collections::VecDeque;
@@ -21,6 +22,7 @@ use std::time::{Instant, SystemTime, UNIX_EPOCH};
 use nsdp_geom::{splitmix64, Mesh, Point3};
 use serde_json::{json, Value};
 
+use super::preview::Previewer;
 use super::{Config, Limits, Reply};
 use crate::error::Error;
 use crate::handles::{region_names, HandleFile, HandleMiss};
@@ -32,9 +34,11 @@ pub(crate) struct Session {
     /// The id the page sends back with every deformation.
     id: String,
     /// The canonicalised source.
-    canonical: Canonical,
+    canonical: Arc<Canonical>,
     /// The network's latest prediction on this source (model space), refined by `preview` requests.
     prediction: Mutex<Option<Vec<Point3>>>,
+    /// The solver of `preview` requests, factorised once per handle set.
+    previewer: Previewer,
 }
 
 /// The server's state: the model, the options every session uses, the sessions (least recently used first).
@@ -267,7 +271,7 @@ impl App {
         let preview = cached.is_some();
         let deformation = match (method, cached) {
             (Method::Nsdp, Some(y)) => {
-                canonical.resolve(&handles).and_then(|vertex_handles| canonical.finish(&vertex_handles, y, self.refine))
+                canonical.resolve(&handles).and_then(|vertex_handles| session.previewer.finish(&vertex_handles, y))
             }
             (Method::Nsdp | Method::Raw, _) => {
                 let refine = if method == Method::Nsdp { self.refine } else { Refine::None };
@@ -294,8 +298,11 @@ impl App {
         let n = self.counter.fetch_add(1, Ordering::Relaxed);
         let nanos = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
         let id = format!("{:016x}", splitmix64(nanos ^ splitmix64(n)));
+        let canonical = Arc::new(canonical);
+        let previewer = Previewer::new(canonical.clone(), self.refine);
+        let session = Session { id: id.clone(), canonical, prediction: Mutex::new(None), previewer };
         let mut sessions = self.sessions.lock().unwrap_or_else(|p| p.into_inner());
-        sessions.push_back(Arc::new(Session { id: id.clone(), canonical, prediction: Mutex::new(None) }));
+        sessions.push_back(Arc::new(session));
         while sessions.len() > self.limits.max_sessions.max(1) {
             sessions.pop_front();
         }

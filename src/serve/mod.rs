@@ -8,6 +8,7 @@
 //! and the only mesh the server reads from disk is the one given on its command line.
 
 mod api;
+mod preview;
 
 use std::io::Read;
 use std::net::{IpAddr, SocketAddr};
