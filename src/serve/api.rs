@@ -274,10 +274,13 @@ impl App {
                 canonical.resolve(&handles).and_then(|vertex_handles| session.previewer.finish(&vertex_handles, y))
             }
             (Method::Nsdp | Method::Raw, _) => {
-                let refine = if method == Method::Nsdp { self.refine } else { Refine::None };
                 self.deformer.predict(canonical, &handles).and_then(|(vertex_handles, y)| {
                     *session.prediction.lock().unwrap_or_else(|p| p.into_inner()) = Some(y.clone());
-                    canonical.finish(&vertex_handles, y, refine)
+                    match method {
+                        // The kept factorisation serves the release too (the same bytes as a fresh one).
+                        Method::Nsdp => session.previewer.finish(&vertex_handles, y),
+                        _ => canonical.finish(&vertex_handles, y, Refine::None),
+                    }
                 })
             }
             (Method::Arap, _) => deform_geometric(
