@@ -14,7 +14,7 @@ pub const METADATA_KEY: &str = "nsdp.refine";
 pub const FALLBACK: Refine = Refine::Arap { lambda: FALLBACK_LAMBDA, iterations: FALLBACK_ITERATIONS };
 
 /// λ of [`FALLBACK`], also the λ of `--refine arap` on a model whose metadata says `none`.
-pub const FALLBACK_LAMBDA: f64 = 1e-4;
+pub const FALLBACK_LAMBDA: f64 = 0.0;
 
 /// Iterations of [`FALLBACK`].
 pub const FALLBACK_ITERATIONS: usize = 20;
