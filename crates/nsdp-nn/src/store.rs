@@ -14,7 +14,7 @@ pub enum LoadError {
     /// `__metadata__` lacks a key or holds a bad value.
     Metadata(String),
     /// A tensor the configuration needs is absent.
-    Missing(String),
+    Missing { name: String, expected: Vec<usize> },
     /// A tensor has another shape than the configuration implies.
     Shape { name: String, expected: Vec<usize>, found: Vec<usize> },
     /// A tensor is stored in a type nsdp cannot widen to float32.
@@ -28,7 +28,9 @@ impl fmt::Display for LoadError {
         match self {
             LoadError::NotSafetensors(why) => write!(f, "not a safetensors model file: {why}"),
             LoadError::Metadata(why) => write!(f, "model metadata: {why}"),
-            LoadError::Missing(name) => write!(f, "model lacks tensor `{name}`"),
+            LoadError::Missing { name, expected } => {
+                write!(f, "model lacks tensor `{name}` (expected shape {expected:?})")
+            }
             LoadError::Shape { name, expected, found } => {
                 write!(f, "tensor `{name}`: expected shape {expected:?}, found {found:?}")
             }
@@ -72,6 +74,10 @@ impl TensorStore {
         let file = SafeTensors::deserialize(bytes).map_err(|e| LoadError::NotSafetensors(e.to_string()))?;
         let mut tensors = HashMap::new();
         for (name, view) in file.iter() {
+            // BatchNorm step counters (int64 in a PyTorch state dict) carry no weights (SPEC 3 drops them).
+            if name.ends_with("num_batches_tracked") {
+                continue;
+            }
             let data = widen(name, view.dtype(), view.data())?;
             tensors.insert(name.to_string(), (view.shape().to_vec(), data));
         }
@@ -123,8 +129,7 @@ impl TensorStore {
     pub fn check_all_used(&self) -> Result<(), LoadError> {
         let used = self.used.borrow();
         let tensors = self.tensors.borrow();
-        let mut left: Vec<String> =
-            tensors.keys().filter(|n| !used.contains(*n) && !n.ends_with("num_batches_tracked")).cloned().collect();
+        let mut left: Vec<String> = tensors.keys().filter(|n| !used.contains(*n)).cloned().collect();
         if left.is_empty() {
             return Ok(());
         }
@@ -137,7 +142,8 @@ impl TensorStore {
             self.invent(name, shape, seed);
         }
         let mut tensors = self.tensors.borrow_mut();
-        let (found, _) = tensors.get(name).ok_or_else(|| LoadError::Missing(name.to_string()))?;
+        let (found, _) =
+            tensors.get(name).ok_or_else(|| LoadError::Missing { name: name.to_string(), expected: shape.to_vec() })?;
         // Conv1d weights `[out, in, 1]` are linears `[out, in]` (SPEC 2).
         let same = found == shape || (found.len() == 3 && found[2] == 1 && found[..2] == *shape);
         if !same {
