@@ -100,6 +100,98 @@ fn deform_is_byte_identical_across_runs_and_thread_counts() {
     assert_eq!(outputs[1], outputs[2], "two runs with 2 threads");
 }
 
+/// Surface centroid μ and largest covariance eigenvalue σ₁² of a triangle mesh, exact over the triangles
+/// (SPEC 4), computed here independently of `nsdp_geom::normalize`.
+fn surface_moments(vertices: &[[f32; 3]], faces: &[u32]) -> ([f64; 3], f64) {
+    let (mut area, mut first, mut second) = (0.0f64, [0.0f64; 3], [[0.0f64; 3]; 3]);
+    for f in faces.chunks_exact(3) {
+        let [a, b, c] = [f[0], f[1], f[2]].map(|i| vertices[i as usize].map(f64::from));
+        let (u, v) = ([0, 1, 2].map(|k| b[k] - a[k]), [0, 1, 2].map(|k| c[k] - a[k]));
+        let cross = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+        let w = 0.5 * cross.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let s = [0, 1, 2].map(|k| a[k] + b[k] + c[k]);
+        area += w;
+        for i in 0..3 {
+            first[i] += w * s[i] / 3.0;
+            for j in 0..3 {
+                second[i][j] += w * (a[i] * a[j] + b[i] * b[j] + c[i] * c[j] + s[i] * s[j]) / 12.0;
+            }
+        }
+    }
+    let mu = first.map(|x| x / area);
+    let cov: Vec<Vec<f64>> = (0..3).map(|i| (0..3).map(|j| second[i][j] / area - mu[i] * mu[j]).collect()).collect();
+    // Largest eigenvalue of the symmetric 3×3 covariance by power iteration (it is positive definite).
+    let mut x = [1.0f64, 1.0, 1.0];
+    let mut lambda = 0.0;
+    for _ in 0..500 {
+        let y: Vec<f64> = (0..3).map(|i| (0..3).map(|j| cov[i][j] * x[j]).sum()).collect();
+        let n = y.iter().map(|v| v * v).sum::<f64>().sqrt();
+        lambda = (0..3).map(|i| x[i] * y[i]).sum::<f64>() / x.iter().map(|v| v * v).sum::<f64>();
+        x = [y[0] / n, y[1] / n, y[2] / n];
+    }
+    (mu, lambda)
+}
+
+fn write_mesh(path: &Path, vertices: &[[f32; 3]], faces: &[u32]) {
+    let faces: Vec<[u32; 3]> = faces.chunks_exact(3).map(|f| [f[0], f[1], f[2]]).collect();
+    nsdp_geom::Mesh { vertices: vertices.to_vec(), faces }.write_obj(path).unwrap();
+}
+
+#[test]
+fn sampling_and_normalisation_match_a_hand_normalised_run() {
+    // No PyTorch golden covers `--points N --normalize auto` (tests/golden has vertices-cloud, model-space
+    // cases only), so the auto path is checked against the SPEC 4 transform recomputed here: a moved and
+    // scaled copy of the golden mesh, deformed with `--normalize auto`, must equal the same mesh normalised by
+    // hand and deformed with `--normalize none` (same samples: sampling happens in model space), mapped back.
+    let dir = temp_dir("normalise");
+    let (_, handles, golden) = mesh_case(&dir);
+    let faces = golden.idx("mesh.faces");
+    let moved: Vec<[f32; 3]> = golden
+        .points("mesh.vertices")
+        .iter()
+        .map(|v| [v[0] * 3.1 + 1.5, v[1] * 3.1 - 2.25, v[2] * 3.1 + 0.75])
+        .collect();
+    let (mu, var) = surface_moments(&moved, &faces);
+    let k = 0.35 / var.sqrt();
+    let by_hand: Vec<[f32; 3]> =
+        moved.iter().map(|v| [0, 1, 2].map(|i| ((f64::from(v[i]) - mu[i]) * k) as f32)).collect();
+    let (moved_obj, hand_obj) = (dir.join("moved.obj"), dir.join("by-hand.obj"));
+    write_mesh(&moved_obj, &moved, &faces);
+    write_mesh(&hand_obj, &by_hand, &faces);
+    // The golden handles are in model space; the same motions in the moved mesh's units.
+    let mut json: serde_json::Value = serde_json::from_str(&golden.metadata["handles_json"]).unwrap();
+    assert_eq!(json["space"], "model");
+    json["space"] = "mesh".into();
+    for h in json["handles"].as_array_mut().unwrap() {
+        if let Some(offset) = h.get_mut("offset") {
+            *offset = offset.as_array().unwrap().iter().map(|o| o.as_f64().unwrap() / k).collect();
+        }
+    }
+    let mesh_handles = dir.join("handles-mesh.json");
+    std::fs::write(&mesh_handles, json.to_string()).unwrap();
+
+    for refine in ["none", "arap"] {
+        let common = ["--points", "600", "--seed", "3", "--refine", refine];
+        let reference = dir.join("by-hand.out.obj");
+        let run = deform(&hand_obj, &handles, &reference, &[&common[..], &["--normalize", "none"]].concat());
+        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+        let expected: Vec<f32> = read_vertices(&reference);
+        for (name, h) in [("model-space handles", &handles), ("mesh-space handles", &mesh_handles)] {
+            let out = dir.join("moved.out.obj");
+            let run = deform(&moved_obj, h, &out, &[&common[..], &["--normalize", "auto"]].concat());
+            assert!(run.status.success(), "{name}: {}", String::from_utf8_lossy(&run.stderr));
+            // Back into model space by the hand transform, to compare in model units.
+            let got: Vec<f32> = read_vertices(&out)
+                .chunks_exact(3)
+                .flat_map(|v| [0, 1, 2].map(|i| ((f64::from(v[i]) - mu[i]) * k) as f32))
+                .collect();
+            let e = max_abs_error(&got, &expected);
+            println!("--refine {refine}, --normalize auto ({name}) vs hand-normalised none: max abs error {e:.2e}");
+            assert!(e <= 1e-4, "--refine {refine}, {name}: max abs error {e:e}");
+        }
+    }
+}
+
 /// Runs a command that must fail with exit 2, one line on stderr and no output file.
 fn assert_bad_input(args: &[&str], out: &Path, expect: &str) {
     let run = nsdp(args);
