@@ -137,6 +137,17 @@ fn internal(e: GeomError) -> Error {
 mod tests {
     use super::*;
 
+    /// Found by `fuzz/run.sh refine`: without serde_json's correctly rounded float parsing, a λ with more digits
+    /// than an f64 holds parsed one ulp off, and writing it back and reading it again gave a different λ.
+    #[test]
+    fn long_lambda_round_trips() {
+        let digits = "0.009223372036854775807";
+        let r = Refine::parse(&format!(r#"{{"method":"arap","lambda":{digits},"iterations":20}}"#)).unwrap();
+        // std's parse is correctly rounded.
+        assert_eq!(r, Refine::Arap { lambda: digits.parse().unwrap(), iterations: 20 });
+        assert_eq!(Refine::parse(&r.to_metadata()).unwrap(), r);
+    }
+
     #[test]
     fn refine_metadata_round_trips_and_bad_values_are_refused() {
         let r = Refine::Arap { lambda: 0.003, iterations: 20 };
