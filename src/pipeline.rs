@@ -125,12 +125,12 @@ impl Canonical {
     /// handle is dragged).
     pub fn finish(&self, handles: &VertexHandles, y: Vec<Point3>, refine: Refine) -> Result<Deformation, Error> {
         let before = handles.miss(&y);
+        // The parity path (`Refine::None`) never builds the welded surface.
         let vertices = match refine {
             Refine::None => y,
             _ => refine::refine(self.surface(), &handles.targets, y, refine)?,
         };
-        let after = handles.miss(&vertices);
-        Ok(Deformation { vertices: to_source_units(self, vertices), before, after })
+        Ok(measured(handles, before, vertices, &self.to_model))
     }
 
     /// The welded surface of the source in model space (SPEC 8), built once.
@@ -257,7 +257,7 @@ impl Deformer {
         let input = self.forward_input(canonical, handles)?;
         let vertices = self.deform_model_space(&input, &canonical.canonical_vertices);
         let miss = input.handles.miss(&vertices);
-        Ok((to_source_units(canonical, vertices), miss))
+        Ok((canonical.to_model.inverse_all(&vertices), miss))
     }
 
     /// The network's deformation finished by `refine` (SPEC 8): with [`Refine::Arap`] the prediction is the
@@ -301,14 +301,10 @@ pub fn deform_geometric(
     options: &Options,
     baseline: Baseline,
 ) -> Result<Deformation, Error> {
-    check_finite(mesh)?;
-    let to_model = options.to_model(mesh);
-    let model_mesh = Mesh { vertices: to_model.apply_all(&mesh.vertices), faces: mesh.faces.clone() };
-    let vertex_handles = handles.resolve(mesh, &to_model)?;
+    let (to_model, model_mesh, vertex_handles) = in_model_space(mesh, handles, options)?;
     let before = vertex_handles.miss(&model_mesh.vertices);
     let vertices = refine::baseline(&model_mesh, &vertex_handles.targets, baseline)?;
-    let after = vertex_handles.miss(&vertices);
-    Ok(Deformation { vertices: to_model.inverse_all(&vertices), before, after })
+    Ok(measured(&vertex_handles, before, vertices, &to_model))
 }
 
 /// `refine` of a prediction made elsewhere (`prediction`: `mesh`'s vertices deformed, in `mesh`'s units,
@@ -329,18 +325,31 @@ pub fn refine_prediction(
             prediction.len()
         )));
     }
-    let to_model = options.to_model(mesh);
-    let model_mesh = Mesh { vertices: to_model.apply_all(&mesh.vertices), faces: mesh.faces.clone() };
-    let vertex_handles = handles.resolve(mesh, &to_model)?;
+    let (to_model, model_mesh, vertex_handles) = in_model_space(mesh, handles, options)?;
     let y = to_model.apply_all(prediction);
     let before = vertex_handles.miss(&y);
     let vertices = refine::refine(&Surface::new(&model_mesh), &vertex_handles.targets, y, refine)?;
-    let after = vertex_handles.miss(&vertices);
-    Ok(Deformation { vertices: to_model.inverse_all(&vertices), before, after })
+    Ok(measured(&vertex_handles, before, vertices, &to_model))
 }
 
-fn to_source_units(canonical: &Canonical, vertices: Vec<Point3>) -> Vec<Point3> {
-    canonical.to_model.inverse_all(&vertices)
+/// The networkless paths' common start: `mesh` checked and mapped to model space, `handles` resolved on it.
+fn in_model_space(
+    mesh: &Mesh,
+    handles: &HandleFile,
+    options: &Options,
+) -> Result<(Similarity, Mesh, VertexHandles), Error> {
+    check_finite(mesh)?;
+    let to_model = options.to_model(mesh);
+    let model_mesh = Mesh { vertices: to_model.apply_all(&mesh.vertices), faces: mesh.faces.clone() };
+    let vertex_handles = handles.resolve(mesh, &to_model)?;
+    Ok((to_model, model_mesh, vertex_handles))
+}
+
+/// A solve's result (`vertices` in model space) as a [`Deformation`]: its handle miss, `before` the miss of
+/// where it started, the positions mapped back to the source's units.
+fn measured(handles: &VertexHandles, before: HandleMiss, vertices: Vec<Point3>, to_model: &Similarity) -> Deformation {
+    let after = handles.miss(&vertices);
+    Deformation { vertices: to_model.inverse_all(&vertices), before, after }
 }
 
 fn points_matrix(points: &[Point3]) -> Array2<f32> {

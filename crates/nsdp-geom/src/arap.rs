@@ -86,9 +86,8 @@ impl<'a> Arap<'a> {
         if self.lambda > 0.0 && data.is_none() {
             return Err(GeomError::Solver("λ > 0 needs a prediction for the data term".into()));
         }
-        let rest: Vec<Vec3> = (0..s.node_count()).map(|i| s.rest(i)).collect();
         let y = data.map(|y| s.to_nodes(y));
-        let mut x = y.clone().unwrap_or_else(|| rest.clone());
+        let mut x = y.clone().unwrap_or_else(|| (0..s.node_count()).map(|i| s.rest(i)).collect());
         let fixed = self.node_targets(targets);
         for (i, t) in fixed.iter().enumerate() {
             if let Some(t) = t {
@@ -114,7 +113,7 @@ impl<'a> Arap<'a> {
                     };
                     for &(j, w) in s.neighbours(i) {
                         let j = j as usize;
-                        let e = sub(rest[i], rest[j]);
+                        let e = sub(s.rest(i), s.rest(j));
                         let r = add(mul(&matrices[i], e), mul(&matrices[j], e));
                         for c in 0..3 {
                             b[c] += 0.5 * w * r[c];
