@@ -9,6 +9,8 @@ pub enum GeomError {
     Io { path: PathBuf, source: std::io::Error },
     /// A malformed OBJ statement; `line` is 1-based.
     Obj { path: Option<PathBuf>, line: usize, message: String },
+    /// A malformed or unsupported mesh file (PLY, glTF) or an unknown extension.
+    Format { path: PathBuf, message: String },
     /// The OBJ text parsed but holds no triangle.
     NoFaces { path: Option<PathBuf> },
     /// Two meshes that must share connectivity (SPEC 7) do not.
@@ -41,8 +43,9 @@ impl fmt::Display for GeomError {
         match self {
             GeomError::Io { path, source } => write!(f, "{}: {}", path.display(), source),
             GeomError::Obj { path, line, message } => write!(f, "{}: line {}: {}", name(path), line, message),
+            GeomError::Format { path, message } => write!(f, "{}: {}", path.display(), message),
             GeomError::NoFaces { path } => {
-                write!(f, "{}: the OBJ has no faces (a triangle mesh is needed)", name(path))
+                write!(f, "{}: the mesh has no faces (a triangle mesh is needed)", name(path))
             }
             GeomError::ConnectivityMismatch { message } => write!(f, "meshes do not share connectivity: {message}"),
             GeomError::Solver(message) => write!(f, "geometry solver: {message}"),

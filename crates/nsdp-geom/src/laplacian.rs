@@ -247,7 +247,7 @@ impl FreeSystem {
 }
 
 /// One node per distinct position (bitwise, with −0 = +0), numbered in order of first appearance.
-fn weld(vertices: &[Point3]) -> (Vec<u32>, Vec<[f64; 3]>) {
+pub(crate) fn weld(vertices: &[Point3]) -> (Vec<u32>, Vec<[f64; 3]>) {
     let key = |p: &Point3| p.map(|c| if c == 0.0 { 0u32 } else { c.to_bits() });
     let mut seen: HashMap<[u32; 3], u32> = HashMap::with_capacity(vertices.len());
     let mut rest = Vec::with_capacity(vertices.len());

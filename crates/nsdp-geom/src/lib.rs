@@ -6,6 +6,7 @@
 
 mod arap;
 mod error;
+mod formats;
 mod fps;
 mod knn;
 mod laplacian;
@@ -17,6 +18,9 @@ mod sampling;
 
 pub use arap::{harmonic_deform, Arap};
 pub use error::GeomError;
+pub use formats::{
+    grouped_normals, read_mesh, vertex_normal_groups, write_atomic, write_mesh, write_morph_animation, Format, MeshFile,
+};
 pub use fps::{farthest_point_order, farthest_point_sampling};
 pub use knn::{knn, knn_with, KnnIndex, KnnMethod, BRUTE_FORCE_MAX_REFERENCE};
 pub use laplacian::{Surface, WEIGHT_FLOOR};

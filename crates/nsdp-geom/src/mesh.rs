@@ -5,8 +5,8 @@
 //! output line `v` N is the input's vertex N (SPEC 1: T' = (V + D(V), F)).
 
 use std::fs;
-use std::io::{BufRead, BufReader, BufWriter, Write};
-use std::path::{Path, PathBuf};
+use std::io::{BufRead, BufReader};
+use std::path::Path;
 
 use crate::{GeomError, Point3};
 
@@ -202,36 +202,18 @@ pub(crate) fn norm(v: [f64; 3]) -> f64 {
     dot(v, v).sqrt()
 }
 
-/// `dir/.name.<pid>.<n>.tmp`: same directory, so the rename cannot cross file systems; unique per process
-/// and call, so concurrent writers never share a temporary file.
-fn temp_path(path: &Path) -> PathBuf {
-    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
-    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out.obj".into());
-    path.with_file_name(format!(".{name}.{}.{n}.tmp", std::process::id()))
-}
-
 /// Writes `vertices` and `faces` as an OBJ file, atomically (see [`Mesh::write_obj`]), streaming the text: the
 /// same bytes as [`Mesh::to_obj_string`].
 pub fn write_obj(path: &Path, vertices: &[Point3], faces: &[[u32; 3]]) -> Result<(), GeomError> {
-    let io_err = |source| GeomError::Io { path: path.to_path_buf(), source };
-    let temp = temp_path(path);
-    let result = (|| {
-        let mut writer = BufWriter::with_capacity(1 << 16, fs::File::create(&temp)?);
+    crate::formats::write_atomic_with(path, |writer| {
         for v in vertices {
             writeln!(writer, "v {} {} {}", v[0], v[1], v[2])?;
         }
         for f in faces {
             writeln!(writer, "f {} {} {}", f[0] as u64 + 1, f[1] as u64 + 1, f[2] as u64 + 1)?;
         }
-        let file = writer.into_inner().map_err(|e| e.into_error())?;
-        file.sync_all()?;
-        fs::rename(&temp, path)
-    })();
-    if result.is_err() {
-        let _ = fs::remove_file(&temp);
-    }
-    result.map_err(io_err)
+        Ok(())
+    })
 }
 
 #[cfg(test)]

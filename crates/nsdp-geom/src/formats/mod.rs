@@ -1,0 +1,187 @@
+//! Mesh files by extension (SPEC 9): OBJ, PLY, glTF 2.0 / GLB in, the same out.
+//!
+//! [`read_mesh`] gives a [`MeshFile`]: the triangle [`Mesh`] the rest of nsdp works on (vertex order kept:
+//! OBJ and PLY in file order, glTF primitive after primitive of the default scene, node transforms applied)
+//! plus what the file held besides positions. [`MeshFile::write`] writes new positions for the same vertices:
+//! into the same format, everything but positions (and normals, recomputed) is kept as it was; into another
+//! format, the plain geometry is written. Every write is atomic (temporary file, then rename).
+
+mod gltf;
+mod normals;
+mod obj;
+mod ply;
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+pub use self::gltf::write_morph_animation;
+pub use normals::{grouped_normals, vertex_normal_groups};
+
+use crate::{GeomError, Mesh, Point3, UpAxis};
+
+/// A mesh file format, known by its extension.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Format {
+    Obj,
+    Ply,
+    /// glTF 2.0 JSON (`.gltf`).
+    Gltf,
+    /// Binary glTF 2.0 (`.glb`).
+    Glb,
+}
+
+impl Format {
+    /// The format of `path` by its extension (case-insensitive); an unknown or missing one is an error naming it.
+    pub fn of_path(path: &Path) -> Result<Format, GeomError> {
+        let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
+        match ext.as_deref() {
+            Some("obj") => Ok(Format::Obj),
+            Some("ply") => Ok(Format::Ply),
+            Some("gltf") => Ok(Format::Gltf),
+            Some("glb") => Ok(Format::Glb),
+            other => Err(GeomError::Format {
+                path: path.to_path_buf(),
+                message: match other {
+                    Some(e) => format!("unknown mesh format `.{e}` (known: .obj, .ply, .gltf, .glb)"),
+                    None => "no file extension (known: .obj, .ply, .gltf, .glb)".to_string(),
+                },
+            }),
+        }
+    }
+
+    /// The up axis the format's files use by convention: glTF is y-up, OBJ and PLY are taken as z-up (SPEC 9).
+    pub fn default_up(self) -> UpAxis {
+        match self {
+            Format::Gltf | Format::Glb => UpAxis::Y,
+            Format::Obj | Format::Ply => UpAxis::Z,
+        }
+    }
+
+    fn is_gltf(self) -> bool {
+        matches!(self, Format::Gltf | Format::Glb)
+    }
+}
+
+/// What a file held besides the triangle mesh, so a writer of the same format can put it back.
+#[derive(Debug, Clone)]
+enum Source {
+    Obj(obj::ObjSource),
+    Ply(ply::PlySource),
+    Gltf(gltf::GltfSource),
+}
+
+/// A mesh read from a file, with the rest of the file kept for writing it back.
+#[derive(Debug, Clone)]
+pub struct MeshFile {
+    /// The triangle mesh (vertex order kept; see the module documentation).
+    pub mesh: Mesh,
+    /// The format the file was read as.
+    pub format: Format,
+    /// The file it came from.
+    pub path: PathBuf,
+    source: Source,
+}
+
+/// Reads a mesh file, its format chosen by extension. Errors name the file and the problem.
+pub fn read_mesh(path: &Path) -> Result<MeshFile, GeomError> {
+    let format = Format::of_path(path)?;
+    let io_err = |source| GeomError::Io { path: path.to_path_buf(), source };
+    let format_err = |message: String| GeomError::Format { path: path.to_path_buf(), message };
+    let (mesh, source) = match format {
+        Format::Obj => {
+            let (mesh, source) = obj::read(path)?;
+            (mesh, Source::Obj(source))
+        }
+        Format::Ply => {
+            let bytes = fs::read(path).map_err(io_err)?;
+            let (mesh, source) = ply::parse(&bytes).map_err(format_err)?;
+            (mesh, Source::Ply(source))
+        }
+        Format::Gltf | Format::Glb => {
+            let bytes = fs::read(path).map_err(io_err)?;
+            let (mesh, source) = gltf::parse(&bytes, path.parent()).map_err(format_err)?;
+            (mesh, Source::Gltf(source))
+        }
+    };
+    if mesh.faces.is_empty() {
+        return Err(GeomError::NoFaces { path: Some(path.to_path_buf()) });
+    }
+    Ok(MeshFile { mesh, format, path: path.to_path_buf(), source })
+}
+
+impl MeshFile {
+    /// Writes `vertices` (new positions of `self.mesh`'s vertices, same order) to `path`, its format by
+    /// extension. Same format family as the input: the input file with positions replaced and normals
+    /// recomputed; another format: the plain mesh.
+    pub fn write(&self, path: &Path, vertices: &[Point3]) -> Result<(), GeomError> {
+        if vertices.len() != self.mesh.vertices.len() {
+            return Err(GeomError::ConnectivityMismatch {
+                message: format!(
+                    "{} new positions for a mesh of {} vertices",
+                    vertices.len(),
+                    self.mesh.vertices.len()
+                ),
+            });
+        }
+        let format = Format::of_path(path)?;
+        let format_err = |message: String| GeomError::Format { path: path.to_path_buf(), message };
+        let bytes = match (&self.source, format) {
+            (Source::Obj(source), Format::Obj) => obj::write_like(source, &self.mesh, vertices),
+            (Source::Ply(source), Format::Ply) => ply::write_like(source, &self.mesh, vertices),
+            (Source::Gltf(source), f) if f.is_gltf() => {
+                gltf::write_like(source, &self.mesh, vertices, f == Format::Glb).map_err(format_err)?
+            }
+            _ => {
+                let mesh = Mesh { vertices: vertices.to_vec(), faces: self.mesh.faces.clone() };
+                return write_mesh(path, &mesh);
+            }
+        };
+        write_atomic(path, &bytes)
+    }
+}
+
+/// Writes a plain mesh (positions and triangles) to `path`, its format by extension: OBJ `v`/`f` text, binary
+/// little-endian PLY, or a glTF with one mesh and smooth normals.
+pub fn write_mesh(path: &Path, mesh: &Mesh) -> Result<(), GeomError> {
+    let bytes = match Format::of_path(path)? {
+        Format::Obj => mesh.to_obj_string().into_bytes(),
+        Format::Ply => ply::write_plain(mesh),
+        f @ (Format::Gltf | Format::Glb) => gltf::write_plain(mesh, f == Format::Glb),
+    };
+    write_atomic(path, &bytes)
+}
+
+/// `dir/.name.<pid>.<n>.tmp`: same directory, so the rename cannot cross file systems; unique per process
+/// and call, so concurrent writers never share a temporary file.
+pub(crate) fn temp_path(path: &Path) -> PathBuf {
+    static COUNTER: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = COUNTER.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "out".into());
+    path.with_file_name(format!(".{name}.{}.{n}.tmp", std::process::id()))
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same directory, synced, then renamed over
+/// `path`, so a reader never sees a partial file and a failure leaves no output.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), GeomError> {
+    write_atomic_with(path, |w| w.write_all(bytes))
+}
+
+/// [`write_atomic`] for a writer that streams its output.
+pub(crate) fn write_atomic_with(
+    path: &Path,
+    body: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+) -> Result<(), GeomError> {
+    let temp = temp_path(path);
+    let result = (|| {
+        let mut writer = std::io::BufWriter::with_capacity(1 << 16, fs::File::create(&temp)?);
+        body(&mut writer)?;
+        let file = writer.into_inner().map_err(|e| e.into_error())?;
+        file.sync_all()?;
+        fs::rename(&temp, path)
+    })();
+    if result.is_err() {
+        let _ = fs::remove_file(&temp);
+    }
+    result.map_err(|source| GeomError::Io { path: path.to_path_buf(), source })
+}
