@@ -7,8 +7,8 @@ use clap::{Parser, Subcommand, ValueEnum};
 use nsdp::handles::HandleFile;
 use nsdp::pipeline::{deform_geometric, refine_prediction, CloudSource, Deformation, Deformer, Normalize, Options};
 use nsdp::refine::{Baseline, Refine, ARAP_ITERATIONS, FALLBACK_ITERATIONS, FALLBACK_LAMBDA};
-use nsdp::{Error, Mesh};
-use nsdp_geom::UpAxis;
+use nsdp::{Error, Format, Mesh, MeshSource};
+use nsdp_geom::{GeomError, UpAxis};
 
 /// Deform triangle meshes from a few dragged handles with Neural Shape Deformation Priors.
 #[derive(Parser, Debug)]
@@ -32,13 +32,14 @@ enum Command {
 
 #[derive(Parser, Debug)]
 struct DeformArgs {
-    /// Source mesh (OBJ; polygons are triangulated, vertex order is kept).
+    /// Source mesh: .obj, .ply, .gltf or .glb (polygons are triangulated, vertex order is kept).
     #[arg(long)]
     mesh: PathBuf,
     /// Handle file (JSON, SPEC 5).
     #[arg(long)]
     handles: PathBuf,
-    /// Output mesh (OBJ), written atomically.
+    /// Output mesh, its format by extension, written atomically. The input's own format keeps everything
+    /// but positions and normals (UVs, materials, groups, skins, animations, other PLY properties).
     #[arg(short, long)]
     output: PathBuf,
     /// Model file (safetensors); default: the embedded model.
@@ -50,9 +51,10 @@ struct DeformArgs {
     /// `auto`: map the mesh to model space (centroid, scale); `none`: it already is in model space.
     #[arg(long, value_enum, default_value_t = NormalizeArg::Auto)]
     normalize: NormalizeArg,
-    /// Up axis of the input (`z`: z up, head toward −y; `y`: y up, facing +z as in glTF).
-    #[arg(long, value_enum, default_value_t = UpArg::Z)]
-    up: UpArg,
+    /// Up axis of the input (`z`: z up, head toward −y; `y`: y up, facing +z as in glTF). Default: `y` for
+    /// glTF/GLB input, `z` for OBJ and PLY.
+    #[arg(long, value_enum)]
+    up: Option<UpArg>,
     /// Fixed model-space scale (model units per mesh unit) instead of 0.35/σ₁ of this mesh, e.g. to deform
     /// the frames of one animation consistently (`--normalize auto` only).
     #[arg(long)]
@@ -88,10 +90,10 @@ struct DeformArgs {
 
 #[derive(Parser, Debug)]
 struct EvalArgs {
-    /// Predicted mesh (OBJ).
+    /// Predicted mesh (.obj, .ply, .gltf, .glb).
     #[arg(long)]
     pred: PathBuf,
-    /// Ground-truth mesh (OBJ) with the same connectivity.
+    /// Ground-truth mesh with the same connectivity.
     #[arg(long)]
     gt: PathBuf,
     /// Print one JSON object instead of text.
@@ -111,7 +113,8 @@ struct InfoArgs {
 
 #[derive(Parser, Debug)]
 struct ServeArgs {
-    /// Mesh the page opens first (OBJ); others can be opened or dropped on the page.
+    /// Mesh the page opens first (.obj, .ply, .gltf, .glb; the page gets its geometry as OBJ); others can be
+    /// opened or dropped on the page (OBJ).
     #[arg(long)]
     mesh: Option<PathBuf>,
     /// Model file (safetensors); default: the embedded model.
@@ -193,12 +196,18 @@ fn serve(args: ServeArgs) -> Result<(), Error> {
     set_threads(args.threads)?;
     let mesh = match &args.mesh {
         Some(path) => {
-            let text = std::fs::read(path).map_err(|e| Error::Input(format!("{}: {e}", path.display())))?;
-            let text = String::from_utf8_lossy(&text).into_owned();
-            // Refuse a bad --mesh now rather than in the page.
-            Mesh::parse_obj(&text).map_err(|e| Error::Input(format!("{}: {e}", path.display())))?;
-            let name = path.file_name().map_or("mesh.obj".into(), |n| n.to_string_lossy().into_owned());
-            Some((name, text))
+            // Refuse a bad --mesh now rather than in the page; the page speaks OBJ, so other formats go as
+            // their plain geometry.
+            let (mesh, source) = nsdp::read_mesh(path)?;
+            let text = match source.format {
+                Format::Obj => {
+                    let bytes = std::fs::read(path).map_err(|e| Error::Input(format!("{}: {e}", path.display())))?;
+                    String::from_utf8_lossy(&bytes).into_owned()
+                }
+                _ => mesh.to_obj_string(),
+            };
+            let stem = path.file_stem().map_or("mesh".into(), |n| n.to_string_lossy().into_owned());
+            Some((format!("{stem}.obj"), text))
         }
         None => None,
     };
@@ -222,16 +231,16 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
         }
     };
     let start = Instant::now();
-    let mesh = Mesh::read_obj(&args.mesh)?;
+    let (mesh, source) = nsdp::read_mesh(&args.mesh)?;
     let handles = HandleFile::read(&args.handles)?;
-    let options = Options { points: args.points, normalize: normalize_option(&args)?, seed: args.seed };
+    let options = Options { points: args.points, normalize: normalize_option(&args, source.format)?, seed: args.seed };
     check_method_options(&args)?;
     options.check()?;
     // Every input is checked before any solver or network runs: bad handles fail in milliseconds.
     handles.resolve(&mesh, &options.to_model(&mesh))?;
     let (vertices_in, faces_in) = (mesh.vertices.len(), mesh.faces.len());
     let t = Instant::now();
-    let (deformation, faces) = match args.method {
+    match args.method {
         MethodArg::Nsdp => {
             let deformer = Deformer::new(nsdp::load_model(args.model.as_deref())?);
             let refine = refine_option(&args, &deformer)?;
@@ -242,13 +251,13 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
                 describe(refine)
             ));
             if let Some(path) = &args.prediction {
-                let prediction = Mesh::read_obj(path)?;
+                let (prediction, _) = nsdp::read_mesh(path)?;
                 if prediction.faces != mesh.faces {
                     return Err(Error::Input(format!("{}: not the faces of {}", path.display(), args.mesh.display())));
                 }
                 let deformation = refine_prediction(&mesh, &handles, &options, &prediction.vertices, refine)?;
                 report_miss(&deformation, "in the prediction", &say);
-                return write_output(&args, &deformation, &mesh.faces, start, &say);
+                return write_output(&args, &source, &mesh, &deformation, start, &say);
             }
             let canonical = deformer.canonicalize(mesh, &options)?;
             say(format!(
@@ -259,7 +268,9 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
             let t = Instant::now();
             let deformation = deformer.deform_refined(&canonical, &handles, refine)?;
             say(format!("deformed in {:.3} s", t.elapsed().as_secs_f64()));
-            (deformation, canonical.source().faces.clone())
+            let before = "before refinement";
+            report_miss(&deformation, before, &say);
+            write_output(&args, &source, canonical.source(), &deformation, start, &say)
         }
         method => {
             let baseline = match method {
@@ -273,22 +284,22 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
             say(format!("{}: {vertices_in} vertices, {faces_in} faces; {name} (no network)", args.mesh.display()));
             let deformation = deform_geometric(&mesh, &handles, &options, baseline)?;
             say(format!("deformed in {:.3} s", t.elapsed().as_secs_f64()));
-            (deformation, mesh.faces)
+            report_miss(&deformation, "in the source", &say);
+            write_output(&args, &source, &mesh, &deformation, start, &say)
         }
-    };
-    let before = if args.method == MethodArg::Nsdp { "before refinement" } else { "in the source" };
-    report_miss(&deformation, before, &say);
-    write_output(&args, &deformation, &faces, start, &say)
+    }
 }
 
+/// Writes the deformed mesh in the output's format (the input's own format keeps the rest of the file).
 fn write_output(
     args: &DeformArgs,
+    source: &MeshSource,
+    rest: &Mesh,
     deformation: &Deformation,
-    faces: &[[u32; 3]],
     start: Instant,
     say: &impl Fn(String),
 ) -> Result<(), Error> {
-    nsdp_geom::write_obj(&args.output, &deformation.vertices, faces).map_err(|e| Error::Output(e.to_string()))?;
+    source.write(&args.output, rest, &deformation.vertices).map_err(output_error)?;
     say(format!("wrote {} ({:.2} s in all)", args.output.display(), start.elapsed().as_secs_f64()));
     Ok(())
 }
@@ -350,13 +361,22 @@ fn report_miss(d: &Deformation, before: &str, say: &impl Fn(String)) {
     ));
 }
 
-fn normalize_option(args: &DeformArgs) -> Result<Normalize, Error> {
+/// A failure to write: the disk's is exit 1 (SPEC 6), a mesh that the output format cannot hold is bad input.
+fn output_error(e: GeomError) -> Error {
+    match e {
+        GeomError::Io { .. } => Error::Output(e.to_string()),
+        other => Error::Mesh(other),
+    }
+}
+
+fn normalize_option(args: &DeformArgs, input: Format) -> Result<Normalize, Error> {
     let up = match args.up {
-        UpArg::Z => UpAxis::Z,
-        UpArg::Y => UpAxis::Y,
+        Some(UpArg::Z) => UpAxis::Z,
+        Some(UpArg::Y) => UpAxis::Y,
+        None => input.default_up(),
     };
     match (args.normalize, args.scale) {
-        (NormalizeArg::None, _) if args.up != UpArg::Z => {
+        (NormalizeArg::None, _) if args.up == Some(UpArg::Y) => {
             Err(Error::Input("--up y maps axes during normalisation; it cannot go with --normalize none".into()))
         }
         (NormalizeArg::None, Some(_)) => Err(Error::Input("--scale cannot go with --normalize none".into())),
@@ -378,12 +398,13 @@ fn check_output_dir(output: &Path) -> Result<(), Error> {
     if output.is_dir() {
         return Err(Error::Input(format!("{}: is a folder, not an output file", output.display())));
     }
+    Format::of_path(output)?;
     Ok(())
 }
 
 fn eval(args: EvalArgs) -> Result<(), Error> {
-    let pred = Mesh::read_obj(&args.pred)?;
-    let gt = Mesh::read_obj(&args.gt)?;
+    let (pred, _) = nsdp::read_mesh(&args.pred)?;
+    let (gt, _) = nsdp::read_mesh(&args.gt)?;
     let m = nsdp_geom::metrics(&pred, &gt, args.seed)?;
     if args.json {
         let json = serde_json::json!({ "l2": m.l2, "cd": m.cd, "fnc": m.fnc, "vertices": gt.vertices.len() });

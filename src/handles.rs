@@ -7,7 +7,7 @@
 use std::fmt;
 use std::path::{Path, PathBuf};
 
-use nsdp_geom::{farthest_point_order, interpolate, Mesh, Point3, Similarity, SurfaceSample};
+use nsdp_geom::{farthest_point_order, interpolate, Mesh, Point3, Similarity, SurfaceSample, Welding};
 use serde_json::{Map, Value};
 
 /// Partial range of the release's region definitions, in model units (SPEC 5).
@@ -219,6 +219,8 @@ impl HandleFile {
         let to_point = |p: Point3| if self.space == Space::Mesh { to_model.apply(p) } else { p };
         let to_vector = |v: Point3| if self.space == Space::Mesh { to_model.apply_vector(v) } else { v };
 
+        let lists = self.entries.iter().any(|e| matches!(e.selection, Selection::Vertices(_)));
+        let welding = lists.then(|| Welding::new(&mesh.vertices)).filter(|w| !w.is_trivial());
         let mut targets: Vec<Option<Point3>> = vec![None; model.len()];
         let mut owner: Vec<usize> = vec![usize::MAX; model.len()];
         for (e, entry) in self.entries.iter().enumerate() {
@@ -230,7 +232,16 @@ impl HandleFile {
                             model.len()
                         ));
                     }
-                    list.iter().map(|&i| i as usize).collect()
+                    // A seam vertex's copies are one surface point: selecting one selects them all.
+                    let mut s: Vec<usize> = match &welding {
+                        Some(w) => list.iter().flat_map(|&i| w.copies(i as usize)).map(|&v| v as usize).collect(),
+                        None => list.iter().map(|&i| i as usize).collect(),
+                    };
+                    if welding.is_some() {
+                        s.sort_unstable();
+                        s.dedup();
+                    }
+                    s
                 }
                 Selection::Region(region) => {
                     let s: Vec<usize> = (0..model.len()).filter(|&i| region.contains(model[i], min, max)).collect();
@@ -254,7 +265,11 @@ impl HandleFile {
                 }
             };
             if let Motion::Target(_) = entry.motion {
-                if selected.len() > 1 {
+                let positions = match &welding {
+                    Some(w) => selected.iter().filter(|&&v| w.copies(v)[0] as usize == v).count(),
+                    None => selected.len(),
+                };
+                if positions > 1 {
                     return Err(format!(
                         "handles[{e}].target: a target moves a single vertex, but this entry selects {} (use \"offset\")",
                         selected.len()
@@ -334,7 +349,14 @@ pub fn transfer_to_samples(
 /// model-space position, starting at the lowest index, so that a dense mesh's cloud stays at most twice the
 /// sample count. The refinement still constrains every handle vertex.
 pub fn appended_handle_vertices(model_vertices: &[Point3], handles: &VertexHandles, cap: usize) -> Vec<u32> {
-    let all: Vec<u32> = (0..handles.targets.len() as u32).filter(|&i| handles.targets[i as usize].is_some()).collect();
+    // Copies of a seam vertex are one point of the surface: the first one stands for them.
+    let mut seen = std::collections::HashSet::new();
+    let all: Vec<u32> = (0..handles.targets.len() as u32)
+        .filter(|&i| {
+            handles.targets[i as usize].is_some()
+                && seen.insert(model_vertices[i as usize].map(|c| (c + 0.0).to_bits()))
+        })
+        .collect();
     if all.len() <= cap {
         return all;
     }
@@ -344,12 +366,19 @@ pub fn appended_handle_vertices(model_vertices: &[Point3], handles: &VertexHandl
     kept
 }
 
-/// `--points vertices`: the cloud is exactly the mesh vertices, mask and targets those of the handles.
-pub fn vertex_cloud(model_vertices: &[Point3], handles: &VertexHandles) -> EncoderCloud {
+/// `--points vertices`: the cloud is exactly the mesh vertices (`points`: their indices; all of them, or one
+/// per position where seams split vertices), mask and targets those of the handles.
+pub fn vertex_cloud(model_vertices: &[Point3], points: Option<&[u32]>, handles: &VertexHandles) -> EncoderCloud {
+    let target = |i: usize| handles.targets[i];
+    let indices: Box<dyn Iterator<Item = usize>> = match points {
+        Some(list) => Box::new(list.iter().map(|&i| i as usize)),
+        None => Box::new(0..model_vertices.len()),
+    };
+    let indices: Vec<usize> = indices.collect();
     EncoderCloud {
-        points: model_vertices.to_vec(),
-        mask: handles.targets.iter().map(|t| if t.is_some() { 1.0 } else { 0.0 }).collect(),
-        targets: handles.targets.iter().map(|t| t.unwrap_or([0.0; 3])).collect(),
+        points: indices.iter().map(|&i| model_vertices[i]).collect(),
+        mask: indices.iter().map(|&i| if target(i).is_some() { 1.0 } else { 0.0 }).collect(),
+        targets: indices.iter().map(|&i| target(i).unwrap_or([0.0; 3])).collect(),
         appended: Vec::new(),
     }
 }
@@ -803,7 +832,7 @@ mod tests {
     fn vertex_cloud_is_the_mesh_vertices() {
         let vertices = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
         let handles = VertexHandles { targets: vec![None, Some([2.0, 0.0, 0.0]), None] };
-        let cloud = vertex_cloud(&vertices, &handles);
+        let cloud = vertex_cloud(&vertices, None, &handles);
         assert_eq!(cloud.points, vertices);
         assert_eq!(cloud.mask, vec![0.0, 1.0, 0.0]);
         assert_eq!(cloud.targets, vec![[0.0; 3], [2.0, 0.0, 0.0], [0.0; 3]]);

@@ -7,7 +7,9 @@
 use std::sync::OnceLock;
 
 use ndarray::Array2;
-use nsdp_geom::{interpolate, model_space, sample_surface, Mesh, Point3, Similarity, Surface, SurfaceSample, UpAxis};
+use nsdp_geom::{
+    interpolate, model_space, sample_surface, Mesh, Point3, Similarity, Surface, SurfaceSample, UpAxis, Welding,
+};
 use nsdp_nn::{Model, TdNet};
 
 use crate::error::Error;
@@ -87,6 +89,8 @@ pub struct Canonical {
     model_vertices: Vec<Point3>,
     /// `None` when the cloud is the vertices.
     samples: Option<Vec<SurfaceSample>>,
+    /// With `--points vertices` on a mesh with seams: the one vertex per position that the cloud holds.
+    cloud_vertices: Option<Vec<u32>>,
     canonical_samples: Vec<Point3>,
     canonical_vertices: Vec<Point3>,
     /// The welded surface in model space, built on the first refinement.
@@ -111,7 +115,11 @@ impl Canonical {
 
     /// Number of points in the backward encoder's cloud.
     pub fn cloud_len(&self) -> usize {
-        self.samples.as_ref().map_or(self.model_vertices.len(), Vec::len)
+        match (&self.samples, &self.cloud_vertices) {
+            (Some(samples), _) => samples.len(),
+            (None, Some(points)) => points.len(),
+            (None, None) => self.model_vertices.len(),
+        }
     }
 
     /// `handles` resolved on this source, targets in model space.
@@ -188,14 +196,24 @@ impl Deformer {
         let model_vertices = to_model.apply_all(&mesh.vertices);
         let config = &self.model.config;
         let source = options.points.unwrap_or(CloudSource::Samples(config.encoder.npoints_per_layer[0]));
-        let (samples, cloud) = match source {
+        let (samples, cloud_vertices, cloud) = match source {
             CloudSource::Samples(n) => {
                 let model_mesh = Mesh { vertices: model_vertices.clone(), faces: mesh.faces.clone() };
                 let samples = sample_surface(&model_mesh, n, options.seed);
                 let points = interpolate(&model_vertices, &mesh.faces, &samples);
-                (Some(samples), points)
+                (Some(samples), None, points)
             }
-            CloudSource::Vertices => (None, model_vertices.clone()),
+            CloudSource::Vertices => {
+                // Seam copies are one point of the surface: the cloud holds each position once.
+                let welding = Welding::new(&mesh.vertices);
+                if welding.is_trivial() {
+                    (None, None, model_vertices.clone())
+                } else {
+                    let points = welding.representatives();
+                    let cloud = points.iter().map(|&i| model_vertices[i as usize]).collect();
+                    (None, Some(points), cloud)
+                }
+            }
         };
         let needed = config.min_cloud_points();
         if cloud.len() < needed {
@@ -215,6 +233,7 @@ impl Deformer {
             to_model,
             model_vertices,
             samples,
+            cloud_vertices,
             canonical_samples,
             canonical_vertices,
             surface: OnceLock::new(),
@@ -234,7 +253,14 @@ impl Deformer {
                 let canonical: Vec<Point3> = c.canonical_samples.iter().copied().chain(appended).collect();
                 (cloud, canonical)
             }
-            None => (vertex_cloud(&c.model_vertices, &vertex_handles), c.canonical_vertices.clone()),
+            None => {
+                let cloud = vertex_cloud(&c.model_vertices, c.cloud_vertices.as_deref(), &vertex_handles);
+                let canonical = match &c.cloud_vertices {
+                    Some(points) => points.iter().map(|&i| c.canonical_vertices[i as usize]).collect(),
+                    None => c.canonical_vertices.clone(),
+                };
+                (cloud, canonical)
+            }
         };
         Ok(ForwardInput { cloud, canonical, handles: vertex_handles })
     }

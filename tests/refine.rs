@@ -7,7 +7,7 @@ use std::path::Path;
 
 use common::golden_path;
 use nsdp::handles::HandleFile;
-use nsdp::pipeline::{deform_geometric, Deformation, Deformer, Options};
+use nsdp::pipeline::{deform_geometric, CloudSource, Deformation, Deformer, Options};
 use nsdp::refine::{Baseline, Refine};
 use nsdp::Mesh;
 use nsdp_geom::Point3;
@@ -112,6 +112,42 @@ fn seams_and_duplicate_vertices_deform_as_the_welded_mesh() {
         assert!(worst < 1e-5, "{what}: seam changes the deformation by {worst}");
         for (k, &original) in copies.iter().enumerate() {
             assert_eq!(split.vertices[n + k], split.vertices[original], "{what}: copy {k} left its twin");
+        }
+    }
+}
+
+#[test]
+fn a_seam_copy_is_its_vertex_for_handles_and_the_vertex_cloud() {
+    let mesh = fox();
+    let (seamed, copies) = seamed(&mesh);
+    let n = mesh.vertices.len();
+    let handles_on = |v: usize| {
+        let doc = serde_json::json!({ "handles": [
+            { "vertices": [v], "offset": [0.0, 0.0, 0.05] }, { "vertices": [3000] } ] });
+        HandleFile::parse(&doc.to_string()).unwrap()
+    };
+    // The handle names a copy (index ≥ n) in the seamed mesh and its original in the plain one.
+    let (copy, original) = (n, copies[0]);
+    let options = Options { points: Some(CloudSource::Vertices), ..Options::default() };
+    let d = deformer();
+    let plain = d.canonicalize(mesh.clone(), &options).unwrap();
+    let split = d.canonicalize(seamed.clone(), &options).unwrap();
+    assert_eq!(split.cloud_len(), plain.cloud_len(), "the vertex cloud holds each position once");
+    let resolved = split.resolve(&handles_on(copy)).unwrap();
+    let selected: Vec<usize> = (0..seamed.vertices.len()).filter(|&i| resolved.targets[i].is_some()).collect();
+    let mut want: Vec<usize> = std::iter::once(original)
+        .chain((0..copies.len()).filter(|&k| copies[k] == original).map(|k| n + k))
+        .chain([3000])
+        .collect();
+    want.sort_unstable();
+    assert_eq!(selected, want, "selecting a copy selects every vertex at its position");
+    for refine in [Refine::None, REFINE] {
+        let a = d.deform_refined(&plain, &handles_on(original), refine).unwrap();
+        let b = d.deform_refined(&split, &handles_on(copy), refine).unwrap();
+        let worst = (0..n).map(|i| distance(a.vertices[i], b.vertices[i])).fold(0.0, f32::max);
+        assert!(worst < 1e-5, "{refine:?}: the seamed mesh deforms differently by {worst}");
+        for (k, &v) in copies.iter().enumerate() {
+            assert!(distance(b.vertices[n + k], b.vertices[v]) < 1e-6, "{refine:?}: copy {k} left its twin");
         }
     }
 }

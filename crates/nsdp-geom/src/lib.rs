@@ -15,11 +15,13 @@ mod metrics;
 mod normalize;
 mod rng;
 mod sampling;
+mod weld;
 
 pub use arap::{harmonic_deform, Arap};
 pub use error::GeomError;
 pub use formats::{
-    grouped_normals, read_mesh, vertex_normal_groups, write_atomic, write_mesh, write_morph_animation, Format, MeshFile,
+    carry_normals, encode_plain, grouped_normals, parse_mesh, read_mesh, vertex_normal_groups, write_atomic,
+    write_mesh, write_morph_animation, Format, MeshSource,
 };
 pub use fps::{farthest_point_order, farthest_point_sampling};
 pub use knn::{knn, knn_with, KnnIndex, KnnMethod, BRUTE_FORCE_MAX_REFERENCE};
@@ -29,6 +31,7 @@ pub use metrics::{metrics, Metrics, CD_SAMPLES};
 pub use normalize::{model_space, surface_moments, Similarity, UpAxis, MODEL_SPACE_EXTENT};
 pub use rng::{splitmix64, Rng};
 pub use sampling::{interpolate, sample_surface, SurfaceSample};
+pub use weld::Welding;
 
 /// A point (or vector) in 3-D, `[x, y, z]`.
 pub type Point3 = [f32; 3];

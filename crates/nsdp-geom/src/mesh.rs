@@ -10,19 +10,30 @@ use std::path::Path;
 
 use crate::{GeomError, Point3};
 
+/// The `vn` index of every triangle corner (`u32::MAX`: none) and every `vn` value (`None`: malformed).
+pub(crate) type CornerNormals = (Vec<u32>, Vec<Option<Point3>>);
+
 /// Line-by-line OBJ parser behind [`Mesh::parse_obj`] and [`Mesh::read_obj`].
 #[derive(Default)]
-struct ObjParser {
+pub(crate) struct ObjParser {
     vertices: Vec<Point3>,
     faces: Vec<[u32; 3]>,
     line_no: usize,
     polygon: Vec<i64>,
     /// Positive indices may point forward; those past the vertices seen so far are checked at the end.
     forward: Vec<(usize, u64)>,
+    /// `vn` statements seen so far, and their values where they parse (kept only with `track_normals`).
+    pub(crate) normals: usize,
+    pub(crate) normal_values: Vec<Option<Point3>>,
+    /// The `vn` index (0-based) of every triangle corner, `u32::MAX` where a corner names none; filled only
+    /// when `track_normals` is set (for writing an OBJ back, [`crate::formats`]).
+    pub(crate) track_normals: bool,
+    pub(crate) corner_normals: Vec<u32>,
+    polygon_normals: Vec<u32>,
 }
 
 impl ObjParser {
-    fn line(&mut self, raw: &str) -> Result<(), GeomError> {
+    pub(crate) fn line(&mut self, raw: &str) -> Result<(), GeomError> {
         self.line_no += 1;
         let line_no = self.line_no;
         let err = |message: String| GeomError::Obj { path: None, line: line_no, message };
@@ -42,9 +53,28 @@ impl ObjParser {
                 }
                 self.vertices.push(p);
             }
+            Some("vn") => {
+                self.normals += 1;
+                if self.track_normals {
+                    let mut n = [0.0f32; 3];
+                    let mut ok = true;
+                    for slot in &mut n {
+                        match tokens.next().map(str::parse::<f32>) {
+                            Some(Ok(x)) if x.is_finite() => *slot = x,
+                            _ => ok = false,
+                        }
+                    }
+                    self.normal_values.push(ok.then_some(n));
+                }
+            }
             Some("f") => {
                 self.polygon.clear();
+                self.polygon_normals.clear();
                 for token in tokens {
+                    if self.track_normals {
+                        let n = self.normal_index(token.split('/').nth(2).unwrap_or(""));
+                        self.polygon_normals.push(n);
+                    }
                     let first = token.split('/').next().unwrap_or("");
                     let index: i64 =
                         first.parse().map_err(|_| err(format!("face index `{token}` is not an integer")))?;
@@ -74,6 +104,10 @@ impl ObjParser {
                     // Range is checked in `finish`; clamp keeps the cast lossless meanwhile.
                     let idx = |j: usize| self.polygon[j].min(u32::MAX as i64) as u32;
                     self.faces.push([idx(0), idx(i), idx(i + 1)]);
+                    if self.track_normals {
+                        let n = &self.polygon_normals;
+                        self.corner_normals.extend([n[0], n[i], n[i + 1]]);
+                    }
                 }
             }
             _ => {}
@@ -81,7 +115,17 @@ impl ObjParser {
         Ok(())
     }
 
-    fn finish(self) -> Result<Mesh, GeomError> {
+    /// The 0-based `vn` index a face corner names (`u32::MAX`: none, or one out of range, which only loses
+    /// that corner's normal update; positions are what the parser checks).
+    fn normal_index(&self, token: &str) -> u32 {
+        match token.parse::<i64>() {
+            Ok(i) if i > 0 && (i as u64) <= self.normals as u64 => (i - 1) as u32,
+            Ok(i) if i < 0 && i.unsigned_abs() <= self.normals as u64 => (self.normals as i64 + i) as u32,
+            _ => u32::MAX,
+        }
+    }
+
+    pub(crate) fn finish(self) -> Result<Mesh, GeomError> {
         if self.faces.is_empty() {
             return Err(GeomError::NoFaces { path: None });
         }
@@ -94,6 +138,14 @@ impl ObjParser {
             });
         }
         Ok(Mesh { vertices: self.vertices, faces: self.faces })
+    }
+
+    /// [`ObjParser::finish`] that also gives every triangle corner's `vn` index and the `vn` values (see
+    /// `track_normals`).
+    pub(crate) fn finish_with_normals(mut self) -> Result<(Mesh, CornerNormals), GeomError> {
+        let corners = std::mem::take(&mut self.corner_normals);
+        let normals = std::mem::take(&mut self.normal_values);
+        Ok((self.finish()?, (corners, normals)))
     }
 }
 

@@ -1,7 +1,9 @@
 //! Evaluation metrics of SPEC 7: l2 vertex error, Chamfer distance, face normal consistency.
 
 use crate::mesh::dot;
-use crate::{interpolate, knn, model_space, sample_surface, squared_distance, GeomError, Mesh, Point3, UpAxis};
+use crate::{
+    interpolate, knn, model_space, sample_surface, squared_distance, GeomError, Mesh, Point3, UpAxis, Welding,
+};
 
 /// Surface samples per mesh for the Chamfer distance (SPEC 7).
 pub const CD_SAMPLES: usize = 30_000;
@@ -43,8 +45,22 @@ pub fn metrics(pred: &Mesh, gt: &Mesh, seed: u64) -> Result<Metrics, GeomError> 
     let map = |m: &Mesh| Mesh { vertices: sim.apply_all(&m.vertices), faces: m.faces.clone() };
     let (p, g) = (map(pred), map(gt));
 
-    let l2 = p.vertices.iter().zip(&g.vertices).map(|(a, b)| squared_distance_f64(*a, *b)).sum::<f64>()
-        / p.vertices.len() as f64;
+    // Over the welded surface: copies of a seam vertex share one vertex's weight (a welded mesh: plain mean).
+    let welding = Welding::new(&gt.vertices);
+    let l2 = if welding.is_trivial() {
+        p.vertices.iter().zip(&g.vertices).map(|(a, b)| squared_distance_f64(*a, *b)).sum::<f64>()
+            / p.vertices.len() as f64
+    } else {
+        let weight = |v: usize| 1.0 / welding.copies(v).len() as f64;
+        let sum: f64 = p
+            .vertices
+            .iter()
+            .zip(&g.vertices)
+            .enumerate()
+            .map(|(v, (a, b))| weight(v) * squared_distance_f64(*a, *b))
+            .sum();
+        sum / welding.node_count() as f64
+    };
 
     let samples = sample_surface(&p, CD_SAMPLES, seed);
     let ps = interpolate(&p.vertices, &p.faces, &samples);

@@ -1,8 +1,8 @@
 //! Mesh files by extension (SPEC 9): OBJ, PLY, glTF 2.0 / GLB in, the same out.
 //!
-//! [`read_mesh`] gives a [`MeshFile`]: the triangle [`Mesh`] the rest of nsdp works on (vertex order kept:
-//! OBJ and PLY in file order, glTF primitive after primitive of the default scene, node transforms applied)
-//! plus what the file held besides positions. [`MeshFile::write`] writes new positions for the same vertices:
+//! [`read_mesh`] gives the triangle [`Mesh`] the rest of nsdp works on (vertex order kept: OBJ and PLY in file
+//! order, glTF primitive after primitive of the default scene, node transforms applied) and a [`MeshSource`],
+//! what the file held besides positions. [`MeshSource::write`] writes new positions for the same vertices:
 //! into the same format, everything but positions (and normals, recomputed) is kept as it was; into another
 //! format, the plain geometry is written. Every write is atomic (temporary file, then rename).
 
@@ -16,7 +16,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 
 pub use self::gltf::write_morph_animation;
-pub use normals::{grouped_normals, vertex_normal_groups};
+pub use normals::{carry_normals, grouped_normals, vertex_normal_groups};
 
 use crate::{GeomError, Mesh, Point3, UpAxis};
 
@@ -71,11 +71,9 @@ enum Source {
     Gltf(gltf::GltfSource),
 }
 
-/// A mesh read from a file, with the rest of the file kept for writing it back.
+/// What a mesh file held besides its triangle mesh, kept for writing the deformed mesh back.
 #[derive(Debug, Clone)]
-pub struct MeshFile {
-    /// The triangle mesh (vertex order kept; see the module documentation).
-    pub mesh: Mesh,
+pub struct MeshSource {
     /// The format the file was read as.
     pub format: Format,
     /// The file it came from.
@@ -83,8 +81,9 @@ pub struct MeshFile {
     source: Source,
 }
 
-/// Reads a mesh file, its format chosen by extension. Errors name the file and the problem.
-pub fn read_mesh(path: &Path) -> Result<MeshFile, GeomError> {
+/// Reads a mesh file, its format chosen by extension: the triangle mesh (vertex order kept; see the module
+/// documentation) and the rest of the file. Errors name the file and the problem.
+pub fn read_mesh(path: &Path) -> Result<(Mesh, MeshSource), GeomError> {
     let format = Format::of_path(path)?;
     let io_err = |source| GeomError::Io { path: path.to_path_buf(), source };
     let format_err = |message: String| GeomError::Format { path: path.to_path_buf(), message };
@@ -107,49 +106,75 @@ pub fn read_mesh(path: &Path) -> Result<MeshFile, GeomError> {
     if mesh.faces.is_empty() {
         return Err(GeomError::NoFaces { path: Some(path.to_path_buf()) });
     }
-    Ok(MeshFile { mesh, format, path: path.to_path_buf(), source })
+    Ok((mesh, MeshSource { format, path: path.to_path_buf(), source }))
 }
 
-impl MeshFile {
-    /// Writes `vertices` (new positions of `self.mesh`'s vertices, same order) to `path`, its format by
-    /// extension. Same format family as the input: the input file with positions replaced and normals
-    /// recomputed; another format: the plain mesh.
-    pub fn write(&self, path: &Path, vertices: &[Point3]) -> Result<(), GeomError> {
-        if vertices.len() != self.mesh.vertices.len() {
+/// Parses a mesh file's bytes as `format` (no external buffers): what [`read_mesh`] does after reading.
+/// Errors carry `name` as their file name.
+pub fn parse_mesh(bytes: &[u8], format: Format, name: &Path) -> Result<(Mesh, MeshSource), GeomError> {
+    let format_err = |message: String| GeomError::Format { path: name.to_path_buf(), message };
+    let (mesh, source) = match format {
+        Format::Obj => {
+            let (mesh, source) = obj::parse(bytes.to_vec()).map_err(|e| e.with_path(name.to_path_buf()))?;
+            (mesh, Source::Obj(source))
+        }
+        Format::Ply => {
+            let (mesh, source) = ply::parse(bytes).map_err(format_err)?;
+            (mesh, Source::Ply(source))
+        }
+        Format::Gltf | Format::Glb => {
+            let (mesh, source) = gltf::parse(bytes, None).map_err(format_err)?;
+            (mesh, Source::Gltf(source))
+        }
+    };
+    if mesh.faces.is_empty() {
+        return Err(GeomError::NoFaces { path: Some(name.to_path_buf()) });
+    }
+    Ok((mesh, MeshSource { format, path: name.to_path_buf(), source }))
+}
+
+impl MeshSource {
+    /// The bytes of `path`'s format (by extension) for `vertices`, new positions of `rest`'s vertices (the mesh
+    /// read with this source, same order). Same format family as the input: the input file with positions
+    /// replaced and normals carried along; another format: the plain mesh.
+    pub fn encode(&self, path: &Path, rest: &Mesh, vertices: &[Point3]) -> Result<Vec<u8>, GeomError> {
+        if vertices.len() != rest.vertices.len() {
             return Err(GeomError::ConnectivityMismatch {
-                message: format!(
-                    "{} new positions for a mesh of {} vertices",
-                    vertices.len(),
-                    self.mesh.vertices.len()
-                ),
+                message: format!("{} new positions for a mesh of {} vertices", vertices.len(), rest.vertices.len()),
             });
         }
         let format = Format::of_path(path)?;
         let format_err = |message: String| GeomError::Format { path: path.to_path_buf(), message };
-        let bytes = match (&self.source, format) {
-            (Source::Obj(source), Format::Obj) => obj::write_like(source, &self.mesh, vertices),
-            (Source::Ply(source), Format::Ply) => ply::write_like(source, &self.mesh, vertices),
+        Ok(match (&self.source, format) {
+            (Source::Obj(source), Format::Obj) => obj::write_like(source, rest, vertices),
+            (Source::Ply(source), Format::Ply) => ply::write_like(source, rest, vertices),
             (Source::Gltf(source), f) if f.is_gltf() => {
-                gltf::write_like(source, &self.mesh, vertices, f == Format::Glb).map_err(format_err)?
+                gltf::write_like(source, rest, vertices, f == Format::Glb).map_err(format_err)?
             }
-            _ => {
-                let mesh = Mesh { vertices: vertices.to_vec(), faces: self.mesh.faces.clone() };
-                return write_mesh(path, &mesh);
-            }
-        };
-        write_atomic(path, &bytes)
+            _ => encode_plain(format, &Mesh { vertices: vertices.to_vec(), faces: rest.faces.clone() }),
+        })
+    }
+
+    /// [`MeshSource::encode`], written to `path` atomically.
+    pub fn write(&self, path: &Path, rest: &Mesh, vertices: &[Point3]) -> Result<(), GeomError> {
+        write_atomic(path, &self.encode(path, rest, vertices)?)
+    }
+}
+
+/// A plain mesh in `format`: OBJ `v`/`f` text, binary little-endian PLY, or a glTF with one mesh and smooth
+/// normals.
+pub fn encode_plain(format: Format, mesh: &Mesh) -> Vec<u8> {
+    match format {
+        Format::Obj => mesh.to_obj_string().into_bytes(),
+        Format::Ply => ply::write_plain(mesh),
+        Format::Gltf | Format::Glb => gltf::write_plain(mesh, format == Format::Glb),
     }
 }
 
 /// Writes a plain mesh (positions and triangles) to `path`, its format by extension: OBJ `v`/`f` text, binary
 /// little-endian PLY, or a glTF with one mesh and smooth normals.
 pub fn write_mesh(path: &Path, mesh: &Mesh) -> Result<(), GeomError> {
-    let bytes = match Format::of_path(path)? {
-        Format::Obj => mesh.to_obj_string().into_bytes(),
-        Format::Ply => ply::write_plain(mesh),
-        f @ (Format::Gltf | Format::Glb) => gltf::write_plain(mesh, f == Format::Glb),
-    };
-    write_atomic(path, &bytes)
+    write_atomic(path, &encode_plain(Format::of_path(path)?, mesh))
 }
 
 /// `dir/.name.<pid>.<n>.tmp`: same directory, so the rename cannot cross file systems; unique per process

@@ -1,9 +1,12 @@
-//! Normals for written files: recomputed from the new positions, grouped as the input's normals were.
+//! Normals for written files, carried along with the deformation.
 //!
 //! A normal in a file belongs to some face corners: an OBJ `vn` to the corners that name it, a glTF or PLY
-//! vertex normal to the corners of its vertex. Its new value is the area-weighted mean of the deformed faces'
-//! normals over those corners, so a smooth normal stays smooth, a flat one (one face's corners) stays flat, and
-//! a hard edge (two normals at one position) stays hard. For per-vertex normals, copies of a vertex at a seam
+//! vertex normal to the corners of its vertex. The corners of one normal form a group, and the group's
+//! geometric normal is the area-weighted mean of its faces' normals, so a smooth normal is the mean around its
+//! vertex, a flat one (one face's corners) its face's, and a hard edge (two normals at one position) keeps two.
+//! The written normal is the file's normal turned by the smallest rotation that takes the group's rest
+//! geometric normal to its deformed one: an undeformed mesh keeps its normals bit for bit, and an artist's
+//! hand-set normals keep their offset from the surface. For per-vertex normals, copies of a vertex at a seam
 //! whose rest normals agree are one group, so a UV seam does not show as a shading crease.
 
 use std::collections::HashMap;
@@ -43,6 +46,49 @@ pub fn grouped_normals(vertices: &[Point3], faces: &[[u32; 3]], corner_group: &[
             }
         })
         .collect()
+}
+
+/// `normals` (one per file normal; `group_of[k]` its corner group) turned with the deformation from `rest` to
+/// `moved` (same faces): see the module documentation. A group with no area at rest or after keeps its normals.
+pub fn carry_normals(
+    rest: &[Point3],
+    moved: &[Point3],
+    faces: &[[u32; 3]],
+    corner_group: &[u32],
+    group_of: &[u32],
+    normals: &[Point3],
+) -> Vec<Point3> {
+    assert_eq!(group_of.len(), normals.len(), "one group per normal");
+    let groups = group_of.iter().filter(|&&g| g != u32::MAX).map(|&g| g as usize + 1).max().unwrap_or(0);
+    let before = grouped_normals(rest, faces, corner_group, groups);
+    let after = grouped_normals(moved, faces, corner_group, groups);
+    normals
+        .iter()
+        .zip(group_of)
+        .map(|(&n, &g)| match (before.get(g as usize), after.get(g as usize)) {
+            (Some(&a), Some(&b)) if a != [0.0; 3] && b != [0.0; 3] => rotate(n, a, b),
+            _ => n,
+        })
+        .collect()
+}
+
+/// `n` turned by the smallest rotation taking unit `a` to unit `b` (Rodrigues with v = a × b, c = a · b):
+/// n c + v × n + v (v · n) / (1 + c). Equal `a` and `b` give `n` exactly; opposite ones (c ≈ −1, no unique
+/// smallest rotation) flip `n`.
+fn rotate(n: Point3, a: Point3, b: Point3) -> Point3 {
+    if a == b {
+        return n;
+    }
+    let [a, b, n] = [a, b, n].map(|p| p.map(f64::from));
+    let v = [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]];
+    let c = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    if c <= -1.0 + 1e-9 {
+        return n.map(|x| -x as f32);
+    }
+    let vxn = [v[1] * n[2] - v[2] * n[1], v[2] * n[0] - v[0] * n[2], v[0] * n[1] - v[1] * n[0]];
+    let vn = v[0] * n[0] + v[1] * n[1] + v[2] * n[2];
+    let k = vn / (1.0 + c);
+    [0, 1, 2].map(|i| (n[i] * c + vxn[i] + v[i] * k) as f32)
 }
 
 /// Normal groups of per-vertex normals: vertices at the same position whose `rest_normals` agree share a group
@@ -85,18 +131,35 @@ mod tests {
     use super::*;
 
     /// A unit square in the plane z = 0: two triangles.
-    fn folded() -> (Vec<Point3>, Vec<[u32; 3]>) {
+    fn square() -> (Vec<Point3>, Vec<[u32; 3]>) {
         (vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]], vec![[0, 1, 2], [0, 2, 3]])
     }
 
     #[test]
     fn flat_and_shared_groups() {
-        let (v, f) = folded();
+        let (v, f) = square();
         // Group 0: every corner (smooth); groups 1, 2: one face each (flat).
         let shared = grouped_normals(&v, &f, &[0; 6], 1);
         assert_eq!(shared, vec![[0.0, 0.0, 1.0]]);
         let flat = grouped_normals(&v, &f, &[1, 1, 1, 2, 2, 2], 3);
         assert_eq!(flat, vec![[0.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]);
+    }
+
+    #[test]
+    fn normals_turn_with_the_surface_and_stay_put_without_motion() {
+        let (v, f) = square();
+        let tilted = [0.3f32, -0.2, 0.927_361_8];
+        let normals = vec![tilted, [0.0, 0.0, 1.0]];
+        let same = carry_normals(&v, &v, &f, &[0, 0, 0, 1, 1, 1], &[0, 1], &normals);
+        assert_eq!(same, normals);
+        // Rotate the square 90° about x: (x, y, z) ↦ (x, −z, y), so +z ↦ −y.
+        let moved: Vec<Point3> = v.iter().map(|p| [p[0], -p[2], p[1]]).collect();
+        let turned = carry_normals(&v, &moved, &f, &[0, 0, 0, 1, 1, 1], &[0, 1], &normals);
+        let want = [tilted[0], -tilted[2], tilted[1]];
+        for k in 0..3 {
+            assert!((turned[0][k] - want[k]).abs() < 1e-6, "{turned:?}");
+        }
+        assert!((turned[1][2]).abs() < 1e-6 && (turned[1][1] + 1.0).abs() < 1e-6, "{turned:?}");
     }
 
     #[test]
