@@ -201,6 +201,11 @@ impl HandleFile {
         Ok(file)
     }
 
+    /// Number of entries in the `handles` list.
+    pub fn entry_count(&self) -> usize {
+        self.entries.len()
+    }
+
     /// The file's `space`.
     pub fn space(&self) -> Space {
         self.space
@@ -401,18 +406,31 @@ fn parse_file(json: &str) -> Result<HandleFile, String> {
     let root: Value = serde_json::from_str(json).map_err(|e| format!("invalid JSON: {e}"))?;
     let obj = root.as_object().ok_or("the top level must be a JSON object with a \"handles\" list")?;
     check_keys(obj, &["space", "handles"], "top level")?;
-    let space = match obj.get("space") {
-        None => Space::Mesh,
-        Some(Value::String(s)) if s == "mesh" => Space::Mesh,
-        Some(Value::String(s)) if s == "model" => Space::Model,
-        Some(other) => return Err(format!("\"space\" must be \"mesh\" or \"model\", found {other}")),
-    };
-    let list = match obj.get("handles") {
+    parse_handles(parse_space(obj.get("space"))?, obj.get("handles"), "")
+}
+
+/// A file's `"space"` (absent: `"mesh"`).
+pub(crate) fn parse_space(value: Option<&Value>) -> Result<Space, String> {
+    match value {
+        None => Ok(Space::Mesh),
+        Some(Value::String(s)) if s == "mesh" => Ok(Space::Mesh),
+        Some(Value::String(s)) if s == "model" => Ok(Space::Model),
+        Some(other) => Err(format!("\"space\" must be \"mesh\" or \"model\", found {other}")),
+    }
+}
+
+/// A `"handles"` list (`at`: where it sits, for messages, e.g. `keys[2].`) in `space`.
+pub(crate) fn parse_handles(space: Space, list: Option<&Value>, at: &str) -> Result<HandleFile, String> {
+    let list = match list {
         Some(Value::Array(list)) => list,
-        Some(other) => return Err(format!("\"handles\" must be a list, found {}", kind(other))),
-        None => return Err("missing key \"handles\"".to_string()),
+        Some(other) => return Err(format!("{at}\"handles\" must be a list, found {}", kind(other))),
+        None => return Err(format!("{at}missing key \"handles\"")),
     };
-    let entries = list.iter().enumerate().map(|(e, v)| parse_entry(e, v)).collect::<Result<_, _>>()?;
+    let entries = list
+        .iter()
+        .enumerate()
+        .map(|(e, v)| parse_entry(e, v).map_err(|m| format!("{at}{m}")))
+        .collect::<Result<_, _>>()?;
     Ok(HandleFile { space, entries, path: None })
 }
 
@@ -502,14 +520,14 @@ fn finite_f32(value: &Value) -> Option<f32> {
     value.as_f64().map(|x| x as f32).filter(|x| x.is_finite())
 }
 
-fn check_keys(obj: &Map<String, Value>, allowed: &[&str], at: &str) -> Result<(), String> {
+pub(crate) fn check_keys(obj: &Map<String, Value>, allowed: &[&str], at: &str) -> Result<(), String> {
     match obj.keys().find(|k| !allowed.contains(&k.as_str())) {
         Some(k) => Err(format!("{at}: unknown key \"{k}\" (allowed: {})", allowed.join(", "))),
         None => Ok(()),
     }
 }
 
-fn kind(v: &Value) -> &'static str {
+pub(crate) fn kind(v: &Value) -> &'static str {
     match v {
         Value::Null => "null",
         Value::Bool(_) => "a boolean",

@@ -14,6 +14,7 @@
 
 pub mod error;
 pub mod handles;
+pub mod keyframes;
 pub mod pipeline;
 pub mod refine;
 pub mod serve;

@@ -242,7 +242,11 @@ impl Deformer {
 
     /// The forward network's input for `handles` on a canonicalised source (SPEC 5 transfer).
     pub fn forward_input(&self, canonical: &Canonical, handles: &HandleFile) -> Result<ForwardInput, Error> {
-        let vertex_handles = handles.resolve(&canonical.source, &canonical.to_model)?;
+        Ok(self.forward_input_resolved(canonical, canonical.resolve(handles)?))
+    }
+
+    /// [`Deformer::forward_input`] for handles already resolved on this source ([`Canonical::resolve`]).
+    pub fn forward_input_resolved(&self, canonical: &Canonical, vertex_handles: VertexHandles) -> ForwardInput {
         let c = canonical;
         let (cloud, canonical) = match &c.samples {
             Some(samples) => {
@@ -262,7 +266,7 @@ impl Deformer {
                 (cloud, canonical)
             }
         };
-        Ok(ForwardInput { cloud, canonical, handles: vertex_handles })
+        ForwardInput { cloud, canonical, handles: vertex_handles }
     }
 
     /// Deforms a canonicalised source with `handles` as `nsdp deform` does by default: the network, then the
@@ -306,6 +310,19 @@ impl Deformer {
         Ok((input.handles, predicted))
     }
 
+    /// The network's deformation for handles resolved on this source, finished by `refine`: what
+    /// [`Deformer::deform_refined`] does after resolving (`nsdp animate` resolves every frame's handles once).
+    pub fn deform_resolved(
+        &self,
+        canonical: &Canonical,
+        handles: &VertexHandles,
+        refine: Refine,
+    ) -> Result<Deformation, Error> {
+        let input = self.forward_input_resolved(canonical, handles.clone());
+        let predicted = self.deform_model_space(&input, &canonical.canonical_vertices);
+        canonical.finish(handles, predicted, refine)
+    }
+
     /// Ω_f of `queries` (canonical positions) conditioned on `input`, in model space.
     pub fn deform_model_space(&self, input: &ForwardInput, queries: &[Point3]) -> Vec<Point3> {
         let forward: &TdNet = &self.model.forward;
@@ -327,10 +344,48 @@ pub fn deform_geometric(
     options: &Options,
     baseline: Baseline,
 ) -> Result<Deformation, Error> {
-    let (to_model, model_mesh, vertex_handles) = in_model_space(mesh, handles, options)?;
-    let before = vertex_handles.miss(&model_mesh.vertices);
-    let vertices = refine::baseline(&model_mesh, &vertex_handles.targets, baseline)?;
-    Ok(measured(&vertex_handles, before, vertices, &to_model))
+    let source = GeometricSource::new(mesh, options)?;
+    source.deform(&handles.resolve(mesh, &source.to_model)?, baseline)
+}
+
+/// A source in model space for the geometric baselines, deformed by handles resolved on it (`nsdp animate`
+/// with `--method arap|harmonic`: one frame after another).
+pub struct GeometricSource {
+    to_model: Similarity,
+    model_mesh: Mesh,
+}
+
+impl GeometricSource {
+    /// `mesh` checked and mapped to model space by `options`.
+    pub fn new(mesh: &Mesh, options: &Options) -> Result<GeometricSource, Error> {
+        check_finite(mesh)?;
+        let to_model = options.to_model(mesh);
+        Ok(GeometricSource {
+            model_mesh: Mesh { vertices: to_model.apply_all(&mesh.vertices), faces: mesh.faces.clone() },
+            to_model,
+        })
+    }
+
+    /// The baseline's deformation for `handles` (resolved on the source with [`GeometricSource::to_model`]).
+    pub fn deform(&self, handles: &VertexHandles, baseline: Baseline) -> Result<Deformation, Error> {
+        geometric(&self.to_model, &self.model_mesh, handles, baseline)
+    }
+
+    /// The model-space transform of the source.
+    pub fn to_model(&self) -> &Similarity {
+        &self.to_model
+    }
+}
+
+fn geometric(
+    to_model: &Similarity,
+    model_mesh: &Mesh,
+    handles: &VertexHandles,
+    baseline: Baseline,
+) -> Result<Deformation, Error> {
+    let before = handles.miss(&model_mesh.vertices);
+    let vertices = refine::baseline(model_mesh, &handles.targets, baseline)?;
+    Ok(measured(handles, before, vertices, to_model))
 }
 
 /// `refine` of a prediction made elsewhere (`prediction`: `mesh`'s vertices deformed, in `mesh`'s units,
@@ -351,24 +406,12 @@ pub fn refine_prediction(
             prediction.len()
         )));
     }
-    let (to_model, model_mesh, vertex_handles) = in_model_space(mesh, handles, options)?;
+    let GeometricSource { to_model, model_mesh } = GeometricSource::new(mesh, options)?;
+    let vertex_handles = handles.resolve(mesh, &to_model)?;
     let y = to_model.apply_all(prediction);
     let before = vertex_handles.miss(&y);
     let vertices = refine::refine(&Surface::new(&model_mesh), &vertex_handles.targets, y, refine)?;
     Ok(measured(&vertex_handles, before, vertices, &to_model))
-}
-
-/// The networkless paths' common start: `mesh` checked and mapped to model space, `handles` resolved on it.
-fn in_model_space(
-    mesh: &Mesh,
-    handles: &HandleFile,
-    options: &Options,
-) -> Result<(Similarity, Mesh, VertexHandles), Error> {
-    check_finite(mesh)?;
-    let to_model = options.to_model(mesh);
-    let model_mesh = Mesh { vertices: to_model.apply_all(&mesh.vertices), faces: mesh.faces.clone() };
-    let vertex_handles = handles.resolve(mesh, &to_model)?;
-    Ok((to_model, model_mesh, vertex_handles))
 }
 
 /// A solve's result (`vertices` in model space) as a [`Deformation`]: its handle miss, `before` the miss of

@@ -1,5 +1,8 @@
 //! Subcommands of the `nsdp` binary.
 
+mod animate;
+mod progress;
+
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -22,6 +25,8 @@ pub struct Cli {
 enum Command {
     /// Deform a mesh so that its handles reach their targets.
     Deform(DeformArgs),
+    /// Deform a mesh frame by frame from keyframed handles: a GLB animation or a folder of frames.
+    Animate(AnimateArgs),
     /// Compare a predicted mesh with the ground truth (l2, CD, FNC of SPEC 7).
     Eval(EvalArgs),
     /// Show a model's configuration, size and metadata.
@@ -42,6 +47,33 @@ struct DeformArgs {
     /// but positions and normals (UVs, materials, groups, skins, animations, other PLY properties).
     #[arg(short, long)]
     output: PathBuf,
+    /// Refine this mesh (the source's vertices deformed, same faces; e.g. a `--refine none` output) instead
+    /// of running the networks: the model is used only for its `nsdp.refine`.
+    #[arg(long)]
+    prediction: Option<PathBuf>,
+    #[command(flatten)]
+    shared: SharedArgs,
+}
+
+#[derive(Parser, Debug)]
+struct AnimateArgs {
+    /// Source mesh: .obj, .ply, .gltf or .glb.
+    #[arg(long)]
+    mesh: PathBuf,
+    /// Keyframe file (JSON, SPEC 5): handle motions at times; frames interpolate them.
+    #[arg(long)]
+    keys: PathBuf,
+    /// `OUT.glb` / `OUT.gltf`: one morph target per frame and an animation that plays them; a folder (an
+    /// existing one, or a path without extension): one file per frame in the input's format.
+    #[arg(short, long)]
+    output: PathBuf,
+    #[command(flatten)]
+    shared: SharedArgs,
+}
+
+/// Options of every deformation (`deform`, `animate`, `batch`).
+#[derive(clap::Args, Debug, Clone)]
+struct SharedArgs {
     /// Model file (safetensors); default: the embedded model.
     #[arg(long)]
     model: Option<PathBuf>,
@@ -73,10 +105,6 @@ struct DeformArgs {
     /// Data-term weight λ of the refinement (default: the model's `nsdp.refine`).
     #[arg(long = "lambda")]
     lambda: Option<f64>,
-    /// Refine this mesh (the source's vertices deformed, same faces; e.g. a `--refine none` output) instead
-    /// of running the networks: the model is used only for its `nsdp.refine`.
-    #[arg(long)]
-    prediction: Option<PathBuf>,
     /// Local/global iterations of the refinement (default: the model's) or of `--method arap` (default 50).
     #[arg(long)]
     iterations: Option<usize>,
@@ -173,6 +201,7 @@ fn parse_points(s: &str) -> Result<CloudSource, String> {
 pub fn run(cli: Cli) -> Result<(), Error> {
     match cli.command {
         Command::Deform(args) => deform(args),
+        Command::Animate(args) => animate::animate(args),
         Command::Eval(args) => eval(args),
         Command::Info(args) => info(args),
         Command::Serve(args) => serve(args),
@@ -223,31 +252,35 @@ fn serve(args: ServeArgs) -> Result<(), Error> {
 }
 
 fn deform(args: DeformArgs) -> Result<(), Error> {
-    set_threads(args.threads)?;
+    set_threads(args.shared.threads)?;
     check_output_dir(&args.output)?;
     let say = |msg: String| {
-        if !args.quiet {
+        if !args.shared.quiet {
             eprintln!("nsdp: {msg}");
         }
     };
     let start = Instant::now();
     let (mesh, source) = nsdp::read_mesh(&args.mesh)?;
     let handles = HandleFile::read(&args.handles)?;
-    let options = Options { points: args.points, normalize: normalize_option(&args, source.format)?, seed: args.seed };
-    check_method_options(&args)?;
+    let options = Options {
+        points: args.shared.points,
+        normalize: normalize_option(&args.shared, source.format)?,
+        seed: args.shared.seed,
+    };
+    check_method_options(&args.shared, args.prediction.as_deref())?;
     options.check()?;
     // Every input is checked before any solver or network runs: bad handles fail in milliseconds.
     handles.resolve(&mesh, &options.to_model(&mesh))?;
     let (vertices_in, faces_in) = (mesh.vertices.len(), mesh.faces.len());
     let t = Instant::now();
-    match args.method {
+    match args.shared.method {
         MethodArg::Nsdp => {
-            let deformer = Deformer::new(nsdp::load_model(args.model.as_deref())?);
-            let refine = refine_option(&args, &deformer)?;
+            let deformer = Deformer::new(nsdp::load_model(args.shared.model.as_deref())?);
+            let refine = refine_option(&args.shared, &deformer)?;
             say(format!(
                 "{}: {vertices_in} vertices, {faces_in} faces; model {}; refine {}",
                 args.mesh.display(),
-                args.model.as_deref().map_or("embedded".to_string(), |p| p.display().to_string()),
+                args.shared.model.as_deref().map_or("embedded".to_string(), |p| p.display().to_string()),
                 describe(refine)
             ));
             if let Some(path) = &args.prediction {
@@ -275,7 +308,7 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
         method => {
             let baseline = match method {
                 MethodArg::Harmonic => Baseline::Harmonic,
-                _ => Baseline::Arap { iterations: args.iterations.unwrap_or(ARAP_ITERATIONS) },
+                _ => Baseline::Arap { iterations: args.shared.iterations.unwrap_or(ARAP_ITERATIONS) },
             };
             let name = match baseline {
                 Baseline::Harmonic => "harmonic".to_string(),
@@ -305,43 +338,46 @@ fn write_output(
 }
 
 /// `--refine`, `--lambda` and `--iterations` only where they mean something.
-fn check_method_options(args: &DeformArgs) -> Result<(), Error> {
-    let network_only =
-        [(args.refine.is_some(), "--refine"), (args.model.is_some(), "--model"), (args.points.is_some(), "--points")];
-    if args.method != MethodArg::Nsdp {
+fn check_method_options(shared: &SharedArgs, prediction: Option<&Path>) -> Result<(), Error> {
+    let network_only = [
+        (shared.refine.is_some(), "--refine"),
+        (shared.model.is_some(), "--model"),
+        (shared.points.is_some(), "--points"),
+    ];
+    if shared.method != MethodArg::Nsdp {
         if let Some((_, flag)) = network_only.iter().find(|(given, _)| *given) {
             return Err(Error::Input(format!("{flag} goes with --method nsdp only (the baselines use no network)")));
         }
-        if args.lambda.is_some() {
+        if shared.lambda.is_some() {
             return Err(Error::Input("--lambda goes with --method nsdp --refine arap only".into()));
         }
     }
-    if args.method == MethodArg::Harmonic && args.iterations.is_some() {
+    if shared.method == MethodArg::Harmonic && shared.iterations.is_some() {
         return Err(Error::Input("--iterations: the harmonic baseline is one solve".into()));
     }
-    if args.prediction.is_some() && args.refine == Some(RefineArg::None) {
+    if prediction.is_some() && shared.refine == Some(RefineArg::None) {
         return Err(Error::Input("--prediction is refined: it cannot go with --refine none".into()));
     }
-    if args.refine == Some(RefineArg::None) && (args.lambda.is_some() || args.iterations.is_some()) {
+    if shared.refine == Some(RefineArg::None) && (shared.lambda.is_some() || shared.iterations.is_some()) {
         return Err(Error::Input("--lambda / --iterations go with --refine arap, not --refine none".into()));
     }
     Ok(())
 }
 
 /// The refinement: the model's (`nsdp.refine`), with the command line's overrides.
-fn refine_option(args: &DeformArgs, deformer: &Deformer) -> Result<Refine, Error> {
-    if args.refine == Some(RefineArg::None) {
+fn refine_option(shared: &SharedArgs, deformer: &Deformer) -> Result<Refine, Error> {
+    if shared.refine == Some(RefineArg::None) {
         return Ok(Refine::None);
     }
-    let overridden = args.lambda.is_some() || args.iterations.is_some();
+    let overridden = shared.lambda.is_some() || shared.iterations.is_some();
     let (lambda, iterations) = match Refine::of_model(deformer.model())? {
         Refine::Arap { lambda, iterations } => (lambda, iterations),
         // A model that says `none` keeps its field unless the command line asks for a refinement.
-        Refine::None if args.refine.is_none() && !overridden => return Ok(Refine::None),
+        Refine::None if shared.refine.is_none() && !overridden => return Ok(Refine::None),
         Refine::None => (FALLBACK_LAMBDA, FALLBACK_ITERATIONS),
     };
     let refine =
-        Refine::Arap { lambda: args.lambda.unwrap_or(lambda), iterations: args.iterations.unwrap_or(iterations) };
+        Refine::Arap { lambda: shared.lambda.unwrap_or(lambda), iterations: shared.iterations.unwrap_or(iterations) };
     refine.check().map_err(|why| Error::Input(format!("--lambda / --iterations: {why}")))?;
     Ok(refine)
 }
@@ -369,14 +405,14 @@ fn output_error(e: GeomError) -> Error {
     }
 }
 
-fn normalize_option(args: &DeformArgs, input: Format) -> Result<Normalize, Error> {
-    let up = match args.up {
+fn normalize_option(shared: &SharedArgs, input: Format) -> Result<Normalize, Error> {
+    let up = match shared.up {
         Some(UpArg::Z) => UpAxis::Z,
         Some(UpArg::Y) => UpAxis::Y,
         None => input.default_up(),
     };
-    match (args.normalize, args.scale) {
-        (NormalizeArg::None, _) if args.up == Some(UpArg::Y) => {
+    match (shared.normalize, shared.scale) {
+        (NormalizeArg::None, _) if shared.up == Some(UpArg::Y) => {
             Err(Error::Input("--up y maps axes during normalisation; it cannot go with --normalize none".into()))
         }
         (NormalizeArg::None, Some(_)) => Err(Error::Input("--scale cannot go with --normalize none".into())),
