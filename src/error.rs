@@ -22,6 +22,8 @@ pub enum Error {
     Output(String),
     /// A failure that no input should cause (a solver that could not factorise, a bug).
     Internal(String),
+    /// Jobs of a batch failed (each reported on its own line); `code` is the worst one's exit status.
+    Batch { failed: usize, code: i32 },
 }
 
 impl Error {
@@ -29,6 +31,7 @@ impl Error {
     pub fn exit_code(&self) -> i32 {
         match self {
             Error::Output(_) | Error::Internal(_) => 1,
+            Error::Batch { code, .. } => *code,
             _ => 2,
         }
     }
@@ -41,6 +44,7 @@ impl fmt::Display for Error {
             Error::Handles(e) => write!(f, "{e}"),
             Error::Model { source, error } => write!(f, "{source}: {error}"),
             Error::Input(why) | Error::Output(why) | Error::Internal(why) => write!(f, "{why}"),
+            Error::Batch { failed, .. } => write!(f, "{failed} jobs failed (see their result lines)"),
         }
     }
 }

@@ -1,6 +1,7 @@
 //! Subcommands of the `nsdp` binary.
 
 mod animate;
+mod batch;
 mod progress;
 
 use std::path::{Path, PathBuf};
@@ -27,6 +28,8 @@ enum Command {
     Deform(DeformArgs),
     /// Deform a mesh frame by frame from keyframed handles: a GLB animation or a folder of frames.
     Animate(AnimateArgs),
+    /// Run the deformations of a manifest (JSON lines), resumably, optionally one shard of it.
+    Batch(BatchArgs),
     /// Compare a predicted mesh with the ground truth (l2, CD, FNC of SPEC 7).
     Eval(EvalArgs),
     /// Show a model's configuration, size and metadata.
@@ -117,6 +120,26 @@ struct SharedArgs {
 }
 
 #[derive(Parser, Debug)]
+struct BatchArgs {
+    /// Jobs, one JSON object a line: {"mesh": IN, "handles": H.json, "output": OUT, ...deform options by
+    /// their long names}; relative paths are relative to the manifest's folder.
+    #[arg(long)]
+    manifest: PathBuf,
+    /// Run only the jobs whose 0-based index is I modulo N (e.g. `--shard $SLURM_ARRAY_TASK_ID/4`).
+    #[arg(long, value_parser = batch::parse_shard)]
+    shard: Option<batch::Shard>,
+    /// Model file (safetensors) for every job; default: the embedded model.
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print nothing on stderr but errors (the result lines still go to stdout).
+    #[arg(short, long)]
+    quiet: bool,
+}
+
+#[derive(Parser, Debug)]
 struct EvalArgs {
     /// Predicted mesh (.obj, .ply, .gltf, .glb).
     #[arg(long)]
@@ -202,6 +225,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
     match cli.command {
         Command::Deform(args) => deform(args),
         Command::Animate(args) => animate::animate(args),
+        Command::Batch(args) => batch::batch(args),
         Command::Eval(args) => eval(args),
         Command::Info(args) => info(args),
         Command::Serve(args) => serve(args),
