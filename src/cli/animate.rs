@@ -85,36 +85,41 @@ pub(super) fn animate(args: AnimateArgs) -> Result<(), Error> {
         keys.fps(),
         args.keys.display()
     ));
-    let mut sink = Sink::new(&output, &source, &mesh)?;
-    let mut progress = Progress::new("frames", frames.len(), !shared.quiet);
-    let mut worst = 0.0f32;
-    let t = Instant::now();
-    let mut each = |d: Deformation, sink: &mut Sink| -> Result<(), Error> {
-        worst = worst.max(d.after.max);
-        sink.push(d.vertices)?;
-        progress.step();
-        Ok(())
-    };
-    match shared.method {
+    // The networks (or the baseline's model space) first, so that the progress counts frames only.
+    enum Engine {
+        Network { deformer: Box<Deformer>, canonical: nsdp::pipeline::Canonical, refine: nsdp::refine::Refine },
+        Geometric { source: GeometricSource, baseline: Baseline },
+    }
+    let engine = match shared.method {
         MethodArg::Nsdp => {
             let deformer = Deformer::new(nsdp::load_model(shared.model.as_deref())?);
             let refine = refine_option(shared, &deformer)?;
             say(format!("refine {}", describe(refine)));
+            let spinner = super::progress::Spinner::new("canonicalising", !shared.quiet);
             let canonical = deformer.canonicalize(mesh.clone(), &options)?;
-            for frame in &frames {
-                each(deformer.deform_resolved(&canonical, frame, refine)?, &mut sink)?;
-            }
+            drop(spinner);
+            Engine::Network { deformer: Box::new(deformer), canonical, refine }
         }
         method => {
             let baseline = match method {
                 MethodArg::Harmonic => Baseline::Harmonic,
                 _ => Baseline::Arap { iterations: shared.iterations.unwrap_or(ARAP_ITERATIONS) },
             };
-            let geometric = GeometricSource::new(&mesh, &options)?;
-            for frame in &frames {
-                each(geometric.deform(frame, baseline)?, &mut sink)?;
-            }
+            Engine::Geometric { source: GeometricSource::new(&mesh, &options)?, baseline }
         }
+    };
+    let mut sink = Sink::new(&output, &source, &mesh)?;
+    let mut progress = Progress::new("frames", frames.len(), !shared.quiet);
+    let mut worst = 0.0f32;
+    let t = Instant::now();
+    for frame in &frames {
+        let d: Deformation = match &engine {
+            Engine::Network { deformer, canonical, refine } => deformer.deform_resolved(canonical, frame, *refine)?,
+            Engine::Geometric { source, baseline } => source.deform(frame, *baseline)?,
+        };
+        worst = worst.max(d.after.max);
+        sink.push(d.vertices)?;
+        progress.step();
     }
     progress.finish();
     let per_frame = t.elapsed().as_secs_f64() / frames.len() as f64;

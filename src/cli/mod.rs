@@ -316,14 +316,18 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
                 report_miss(&deformation, "in the prediction", &say);
                 return write_output(&args, &source, &mesh, &deformation, start, &say);
             }
+            let spinner = progress::Spinner::new("canonicalising", !args.shared.quiet);
             let canonical = deformer.canonicalize(mesh, &options)?;
+            drop(spinner);
             say(format!(
                 "canonicalised with a {}-point cloud in {:.3} s",
                 canonical.cloud_len(),
                 t.elapsed().as_secs_f64()
             ));
             let t = Instant::now();
+            let spinner = progress::Spinner::new("deforming", !args.shared.quiet);
             let deformation = deformer.deform_refined(&canonical, &handles, refine)?;
+            drop(spinner);
             say(format!("deformed in {:.3} s", t.elapsed().as_secs_f64()));
             let before = "before refinement";
             report_miss(&deformation, before, &say);

@@ -71,3 +71,51 @@ impl Drop for Progress {
         self.finish();
     }
 }
+
+/// A line that shows what is running and for how long (`nsdp: canonicalising … 3.2 s`), redrawn by a
+/// thread every 200 ms until dropped; only on a terminal and without `-q`. For single long steps (the
+/// backward network on a large mesh) that have no count to show.
+pub struct Spinner {
+    stop: Option<std::sync::mpsc::Sender<()>>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Spinner {
+    pub fn new(label: impl Into<String>, show: bool) -> Spinner {
+        if !(show && std::io::stderr().is_terminal()) {
+            return Spinner { stop: None, thread: None };
+        }
+        let label = label.into();
+        let (stop, stopped) = std::sync::mpsc::channel::<()>();
+        let thread = std::thread::spawn(move || {
+            let start = Instant::now();
+            let frames = ['|', '/', '-', '\\'];
+            let mut i = 0;
+            // Quick steps never draw: the first line appears after half a second.
+            let mut wait = Duration::from_millis(500);
+            while let Err(std::sync::mpsc::RecvTimeoutError::Timeout) = stopped.recv_timeout(wait) {
+                let _ = write!(
+                    std::io::stderr(),
+                    "\r\x1b[2Knsdp: {label} {} {:.1} s",
+                    frames[i % 4],
+                    start.elapsed().as_secs_f64()
+                );
+                i += 1;
+                wait = Duration::from_millis(200);
+            }
+            if i > 0 {
+                let _ = write!(std::io::stderr(), "\r\x1b[2K");
+            }
+        });
+        Spinner { stop: Some(stop), thread: Some(thread) }
+    }
+}
+
+impl Drop for Spinner {
+    fn drop(&mut self) {
+        drop(self.stop.take());
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}

@@ -15,11 +15,12 @@
 //! - `POST /api/export.obj`, the same request → the deformed mesh as OBJ text, the bytes `nsdp deform` writes.
 
 use std::collections::VecDeque;
+use std::path::Path;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
-use nsdp_geom::{splitmix64, Mesh, Point3};
+use nsdp_geom::{parse_mesh, splitmix64, Format, MeshSource, Point3};
 use serde_json::{json, Value};
 
 use super::preview::Previewer;
@@ -35,6 +36,8 @@ pub(crate) struct Session {
     id: String,
     /// The canonicalised source.
     canonical: Arc<Canonical>,
+    /// The uploaded OBJ, so that an export keeps its other lines as `nsdp deform` does.
+    file: MeshSource,
     /// The network's latest prediction on this source (model space), refined by `preview` requests.
     prediction: Mutex<Option<Vec<Point3>>>,
     /// The solver of `preview` requests, factorised once per handle set.
@@ -158,9 +161,8 @@ impl App {
 
     /// `POST /api/mesh`: parse, check the limits, canonicalise, keep the session.
     pub(crate) fn open_mesh(&self, body: &[u8]) -> Reply {
-        let text = String::from_utf8_lossy(body);
-        let mesh = match Mesh::parse_obj(&text) {
-            Ok(mesh) => mesh,
+        let (mesh, file) = match parse_mesh(body, Format::Obj, Path::new("mesh.obj")) {
+            Ok(parsed) => parsed,
             Err(e) => return Reply::error(400, format!("the mesh is not valid OBJ: {e}")),
         };
         let (v, f, limits) = (mesh.vertices.len(), mesh.faces.len(), &self.limits);
@@ -191,7 +193,7 @@ impl App {
             "cloud": canonical.cloud_len(),
             "ms": ms,
         });
-        reply["session"] = json!(self.keep(canonical));
+        reply["session"] = json!(self.keep(canonical, file));
         Reply::json(&reply)
     }
 
@@ -218,9 +220,12 @@ impl App {
     pub(crate) fn export_obj(&self, body: &[u8]) -> Reply {
         match self.deformation(body) {
             Ok((deformation, session, _, _, _)) => {
-                let mesh = Mesh { vertices: deformation.vertices, faces: session.canonical.source().faces.clone() };
-                Reply::bytes("text/plain; charset=utf-8", mesh.to_obj_string().into_bytes())
-                    .with_header("Content-Disposition", "attachment; filename=\"deformed.obj\"".into())
+                let name = Path::new("deformed.obj");
+                match session.file.encode(name, session.canonical.source(), &deformation.vertices) {
+                    Ok(bytes) => Reply::bytes("text/plain; charset=utf-8", bytes)
+                        .with_header("Content-Disposition", "attachment; filename=\"deformed.obj\"".into()),
+                    Err(e) => Reply::error(500, e.to_string()),
+                }
             }
             Err(reply) => reply,
         }
@@ -297,13 +302,13 @@ impl App {
     }
 
     /// Keeps `canonical` as a new session, closing the least recently used beyond the limit; its id.
-    fn keep(&self, canonical: Canonical) -> String {
+    fn keep(&self, canonical: Canonical, file: MeshSource) -> String {
         let n = self.counter.fetch_add(1, Ordering::Relaxed);
         let nanos = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
         let id = format!("{:016x}", splitmix64(nanos ^ splitmix64(n)));
         let canonical = Arc::new(canonical);
         let previewer = Previewer::new(canonical.clone(), self.refine);
-        let session = Session { id: id.clone(), canonical, prediction: Mutex::new(None), previewer };
+        let session = Session { id: id.clone(), canonical, file, prediction: Mutex::new(None), previewer };
         let mut sessions = self.sessions.lock().unwrap_or_else(|p| p.into_inner());
         sessions.push_back(Arc::new(session));
         while sessions.len() > self.limits.max_sessions.max(1) {
