@@ -86,8 +86,9 @@ pub(super) fn animate(args: AnimateArgs) -> Result<(), Error> {
         args.keys.display()
     ));
     // The networks (or the baseline's model space) first, so that the progress counts frames only.
+    #[allow(clippy::large_enum_variant)] // one value, made once
     enum Engine {
-        Network { deformer: Box<Deformer>, canonical: nsdp::pipeline::Canonical, refine: nsdp::refine::Refine },
+        Network { deformer: Deformer, canonical: nsdp::pipeline::Canonical, refine: nsdp::refine::Refine },
         Geometric { source: GeometricSource, baseline: Baseline },
     }
     let engine = match shared.method {
@@ -98,7 +99,7 @@ pub(super) fn animate(args: AnimateArgs) -> Result<(), Error> {
             let spinner = super::progress::Spinner::new("canonicalising", !shared.quiet);
             let canonical = deformer.canonicalize(mesh.clone(), &options)?;
             drop(spinner);
-            Engine::Network { deformer: Box::new(deformer), canonical, refine }
+            Engine::Network { deformer, canonical, refine }
         }
         method => {
             let baseline = match method {
