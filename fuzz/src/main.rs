@@ -1,6 +1,6 @@
 //! A seeded mutation fuzzer for the parsers nsdp feeds with user input, on the stable toolchain (no
 //! cargo-fuzz, no instrumentation). Usage: `nsdp-fuzz TARGET SECONDS [SEED]`, TARGET one of `obj`,
-//! `handles`, `model`, `refine` or `all` (each target for SECONDS). See `fuzz/README.md`.
+//! `handles`, `keys`, `model`, `refine` or `all` (each target for SECONDS). See `fuzz/README.md`.
 //!
 //! Each input is made from the target's corpus (`fuzz/corpus/TARGET/`, and for `model` tiny model files built
 //! here) by byte flips, interesting bytes, inserts, deletes, duplications, splices and dictionary tokens, then
@@ -14,11 +14,12 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use nsdp::handles::HandleFile;
+use nsdp::keyframes::Keyframes;
 use nsdp::refine::Refine;
-use nsdp_geom::{Mesh, Rng, Similarity, UpAxis};
+use nsdp_geom::{parse_mesh, Format, Mesh, Rng, Similarity, UpAxis};
 use nsdp_nn::{Config, Model};
 
-const TARGETS: [&str; 4] = ["obj", "handles", "model", "refine"];
+const TARGETS: [&str; 5] = ["obj", "handles", "keys", "model", "refine"];
 /// Largest input the mutator builds (the seeds may be larger).
 const MAX_LEN: usize = 64 * 1024;
 /// Most inputs kept in the in-memory corpus of a target.
@@ -26,7 +27,7 @@ const MAX_CORPUS: usize = 4096;
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let usage = "usage: nsdp-fuzz obj|handles|model|refine|all SECONDS [SEED]";
+    let usage = "usage: nsdp-fuzz obj|handles|keys|model|refine|all SECONDS [SEED]";
     let (target, seconds) = match (args.first(), args.get(1).and_then(|s| s.parse::<f64>().ok())) {
         (Some(t), Some(s)) if s >= 0.0 && (t == "all" || TARGETS.contains(&t.as_str())) => (t.clone(), s),
         _ => {
@@ -130,7 +131,8 @@ fn fuzz(root: &Path, target: &str, budget: Duration, seed: u64) -> Report {
 /// are what the fuzzer looks for.
 fn run(target: &str, input: &[u8]) -> String {
     match target {
-        "obj" => run_obj(&String::from_utf8_lossy(input)),
+        "obj" => format!("{} {}", run_obj(&String::from_utf8_lossy(input)), run_mesh(input, Format::Obj)),
+        "keys" => run_keys(&String::from_utf8_lossy(input)),
         "handles" => run_handles(&String::from_utf8_lossy(input)),
         "model" => run_model(input),
         "refine" => run_refine(&String::from_utf8_lossy(input)),
@@ -152,6 +154,75 @@ fn run_obj(text: &str) -> String {
             assert!(mesh.faces.iter().flatten().all(|&i| (i as u64) < n), "face indices in range");
             format!("ok {}", mesh.faces.len().min(8))
         }
+    }
+}
+
+/// A mesh file of `format` through `parse_mesh` and back: written with its own positions it reads back as the
+/// same mesh (an OBJ as the same bytes), written with moved positions it reads back with those.
+fn run_mesh(bytes: &[u8], format: Format) -> String {
+    let name = Path::new(match format {
+        Format::Obj => "fuzz.obj",
+        Format::Ply => "fuzz.ply",
+        Format::Gltf => "fuzz.gltf",
+        Format::Glb => "fuzz.glb",
+    });
+    match parse_mesh(bytes, format, name) {
+        Err(e) => class(&e.to_string()),
+        Ok((mesh, source)) => {
+            assert!(!mesh.faces.is_empty() && mesh.vertices.iter().flatten().all(|c| c.is_finite()));
+            let n = mesh.vertices.len() as u64;
+            assert!(mesh.faces.iter().flatten().all(|&i| (i as u64) < n), "face indices in range");
+            let same = source.encode(name, &mesh, &mesh.vertices).expect("a parsed file writes back");
+            if format == Format::Obj {
+                assert!(same == bytes, "an unchanged OBJ writes back byte for byte");
+            }
+            let (back, _) = parse_mesh(&same, format, name).expect("what we write reads back");
+            assert_eq!(back.faces, mesh.faces, "faces survive a write");
+            assert_close(&back.vertices, &mesh.vertices, "positions survive a write");
+            let moved: Vec<[f32; 3]> = mesh.vertices.iter().map(|p| [p[0] + 0.25, p[1] * 0.5, p[2] - 1.0]).collect();
+            let out = source.encode(name, &mesh, &moved).expect("moved positions write");
+            let (back, _) = parse_mesh(&out, format, name).expect("what we write reads back");
+            assert_close(&back.vertices, &moved, "moved positions survive a write");
+            format!("parsed {}", mesh.faces.len().min(8))
+        }
+    }
+}
+
+/// Equal within f32 rounding of a transform and back (exact for OBJ and float PLY).
+fn assert_close(a: &[[f32; 3]], b: &[[f32; 3]], what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}: vertex count");
+    for (p, q) in a.iter().zip(b) {
+        for k in 0..3 {
+            let tolerance = 1e-4 * (1.0 + p[k].abs().max(q[k].abs()));
+            assert!((p[k] - q[k]).abs() <= tolerance, "{what}: {p:?} vs {q:?}");
+        }
+    }
+}
+
+/// A keyframe file parsed and resolved to frames on the grid mesh: every frame has the first key's handle
+/// vertices, targets finite.
+fn run_keys(text: &str) -> String {
+    match Keyframes::parse(text) {
+        Err(e) => class(&e.to_string()),
+        Ok(keys) => MESH.with(|(mesh, to_model)| {
+            assert!((1..=nsdp::keyframes::MAX_FRAMES).contains(&keys.frame_count()), "frame count in range");
+            // Long animations are checked by count only: resolving 10,000 frames is slow, not a bug.
+            if keys.frame_count() > 200 {
+                return "parsed many".to_string();
+            }
+            match keys.frames(mesh, to_model) {
+                Err(e) => format!("parsed {}", class(&e.to_string())),
+                Ok(frames) => {
+                    assert_eq!(frames.len(), keys.frame_count());
+                    let first: Vec<bool> = frames[0].targets.iter().map(Option::is_some).collect();
+                    for f in &frames {
+                        assert!(f.targets.iter().map(Option::is_some).eq(first.iter().copied()), "same handles");
+                        assert!(f.targets.iter().flatten().flatten().all(|c| c.is_finite()), "finite targets");
+                    }
+                    format!("ok {}", frames.len().min(8))
+                }
+            }
+        }),
     }
 }
 
@@ -363,6 +434,23 @@ fn dictionary(target: &str) -> Vec<&'static [u8]> {
             b"v 1 2 3\n",
             b"\xc3\xa9",
         ]),
+        "keys" => {
+            out.extend(json);
+            out.extend([
+                b"\"fps\"" as &[u8],
+                b"\"keys\"",
+                b"\"time\"",
+                b"\"handles\"",
+                b"\"space\"",
+                b"\"region\"",
+                b"\"head\"",
+                b"\"vertices\"",
+                b"\"offset\"",
+                b"[0, 0, 0]",
+                b"1000",
+                b"0.001",
+            ]);
+        }
         "handles" => {
             out.extend(json);
             out.extend([

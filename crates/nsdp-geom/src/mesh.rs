@@ -10,6 +10,13 @@ use std::path::Path;
 
 use crate::{GeomError, Point3};
 
+/// The bytes that separate OBJ tokens: ASCII whitespace with vertical tab (what `char::is_whitespace` says of
+/// ASCII). Other Unicode spaces are part of a token, so a token is the same for the parser and the writer that
+/// copies the file's bytes back ([`crate::formats`]).
+pub(crate) fn is_obj_space(b: u8) -> bool {
+    matches!(b, b' ' | b'\t' | b'\n' | b'\x0b' | b'\x0c' | b'\r')
+}
+
 /// The `vn` index of every triangle corner (`u32::MAX`: none) and every `vn` value (`None`: malformed).
 pub(crate) type CornerNormals = (Vec<u32>, Vec<Option<Point3>>);
 
@@ -37,8 +44,8 @@ impl ObjParser {
         self.line_no += 1;
         let line_no = self.line_no;
         let err = |message: String| GeomError::Obj { path: None, line: line_no, message };
-        let content = raw.split('#').next().unwrap_or("").trim();
-        let mut tokens = content.split_whitespace();
+        let content = raw.split('#').next().unwrap_or("");
+        let mut tokens = content.split(|c: char| c.is_ascii() && is_obj_space(c as u8)).filter(|t| !t.is_empty());
         match tokens.next() {
             Some("v") => {
                 let mut p = [0.0f32; 3];

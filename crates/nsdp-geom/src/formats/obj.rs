@@ -11,7 +11,7 @@ use std::io::Write;
 use std::path::Path;
 
 use super::normals::carry_normals;
-use crate::mesh::ObjParser;
+use crate::mesh::{is_obj_space, ObjParser};
 use crate::{GeomError, Mesh, Point3};
 
 /// The input OBJ's bytes, and the `vn` index of every triangle corner with the `vn` values.
@@ -81,14 +81,14 @@ fn spans(line: &[u8]) -> impl Iterator<Item = (usize, usize)> + '_ {
     let end = line.iter().position(|&b| b == b'#').unwrap_or(line.len());
     let mut i = 0;
     std::iter::from_fn(move || {
-        while i < end && line[i].is_ascii_whitespace() {
+        while i < end && is_obj_space(line[i]) {
             i += 1;
         }
         if i >= end {
             return None;
         }
         let start = i;
-        while i < end && !line[i].is_ascii_whitespace() {
+        while i < end && !is_obj_space(line[i]) {
             i += 1;
         }
         Some((start, i))
