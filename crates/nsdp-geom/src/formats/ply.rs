@@ -156,12 +156,14 @@ impl Scalar {
         }
     }
 
-    /// Ascii text for a new value: the shortest text that reads back as the same value of this type.
-    fn format(self, value: f32) -> String {
-        match self {
-            Scalar::F64 => format!("{}", value as f64),
-            _ => format!("{value}"),
-        }
+    /// Appends ascii text for a new value: the shortest text that reads back as the same value of this type.
+    fn format(self, value: f32, out: &mut Vec<u8>) {
+        use std::io::Write as _;
+        // Writing to a Vec cannot fail.
+        let _ = match self {
+            Scalar::F64 => write!(out, "{}", value as f64),
+            _ => write!(out, "{value}"),
+        };
     }
 }
 
@@ -726,7 +728,7 @@ fn written_like(source: &PlySource, rest: &Mesh, vertices: &[Point3]) -> Option<
         for i in 0..count {
             for (property, slot) in element.properties.iter().zip(&source.slots) {
                 let len = binary_len(bytes, pos, property.kind, big_endian)?;
-                let raw = bytes.get(pos..pos + len)?;
+                let raw = bytes.get(pos..pos.checked_add(len)?)?;
                 pos += len;
                 match (property.kind, *slot) {
                     (Kind::Scalar(ty), Some(s)) => {
@@ -754,7 +756,7 @@ fn written_like(source: &PlySource, rest: &Mesh, vertices: &[Point3]) -> Option<
                         let (old, (start, end)) = values.value(ty).ok()?;
                         if let Some(v) = new_value(i, s).filter(|v| v.to_bits() != (old as f32).to_bits()) {
                             out.extend_from_slice(bytes.get(copied..start)?);
-                            out.extend_from_slice(ty.written_as().format(v).as_bytes());
+                            ty.written_as().format(v, &mut out);
                             copied = end;
                         }
                     }
@@ -776,7 +778,7 @@ fn binary_len(bytes: &[u8], pos: usize, kind: Kind, big_endian: bool) -> Option<
     match kind {
         Kind::Scalar(ty) => Some(ty.size()),
         Kind::List { count, item } => {
-            let n = count.decode(bytes.get(pos..pos + count.size())?, big_endian);
+            let n = count.decode(bytes.get(pos..pos.checked_add(count.size())?)?, big_endian);
             let n = usize::try_from(n as u64).ok()?;
             n.checked_mul(item.size())?.checked_add(count.size())
         }
