@@ -1320,8 +1320,15 @@ mod tests {
         let at = file.len() - 4;
         file[at] = b'x';
         assert_error(&file, "face 1 (line 16): `x` is not a valid int");
-        assert_error(b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n0 0 0.5.5\n", "vertex 0 (line 10): `0.5.5` is not a valid float");
-        assert_error(b"ply\nformat ascii 1.0\nelement vertex 1\nproperty uchar x\nproperty float y\nproperty float z\nelement face 0\nproperty list uchar int vertex_indices\nend_header\n256 0 0\n", "`256` is not a valid uchar");
+        let one_vertex = |x: &str, body: &str| {
+            let header = format!(
+                "element vertex 1\nproperty {x} x\nproperty float y\nproperty float z\n\
+                 element face 0\nproperty list uchar int vertex_indices\n"
+            );
+            [ply("ascii", &header, &[]), body.as_bytes().to_vec()].concat()
+        };
+        assert_error(&one_vertex("float", "0 0 0.5.5\n"), "vertex 0 (line 10): `0.5.5` is not a valid float");
+        assert_error(&one_vertex("uchar", "256 0 0\n"), "`256` is not a valid uchar");
     }
 
     #[test]
@@ -1384,5 +1391,26 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn read_mesh_and_write_go_through_ply() {
+        let dir = std::env::temp_dir().join(format!("nsdp-geom-ply-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let input = dir.join("in.ply");
+        std::fs::write(&input, ply("binary_big_endian", RICH, &rich_records(&house().vertices))).unwrap();
+        let file = crate::read_mesh(&input).unwrap();
+        assert_eq!(file.mesh, house());
+        let new = moved(&house().vertices);
+        let like = dir.join("out.PLY");
+        file.write(&like, &new).unwrap();
+        assert_eq!(std::fs::read(&like).unwrap(), ply("binary_big_endian", RICH, &rich_records(&new)));
+        let plain = dir.join("plain.ply");
+        crate::write_mesh(&plain, &file.mesh).unwrap();
+        assert_eq!(crate::read_mesh(&plain).unwrap().mesh, house());
+        std::fs::write(&input, b"ply\nformat ascii 1.0\nend_header\n").unwrap();
+        let message = crate::read_mesh(&input).unwrap_err().to_string();
+        assert!(message.starts_with(&input.display().to_string()) && message.ends_with("no element `vertex`"));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
