@@ -14,6 +14,10 @@
 //! data), and so is ascii whitespace; an ascii value there is an error, since it means the header's counts do
 //! not match the data. Integer-typed positions or normals are read as numbers and written back as `float` (a
 //! deformed position is no integer); the header then says so in a comment.
+//!
+//! Normals are the vertex's scalar `nx ny nz` (all three, or none is taken). A written normal is recomputed as
+//! [`super::normals`] says, but only where a face it averages over moved: an unchanged neighbourhood keeps the
+//! file's normal as it was, so a file written with its own positions is the input byte for byte.
 
 use std::ops::Range;
 
