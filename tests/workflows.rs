@@ -207,3 +207,31 @@ fn a_textured_obj_keeps_its_lines_and_deforms_as_the_plain_one() {
     let keep = |t: &str| t.lines().filter(|l| !l.starts_with("v ")).map(str::to_string).collect::<Vec<_>>();
     assert_eq!(keep(&out), keep(&textured), "every line but the positions is kept");
 }
+
+/// The fox as every format nsdp reads; each deforms to the same positions as the OBJ, and each output is
+/// in its input's format.
+#[test]
+fn every_format_deforms_as_the_obj_does() {
+    let dir = temp_dir("formats");
+    let (mesh, _) = nsdp::read_mesh(&fox()).unwrap();
+    let handles = dir.join("h.json");
+    std::fs::write(&handles, serde_json::json!({ "handles": head_handles(0.02, 0.05) }).to_string()).unwrap();
+    let reference = dir.join("ref.obj");
+    ok(&deform(&fox(), &handles, &reference, &[]));
+    let want = nsdp::read_mesh(&reference).unwrap().0.vertices;
+    for ext in FORMATS {
+        let input = dir.join(format!("fox.{ext}"));
+        nsdp::write_mesh(&input, &mesh).unwrap();
+        let (back, _) = nsdp::read_mesh(&input).unwrap();
+        assert_eq!(back, mesh, "{ext}: the plain file reads back as the mesh");
+        let out = dir.join(format!("out.{ext}"));
+        // glTF is y-up by convention; this mesh is z-up like the OBJ.
+        ok(&deform(&input, &handles, &out, &["--up", "z"]));
+        let got = nsdp::read_mesh(&out).unwrap().0.vertices;
+        assert_eq!(got.len(), want.len(), "{ext}");
+        let worst = got.iter().zip(&want).map(|(a, b)| nsdp_geom::squared_distance(*a, *b).sqrt()).fold(0.0, f32::max);
+        assert!(worst <= 1e-6, "{ext}: output differs from the OBJ's by {worst}");
+    }
+}
+
+const FORMATS: [&str; 1] = ["ply"];

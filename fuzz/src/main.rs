@@ -1,6 +1,6 @@
 //! A seeded mutation fuzzer for the parsers nsdp feeds with user input, on the stable toolchain (no
 //! cargo-fuzz, no instrumentation). Usage: `nsdp-fuzz TARGET SECONDS [SEED]`, TARGET one of `obj`,
-//! `handles`, `keys`, `model`, `refine` or `all` (each target for SECONDS). See `fuzz/README.md`.
+//! `ply`, `handles`, `keys`, `model`, `refine` or `all` (each target for SECONDS). See `fuzz/README.md`.
 //!
 //! Each input is made from the target's corpus (`fuzz/corpus/TARGET/`, and for `model` tiny model files built
 //! here) by byte flips, interesting bytes, inserts, deletes, duplications, splices and dictionary tokens, then
@@ -19,7 +19,7 @@ use nsdp::refine::Refine;
 use nsdp_geom::{parse_mesh, Format, Mesh, Rng, Similarity, UpAxis};
 use nsdp_nn::{Config, Model};
 
-const TARGETS: [&str; 5] = ["obj", "handles", "keys", "model", "refine"];
+const TARGETS: [&str; 6] = ["obj", "ply", "handles", "keys", "model", "refine"];
 /// Largest input the mutator builds (the seeds may be larger).
 const MAX_LEN: usize = 64 * 1024;
 /// Most inputs kept in the in-memory corpus of a target.
@@ -27,7 +27,7 @@ const MAX_CORPUS: usize = 4096;
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let usage = "usage: nsdp-fuzz obj|handles|keys|model|refine|all SECONDS [SEED]";
+    let usage = "usage: nsdp-fuzz obj|ply|handles|keys|model|refine|all SECONDS [SEED]";
     let (target, seconds) = match (args.first(), args.get(1).and_then(|s| s.parse::<f64>().ok())) {
         (Some(t), Some(s)) if s >= 0.0 && (t == "all" || TARGETS.contains(&t.as_str())) => (t.clone(), s),
         _ => {
@@ -133,6 +133,7 @@ fn run(target: &str, input: &[u8]) -> String {
     match target {
         "obj" => format!("{} {}", run_obj(&String::from_utf8_lossy(input)), run_mesh(input, Format::Obj)),
         "keys" => run_keys(&String::from_utf8_lossy(input)),
+        "ply" => run_mesh(input, Format::Ply),
         "handles" => run_handles(&String::from_utf8_lossy(input)),
         "model" => run_model(input),
         "refine" => run_refine(&String::from_utf8_lossy(input)),
@@ -434,6 +435,26 @@ fn dictionary(target: &str) -> Vec<&'static [u8]> {
             b"v 1 2 3\n",
             b"\xc3\xa9",
         ]),
+        "ply" => out.extend([
+            b"ply\n" as &[u8],
+            b"format ascii 1.0\n",
+            b"format binary_little_endian 1.0\n",
+            b"format binary_big_endian 1.0\n",
+            b"element vertex ",
+            b"element face ",
+            b"property float ",
+            b"property double ",
+            b"property uchar ",
+            b"property list uchar int vertex_indices\n",
+            b"property list int uint vertex_index\n",
+            b"end_header\n",
+            b"comment ",
+            b" nx\n",
+            b"\n",
+            b"\xff\xff\xff\x7f",
+            b"\x00\x00\x80\x7f",
+            b"\x03",
+        ]),
         "keys" => {
             out.extend(json);
             out.extend([
@@ -515,6 +536,18 @@ fn dictionary(target: &str) -> Vec<&'static [u8]> {
 
 fn mutate(rng: &mut Rng, corpus: &[Vec<u8>], dictionary: &[&[u8]], target: &str) -> Vec<u8> {
     let data = corpus[below(rng, corpus.len())].clone();
+    if target == "ply" && below(rng, 2) == 0 {
+        // Half the inputs keep the header and edit the body, so the edits reach the records.
+        let marker = b"end_header\n";
+        if let Some(at) = data.windows(marker.len()).position(|w| w == marker) {
+            let split = at + marker.len();
+            let body = data[split..].to_vec();
+            let end = body.len();
+            let mut out = data[..split].to_vec();
+            out.extend(mutate_bytes(rng, body, end, corpus, dictionary, target));
+            return out;
+        }
+    }
     if target != "model" || data.len() < 8 || below(rng, 4) == 0 {
         let end = data.len();
         return mutate_bytes(rng, data, end, corpus, dictionary, target);

@@ -9,8 +9,6 @@
 //! hand-set normals keep their offset from the surface. For per-vertex normals, copies of a vertex at a seam
 //! whose rest normals agree are one group, so a UV seam does not show as a shading crease.
 
-use std::collections::HashMap;
-
 use crate::laplacian::weld;
 use crate::mesh::triangle_cross;
 use crate::Point3;
@@ -95,26 +93,32 @@ fn rotate(n: Point3, a: Point3, b: Point3) -> Point3 {
 /// (numbered in order of first appearance). Returns the group of every vertex and the number of groups.
 pub fn vertex_normal_groups(vertices: &[Point3], rest_normals: &[Point3]) -> (Vec<u32>, usize) {
     assert_eq!(vertices.len(), rest_normals.len(), "one rest normal per vertex");
-    let (node_of, _) = weld(vertices);
-    let mut at_node: HashMap<u32, Vec<(u32, Point3)>> = HashMap::new();
-    let mut groups = 0u32;
+    let (node_of, rest) = weld(vertices);
+    // The groups at each node as a linked list: the newest first, `next` links to the one made before.
+    let mut head = vec![u32::MAX; rest.len()];
+    let mut next: Vec<u32> = Vec::new();
+    let mut normal_of: Vec<Point3> = Vec::new();
     let group_of = node_of
         .iter()
         .zip(rest_normals)
         .map(|(&node, &n)| {
             let n = unit(n);
-            let list = at_node.entry(node).or_default();
-            match list.iter().find(|(_, m)| n[0] * m[0] + n[1] * m[1] + n[2] * m[2] > SAME_NORMAL) {
-                Some(&(g, _)) => g,
-                None => {
-                    list.push((groups, n));
-                    groups += 1;
-                    groups - 1
+            let mut g = head[node as usize];
+            while g != u32::MAX {
+                let m = normal_of[g as usize];
+                if n[0] * m[0] + n[1] * m[1] + n[2] * m[2] > SAME_NORMAL {
+                    return g;
                 }
+                g = next[g as usize];
             }
+            let new = normal_of.len() as u32;
+            normal_of.push(n);
+            next.push(head[node as usize]);
+            head[node as usize] = new;
+            new
         })
         .collect();
-    (group_of, groups as usize)
+    (group_of, normal_of.len())
 }
 
 fn unit(n: Point3) -> Point3 {

@@ -21,7 +21,7 @@
 
 use std::ops::Range;
 
-use super::normals::{grouped_normals, vertex_normal_groups};
+use super::normals::{carry_normals, vertex_normal_groups};
 use crate::{Mesh, Point3};
 
 /// The names of the position and normal properties of element `vertex`; slot `s < 3` is position axis `s`,
@@ -825,9 +825,10 @@ fn write_header(source: &PlySource, out: &mut Vec<u8>) {
     }
 }
 
-/// The new normal of each vertex, `None` where the file's stays: every vertex when the file has no normals, a
-/// vertex whose normal group touches no moved face, or whose deformed faces have no area. Integer-typed normals
-/// become float ones, so every normal is then written: the kept ones as unit vectors too.
+/// The new normal of each vertex, carried with the deformation ([`carry_normals`]: turned by the smallest
+/// rotation of its group's surface normal), `None` where the file's stays: every vertex when the file has no
+/// normals, and a vertex whose normal does not change (its group did not turn, or has no area). Integer-typed
+/// normals become float ones, so every normal is then written, as a unit vector.
 fn new_normals(source: &PlySource, rest: &Mesh, vertices: &[Point3]) -> Option<Vec<Option<Point3>>> {
     let Some(rest_normals) = &source.rest_normals else {
         return Some(vec![None; vertices.len()]);
@@ -842,29 +843,18 @@ fn new_normals(source: &PlySource, rest: &Mesh, vertices: &[Point3]) -> Option<V
     if rest_normals.len() != n || rest.faces.iter().flatten().any(|&v| v as usize >= n) {
         return None;
     }
-    let (group, groups) = vertex_normal_groups(&rest.vertices, rest_normals);
+    let (group, _) = vertex_normal_groups(&rest.vertices, rest_normals);
     let corner_group: Vec<u32> = rest.faces.iter().flatten().map(|&v| group[v as usize]).collect();
-    let fresh = grouped_normals(vertices, &rest.faces, &corner_group, groups);
+    let carried = carry_normals(&rest.vertices, vertices, &rest.faces, &corner_group, &group, rest_normals);
     let same = |a: Point3, b: Point3| a.iter().zip(&b).all(|(x, y)| x.to_bits() == y.to_bits());
-    let mut moved = vec![false; groups];
-    for face in &rest.faces {
-        if face.iter().any(|&v| !same(vertices[v as usize], rest.vertices[v as usize])) {
-            for &v in face {
-                moved[group[v as usize] as usize] = true;
-            }
-        }
-    }
     Some(
-        group
+        carried
             .iter()
             .zip(rest_normals)
-            .map(|(&g, &rest_normal)| {
-                let g = g as usize;
-                if moved[g] && fresh[g] != [0.0; 3] {
-                    Some(fresh[g])
-                } else {
-                    integer.then(|| unit(rest_normal))
-                }
+            .map(|(&new, &old)| match (same(new, old), integer) {
+                (true, false) => None,
+                (_, true) => Some(unit(new)),
+                (false, false) => Some(new),
             })
             .collect(),
     )
@@ -1403,15 +1393,15 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let input = dir.join("in.ply");
         std::fs::write(&input, ply("binary_big_endian", RICH, &rich_records(&house().vertices))).unwrap();
-        let file = crate::read_mesh(&input).unwrap();
-        assert_eq!(file.mesh, house());
+        let (mesh, file) = crate::read_mesh(&input).unwrap();
+        assert_eq!(mesh, house());
         let new = moved(&house().vertices);
         let like = dir.join("out.PLY");
-        file.write(&like, &new).unwrap();
+        file.write(&like, &mesh, &new).unwrap();
         assert_eq!(std::fs::read(&like).unwrap(), ply("binary_big_endian", RICH, &rich_records(&new)));
         let plain = dir.join("plain.ply");
-        crate::write_mesh(&plain, &file.mesh).unwrap();
-        assert_eq!(crate::read_mesh(&plain).unwrap().mesh, house());
+        crate::write_mesh(&plain, &mesh).unwrap();
+        assert_eq!(crate::read_mesh(&plain).unwrap().0, house());
         std::fs::write(&input, b"ply\nformat ascii 1.0\nend_header\n").unwrap();
         let message = crate::read_mesh(&input).unwrap_err().to_string();
         assert!(message.starts_with(&input.display().to_string()) && message.ends_with("no element `vertex`"));
