@@ -12,6 +12,7 @@
 //! # Ok::<(), nsdp::Error>(())
 //! ```
 
+pub mod cloud;
 pub mod error;
 pub mod handles;
 pub mod keyframes;

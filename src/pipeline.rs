@@ -7,13 +7,12 @@
 use std::sync::OnceLock;
 
 use ndarray::Array2;
-use nsdp_geom::{
-    interpolate, model_space, sample_surface, Mesh, Point3, Similarity, Surface, SurfaceSample, UpAxis, Welding,
-};
+use nsdp_geom::{model_space, Mesh, Point3, Similarity, Surface, UpAxis};
 use nsdp_nn::{Model, TdNet};
 
+use crate::cloud::{CloudPoints, EncoderCloud};
 use crate::error::Error;
-use crate::handles::{transfer_to_samples, vertex_cloud, EncoderCloud, HandleFile, HandleMiss, VertexHandles};
+use crate::handles::{HandleFile, HandleMiss, VertexHandles};
 use crate::refine::{self, Baseline, Refine};
 
 /// What the encoders see of the source mesh.
@@ -86,11 +85,11 @@ impl Default for Options {
 pub struct Canonical {
     source: Mesh,
     to_model: Similarity,
-    model_vertices: Vec<Point3>,
-    /// `None` when the cloud is the vertices.
-    samples: Option<Vec<SurfaceSample>>,
-    /// With `--points vertices` on a mesh with seams: the one vertex per position that the cloud holds.
-    cloud_vertices: Option<Vec<u32>>,
+    /// The source in model space.
+    model_mesh: Mesh,
+    /// The encoder clouds' points.
+    points: CloudPoints,
+    /// Ω_b of every sample (empty for a vertex cloud).
     canonical_samples: Vec<Point3>,
     canonical_vertices: Vec<Point3>,
     /// The welded surface in model space, built on the first refinement.
@@ -115,11 +114,7 @@ impl Canonical {
 
     /// Number of points in the backward encoder's cloud.
     pub fn cloud_len(&self) -> usize {
-        match (&self.samples, &self.cloud_vertices) {
-            (Some(samples), _) => samples.len(),
-            (None, Some(points)) => points.len(),
-            (None, None) => self.model_vertices.len(),
-        }
+        self.points.len(self.source.vertices.len())
     }
 
     /// `handles` resolved on this source, targets in model space.
@@ -143,9 +138,7 @@ impl Canonical {
 
     /// The welded surface of the source in model space (SPEC 8), built once.
     pub fn surface(&self) -> &Surface {
-        self.surface.get_or_init(|| {
-            Surface::new(&Mesh { vertices: self.model_vertices.clone(), faces: self.source.faces.clone() })
-        })
+        self.surface.get_or_init(|| Surface::new(&self.model_mesh))
     }
 }
 
@@ -193,28 +186,11 @@ impl Deformer {
         check_finite(&mesh)?;
         options.check()?;
         let to_model = options.to_model(&mesh);
-        let model_vertices = to_model.apply_all(&mesh.vertices);
+        let model_mesh = Mesh { vertices: to_model.apply_all(&mesh.vertices), faces: mesh.faces.clone() };
         let config = &self.model.config;
         let source = options.points.unwrap_or(CloudSource::Samples(config.encoder.npoints_per_layer[0]));
-        let (samples, cloud_vertices, cloud) = match source {
-            CloudSource::Samples(n) => {
-                let model_mesh = Mesh { vertices: model_vertices.clone(), faces: mesh.faces.clone() };
-                let samples = sample_surface(&model_mesh, n, options.seed);
-                let points = interpolate(&model_vertices, &mesh.faces, &samples);
-                (Some(samples), None, points)
-            }
-            CloudSource::Vertices => {
-                // Seam copies are one point of the surface: the cloud holds each position once.
-                let welding = Welding::new(&mesh.vertices);
-                if welding.is_trivial() {
-                    (None, None, model_vertices.clone())
-                } else {
-                    let points = welding.representatives();
-                    let cloud = points.iter().map(|&i| model_vertices[i as usize]).collect();
-                    (None, Some(points), cloud)
-                }
-            }
-        };
+        let points = CloudPoints::choose(&model_mesh, source, options.seed);
+        let cloud = points.positions(&model_mesh);
         let needed = config.min_cloud_points();
         if cloud.len() < needed {
             return Err(Error::Input(format!(
@@ -223,17 +199,16 @@ impl Deformer {
             )));
         }
         let backward = self.model.backward.encode(points_matrix(&cloud).view(), None);
-        let canonical_vertices = self.model.backward.decode(&backward, &model_vertices);
-        let canonical_samples = match samples {
-            Some(_) => self.model.backward.decode(&backward, &cloud),
-            None => Vec::new(),
+        let canonical_vertices = self.model.backward.decode(&backward, &model_mesh.vertices);
+        let canonical_samples = match points {
+            CloudPoints::Samples(_) => self.model.backward.decode(&backward, &cloud),
+            CloudPoints::Vertices(_) => Vec::new(),
         };
         Ok(Canonical {
             source: mesh,
             to_model,
-            model_vertices,
-            samples,
-            cloud_vertices,
+            model_mesh,
+            points,
             canonical_samples,
             canonical_vertices,
             surface: OnceLock::new(),
@@ -248,24 +223,9 @@ impl Deformer {
     /// [`Deformer::forward_input`] for handles already resolved on this source ([`Canonical::resolve`]).
     pub fn forward_input_resolved(&self, canonical: &Canonical, vertex_handles: VertexHandles) -> ForwardInput {
         let c = canonical;
-        let (cloud, canonical) = match &c.samples {
-            Some(samples) => {
-                let cap = self.model.config.encoder.npoints_per_layer[0];
-                let cloud = transfer_to_samples(&c.model_vertices, &c.source.faces, samples, &vertex_handles, cap);
-                // The cloud is the samples, then the appended handle vertices (see transfer_to_samples).
-                let appended = cloud.appended.iter().map(|&i| c.canonical_vertices[i as usize]);
-                let canonical: Vec<Point3> = c.canonical_samples.iter().copied().chain(appended).collect();
-                (cloud, canonical)
-            }
-            None => {
-                let cloud = vertex_cloud(&c.model_vertices, c.cloud_vertices.as_deref(), &vertex_handles);
-                let canonical = match &c.cloud_vertices {
-                    Some(points) => points.iter().map(|&i| c.canonical_vertices[i as usize]).collect(),
-                    None => c.canonical_vertices.clone(),
-                };
-                (cloud, canonical)
-            }
-        };
+        let cap = self.model.config.encoder.npoints_per_layer[0];
+        let (cloud, canonical) =
+            c.points.forward(&c.model_mesh, &c.canonical_vertices, &c.canonical_samples, &vertex_handles, cap);
         ForwardInput { cloud, canonical, handles: vertex_handles }
     }
 

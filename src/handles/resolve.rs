@@ -1,0 +1,112 @@
+//! Resolving a handle file on a mesh: every entry's selection and motion to per-vertex model-space targets.
+
+use nsdp_geom::{Mesh, Point3, Similarity, Welding};
+
+use super::{HandleFile, Motion, Selection, Space, VertexHandles};
+
+impl HandleFile {
+    pub(super) fn resolve_inner(&self, mesh: &Mesh, to_model: &Similarity) -> Result<VertexHandles, String> {
+        let model: Vec<Point3> = mesh.vertices.iter().map(|&v| to_model.apply(v)).collect();
+        let (min, max) = bounding_box(&model);
+        let to_point = |p: Point3| if self.space == Space::Mesh { to_model.apply(p) } else { p };
+        let to_vector = |v: Point3| if self.space == Space::Mesh { to_model.apply_vector(v) } else { v };
+
+        let lists = self.entries.iter().any(|e| matches!(e.selection, Selection::Vertices(_)));
+        let welding = lists.then(|| Welding::new(&mesh.vertices)).filter(|w| !w.is_trivial());
+        let mut targets: Vec<Option<Point3>> = vec![None; model.len()];
+        let mut owner: Vec<usize> = vec![usize::MAX; model.len()];
+        for (e, entry) in self.entries.iter().enumerate() {
+            let selected: Vec<usize> = match &entry.selection {
+                Selection::Vertices(list) => {
+                    if let Some((j, &bad)) = list.iter().enumerate().find(|(_, &i)| i >= model.len() as u64) {
+                        return Err(format!(
+                            "handles[{e}].vertices[{j}]: vertex index {bad} is out of range (the mesh has {} vertices)",
+                            model.len()
+                        ));
+                    }
+                    // A seam vertex's copies are one surface point: selecting one selects them all.
+                    let mut s: Vec<usize> = match &welding {
+                        Some(w) => list.iter().flat_map(|&i| w.copies(i as usize)).map(|&v| v as usize).collect(),
+                        None => list.iter().map(|&i| i as usize).collect(),
+                    };
+                    if welding.is_some() {
+                        s.sort_unstable();
+                        s.dedup();
+                    }
+                    s
+                }
+                Selection::Region(region) => {
+                    let s: Vec<usize> = (0..model.len()).filter(|&i| region.contains(model[i], min, max)).collect();
+                    if s.is_empty() {
+                        return Err(format!(
+                            "handles[{e}].region: \"{}\" selects no vertex of this mesh",
+                            region.name()
+                        ));
+                    }
+                    s
+                }
+                Selection::Sphere { center, radius } => {
+                    let c = to_point(*center);
+                    let r = if self.space == Space::Mesh { radius * to_model.scale() } else { *radius };
+                    let s: Vec<usize> =
+                        (0..model.len()).filter(|&i| nsdp_geom::squared_distance(model[i], c) <= r * r).collect();
+                    if s.is_empty() {
+                        return Err(format!("handles[{e}].sphere: selects no vertex of this mesh"));
+                    }
+                    s
+                }
+            };
+            if let Motion::Target(_) = entry.motion {
+                let positions = match &welding {
+                    Some(w) => selected.iter().filter(|&&v| w.copies(v)[0] as usize == v).count(),
+                    None => selected.len(),
+                };
+                if positions > 1 {
+                    return Err(format!(
+                        "handles[{e}].target: a target moves a single vertex, but this entry selects {} (use \"offset\")",
+                        selected.len()
+                    ));
+                }
+            }
+            for i in selected {
+                let t = match entry.motion {
+                    Motion::Pinned => model[i],
+                    Motion::Offset(o) => {
+                        let o = to_vector(o);
+                        [model[i][0] + o[0], model[i][1] + o[1], model[i][2] + o[2]]
+                    }
+                    Motion::Target(t) => to_point(t),
+                };
+                if !t.iter().all(|c| c.is_finite()) {
+                    return Err(format!("handles[{e}]: the target of vertex {i} is not finite in model space"));
+                }
+                match targets[i] {
+                    Some(prev) if prev != t && owner[i] != e => {
+                        return Err(format!(
+                            "vertex {i} is selected by handles[{}] and handles[{e}] with different motions",
+                            owner[i]
+                        ));
+                    }
+                    Some(_) => {}
+                    None => {
+                        targets[i] = Some(t);
+                        owner[i] = e;
+                    }
+                }
+            }
+        }
+        Ok(VertexHandles { targets })
+    }
+}
+
+fn bounding_box(points: &[Point3]) -> (Point3, Point3) {
+    let mut min = [f32::INFINITY; 3];
+    let mut max = [f32::NEG_INFINITY; 3];
+    for p in points {
+        for k in 0..3 {
+            min[k] = min[k].min(p[k]);
+            max[k] = max[k].max(p[k]);
+        }
+    }
+    (min, max)
+}
