@@ -23,7 +23,10 @@ pub mod serve;
 use std::path::Path;
 
 pub use error::Error;
-pub use nsdp_geom::{read_mesh, write_mesh, Format, Mesh, MeshSource};
+pub use nsdp_geom::{
+    metrics, read_mesh, write_atomic, write_mesh, write_morph_animation, Format, GeomError, Mesh, MeshSource, Metrics,
+    UpAxis,
+};
 pub use nsdp_nn::Model;
 
 /// The model embedded in the binary (`models/default.safetensors` at build time), if it was present.

@@ -350,10 +350,11 @@ fn geometric(
 
 /// `refine` of a prediction made elsewhere (`prediction`: `mesh`'s vertices deformed, in `mesh`'s units,
 /// e.g. an earlier `--refine none` output), without the networks: the same solve as
-/// [`Deformer::deform_refined`] on the same model space.
+/// [`Deformer::deform_refined`] on the same model space. `handles` are resolved on `mesh` with
+/// `options.to_model(mesh)`.
 pub fn refine_prediction(
     mesh: &Mesh,
-    handles: &HandleFile,
+    handles: &VertexHandles,
     options: &Options,
     prediction: &[Point3],
     refine: Refine,
@@ -367,11 +368,10 @@ pub fn refine_prediction(
         )));
     }
     let GeometricSource { to_model, model_mesh } = GeometricSource::new(mesh, options)?;
-    let vertex_handles = handles.resolve(mesh, &to_model)?;
     let y = to_model.apply_all(prediction);
-    let before = vertex_handles.miss(&y);
-    let vertices = refine::refine(&Surface::new(&model_mesh), &vertex_handles.targets, y, refine)?;
-    Ok(measured(&vertex_handles, before, vertices, &to_model))
+    let before = handles.miss(&y);
+    let vertices = refine::refine(&Surface::new(&model_mesh), &handles.targets, y, refine)?;
+    Ok(measured(handles, before, vertices, &to_model))
 }
 
 /// A solve's result (`vertices` in model space) as a [`Deformation`]: its handle miss, `before` the miss of

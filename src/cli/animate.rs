@@ -187,8 +187,8 @@ impl<'a> Sink<'a> {
     fn finish(&mut self, fps: f64) -> Result<(), Error> {
         match self.output {
             Output::Glb(path) => {
-                let bytes = nsdp_geom::write_morph_animation(self.rest, &self.frames, fps as f32);
-                nsdp_geom::write_atomic(path, &bytes).map_err(output_error)
+                let bytes = nsdp::write_morph_animation(self.rest, &self.frames, fps as f32);
+                nsdp::write_atomic(path, &bytes).map_err(output_error)
             }
             Output::Folder { exists: true, .. } => Ok(()),
             Output::Folder { path, exists: false } => {

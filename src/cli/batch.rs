@@ -16,7 +16,7 @@ use std::time::Instant;
 
 use clap::Parser;
 use nsdp::handles::HandleFile;
-use nsdp::pipeline::{deform_geometric, Canonical, Deformer, Options};
+use nsdp::pipeline::{Canonical, Deformer, GeometricSource, Options};
 use nsdp::refine::{Baseline, ARAP_ITERATIONS};
 use nsdp::{Error, Mesh, MeshSource};
 use serde_json::{json, Value};
@@ -230,7 +230,7 @@ fn run_job(job: &Job, deformer: Option<&Deformer>, loaded: &mut Option<Loaded>) 
         Options { points: shared.points, normalize: normalize_option(shared, l.source.format)?, seed: shared.seed };
     options.check()?;
     let handles = HandleFile::read(&args.handles)?;
-    handles.resolve(&l.mesh, &options.to_model(&l.mesh))?;
+    let resolved = handles.resolve(&l.mesh, &options.to_model(&l.mesh))?;
     let deformation = match shared.method {
         MethodArg::Nsdp => {
             let deformer = deformer.expect("a model is loaded when a job uses the networks");
@@ -238,14 +238,14 @@ fn run_job(job: &Job, deformer: Option<&Deformer>, loaded: &mut Option<Loaded>) 
             if l.canonical.is_none() {
                 l.canonical = Some(deformer.canonicalize(l.mesh.clone(), &options)?);
             }
-            deformer.deform_refined(l.canonical.as_ref().expect("canonicalised above"), &handles, refine)?
+            deformer.deform_resolved(l.canonical.as_ref().expect("canonicalised above"), &resolved, refine)?
         }
         method => {
             let baseline = match method {
                 MethodArg::Harmonic => Baseline::Harmonic,
                 _ => Baseline::Arap { iterations: shared.iterations.unwrap_or(ARAP_ITERATIONS) },
             };
-            deform_geometric(&l.mesh, &handles, &options, baseline)?
+            GeometricSource::new(&l.mesh, &options)?.deform(&resolved, baseline)?
         }
     };
     l.source.write(&args.output, &l.mesh, &deformation.vertices).map_err(output_error)?;

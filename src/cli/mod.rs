@@ -9,10 +9,10 @@ use std::time::Instant;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use nsdp::handles::HandleFile;
-use nsdp::pipeline::{deform_geometric, refine_prediction, CloudSource, Deformation, Deformer, Normalize, Options};
+use nsdp::pipeline::{refine_prediction, CloudSource, Deformation, Deformer, GeometricSource, Normalize, Options};
 use nsdp::refine::{Baseline, Refine, ARAP_ITERATIONS, FALLBACK_ITERATIONS, FALLBACK_LAMBDA};
 use nsdp::{Error, Format, Mesh, MeshSource};
-use nsdp_geom::{GeomError, UpAxis};
+use nsdp::{GeomError, UpAxis};
 
 /// Deform triangle meshes from a few dragged handles with Neural Shape Deformation Priors.
 #[derive(Parser, Debug)]
@@ -293,8 +293,9 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
     };
     check_method_options(&args.shared, args.prediction.as_deref())?;
     options.check()?;
-    // Every input is checked before any solver or network runs: bad handles fail in milliseconds.
-    handles.resolve(&mesh, &options.to_model(&mesh))?;
+    // Every input is checked before any solver or network runs: bad handles fail in milliseconds. The handles
+    // are resolved once, here, on the model space every path below uses.
+    let resolved = handles.resolve(&mesh, &options.to_model(&mesh))?;
     let (vertices_in, faces_in) = (mesh.vertices.len(), mesh.faces.len());
     let t = Instant::now();
     match args.shared.method {
@@ -312,7 +313,7 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
                 if prediction.faces != mesh.faces {
                     return Err(Error::Input(format!("{}: not the faces of {}", path.display(), args.mesh.display())));
                 }
-                let deformation = refine_prediction(&mesh, &handles, &options, &prediction.vertices, refine)?;
+                let deformation = refine_prediction(&mesh, &resolved, &options, &prediction.vertices, refine)?;
                 report_miss(&deformation, "in the prediction", &say);
                 return write_output(&args, &source, &mesh, &deformation, start, &say);
             }
@@ -326,7 +327,7 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
             ));
             let t = Instant::now();
             let spinner = progress::Spinner::new("deforming", !args.shared.quiet);
-            let deformation = deformer.deform_refined(&canonical, &handles, refine)?;
+            let deformation = deformer.deform_resolved(&canonical, &resolved, refine)?;
             drop(spinner);
             say(format!("deformed in {:.3} s", t.elapsed().as_secs_f64()));
             let before = "before refinement";
@@ -343,7 +344,7 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
                 Baseline::Arap { iterations } => format!("ARAP, {iterations} iterations"),
             };
             say(format!("{}: {vertices_in} vertices, {faces_in} faces; {name} (no network)", args.mesh.display()));
-            let deformation = deform_geometric(&mesh, &handles, &options, baseline)?;
+            let deformation = GeometricSource::new(&mesh, &options)?.deform(&resolved, baseline)?;
             say(format!("deformed in {:.3} s", t.elapsed().as_secs_f64()));
             report_miss(&deformation, "in the source", &say);
             write_output(&args, &source, &mesh, &deformation, start, &say)
@@ -469,7 +470,7 @@ fn check_output_dir(output: &Path) -> Result<(), Error> {
 fn eval(args: EvalArgs) -> Result<(), Error> {
     let (pred, _) = nsdp::read_mesh(&args.pred)?;
     let (gt, _) = nsdp::read_mesh(&args.gt)?;
-    let m = nsdp_geom::metrics(&pred, &gt, args.seed)?;
+    let m = nsdp::metrics(&pred, &gt, args.seed)?;
     if args.json {
         let json = serde_json::json!({ "l2": m.l2, "cd": m.cd, "fnc": m.fnc, "vertices": gt.vertices.len() });
         println!("{json}");
