@@ -33,7 +33,7 @@ pub(crate) struct ObjParser {
     pub(crate) normals: usize,
     pub(crate) normal_values: Vec<Option<Point3>>,
     /// The `vn` index (0-based) of every triangle corner, `u32::MAX` where a corner names none; filled only
-    /// when `track_normals` is set (for writing an OBJ back, [`crate::formats`]).
+    /// when `track_normals` is set and the file has a `vn` (for writing an OBJ back, [`crate::formats`]).
     pub(crate) track_normals: bool,
     pub(crate) corner_normals: Vec<u32>,
     polygon_normals: Vec<u32>,
@@ -78,7 +78,7 @@ impl ObjParser {
                 self.polygon.clear();
                 self.polygon_normals.clear();
                 for token in tokens {
-                    if self.track_normals {
+                    if self.track_normals && self.normals > 0 {
                         let n = self.normal_index(token.split('/').nth(2).unwrap_or(""));
                         self.polygon_normals.push(n);
                     }
@@ -111,8 +111,10 @@ impl ObjParser {
                     // Range is checked in `finish`; clamp keeps the cast lossless meanwhile.
                     let idx = |j: usize| self.polygon[j].min(u32::MAX as i64) as u32;
                     self.faces.push([idx(0), idx(i), idx(i + 1)]);
-                    if self.track_normals {
+                    // Corners are kept once the file has a `vn` (earlier faces' corners name none).
+                    if self.track_normals && self.normals > 0 {
                         let n = &self.polygon_normals;
+                        self.corner_normals.resize(3 * (self.faces.len() - 1), u32::MAX);
                         self.corner_normals.extend([n[0], n[i], n[i + 1]]);
                     }
                 }
@@ -150,8 +152,11 @@ impl ObjParser {
     /// [`ObjParser::finish`] that also gives every triangle corner's `vn` index and the `vn` values (see
     /// `track_normals`).
     pub(crate) fn finish_with_normals(mut self) -> Result<(Mesh, CornerNormals), GeomError> {
-        let corners = std::mem::take(&mut self.corner_normals);
+        let mut corners = std::mem::take(&mut self.corner_normals);
         let normals = std::mem::take(&mut self.normal_values);
+        if !normals.is_empty() {
+            corners.resize(3 * self.faces.len(), u32::MAX);
+        }
         Ok((self.finish()?, (corners, normals)))
     }
 }

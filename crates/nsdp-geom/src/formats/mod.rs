@@ -146,7 +146,12 @@ impl MeshSource {
         let format = Format::of_path(path)?;
         let format_err = |message: String| GeomError::Format { path: path.to_path_buf(), message };
         Ok(match (&self.source, format) {
-            (Source::Obj(source), Format::Obj) => obj::write_like(source, rest, vertices),
+            (Source::Obj(source), Format::Obj) => {
+                let mut out = Vec::new();
+                obj::write_like(source, rest, vertices, &mut out)
+                    .map_err(|source| GeomError::Io { path: path.to_path_buf(), source })?;
+                out
+            }
             (Source::Ply(source), Format::Ply) => ply::write_like(source, rest, vertices),
             (Source::Gltf(source), f) if f.is_gltf() => {
                 gltf::write_like(source, rest, vertices, f == Format::Glb).map_err(format_err)?
@@ -155,9 +160,14 @@ impl MeshSource {
         })
     }
 
-    /// [`MeshSource::encode`], written to `path` atomically.
+    /// [`MeshSource::encode`], written to `path` atomically (an OBJ streams from its input file to the output).
     pub fn write(&self, path: &Path, rest: &Mesh, vertices: &[Point3]) -> Result<(), GeomError> {
-        write_atomic(path, &self.encode(path, rest, vertices)?)
+        match (&self.source, Format::of_path(path)?) {
+            (Source::Obj(source), Format::Obj) if vertices.len() == rest.vertices.len() => {
+                write_atomic_with(path, |out| obj::write_like(source, rest, vertices, out))
+            }
+            _ => write_atomic(path, &self.encode(path, rest, vertices)?),
+        }
     }
 }
 

@@ -7,24 +7,49 @@
 //! mesh writes back as the identical file.
 
 use std::fs;
-use std::io::Write;
-use std::path::Path;
+use std::io::{self, BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
 
 use super::normals::carry_normals;
 use crate::mesh::{is_obj_space, ObjParser};
 use crate::{GeomError, Mesh, Point3};
 
-/// The input OBJ's bytes, and the `vn` index of every triangle corner with the `vn` values.
+/// The input OBJ (its bytes, or where to read them again), the `vn` index of every triangle corner and the
+/// `vn` values.
 #[derive(Debug, Clone)]
 pub(crate) struct ObjSource {
-    text: Vec<u8>,
+    text: Text,
     corner_normals: Vec<u32>,
     normals: Vec<Option<Point3>>,
 }
 
+/// A file read from disk is not kept in memory (a million-vertex OBJ is ~80 MB of text): the writer reads it
+/// again, line by line, and refuses it if its length or FNV-1a hash changed meanwhile.
+#[derive(Debug, Clone)]
+enum Text {
+    Kept(Vec<u8>),
+    File { path: PathBuf, len: u64, hash: u64 },
+}
+
 pub(crate) fn read(path: &Path) -> Result<(Mesh, ObjSource), GeomError> {
-    let text = fs::read(path).map_err(|source| GeomError::Io { path: path.to_path_buf(), source })?;
-    parse(text).map_err(|e| e.with_path(path.to_path_buf()))
+    let io_err = |source| GeomError::Io { path: path.to_path_buf(), source };
+    let mut reader = BufReader::with_capacity(1 << 16, fs::File::open(path).map_err(io_err)?);
+    let mut parser = ObjParser::default();
+    parser.track_normals = true;
+    let (mut raw, mut len, mut hash) = (Vec::new(), 0u64, Fnv::new());
+    loop {
+        raw.clear();
+        if reader.read_until(b'\n', &mut raw).map_err(io_err)? == 0 {
+            break;
+        }
+        len += raw.len() as u64;
+        hash.update(&raw);
+        parse_line(&mut parser, &raw).map_err(|e| e.with_path(path.to_path_buf()))?;
+    }
+    let (mesh, (corner_normals, normals)) =
+        parser.finish_with_normals().map_err(|e| e.with_path(path.to_path_buf()))?;
+    let text = Text::File { path: path.to_path_buf(), len, hash: hash.0 };
+    Ok((mesh, ObjSource { text, corner_normals, normals }))
 }
 
 /// Parses OBJ bytes (as [`Mesh::parse_obj`] does) and keeps them for [`write_like`].
@@ -32,16 +57,21 @@ pub(crate) fn parse(text: Vec<u8>) -> Result<(Mesh, ObjSource), GeomError> {
     let mut parser = ObjParser::default();
     parser.track_normals = true;
     for raw in text.split_inclusive(|&b| b == b'\n') {
-        // Names and comments may be in any 8-bit encoding; numbers are ASCII either way.
-        let line = String::from_utf8_lossy(raw);
-        parser.line(line.trim_end_matches(['\n', '\r']))?;
+        parse_line(&mut parser, raw)?;
     }
     let (mesh, (corner_normals, normals)) = parser.finish_with_normals()?;
-    Ok((mesh, ObjSource { text, corner_normals, normals }))
+    Ok((mesh, ObjSource { text: Text::Kept(text), corner_normals, normals }))
 }
 
-/// The source text with `vertices` as positions and the normals carried along (see the module documentation).
-pub(crate) fn write_like(source: &ObjSource, rest: &Mesh, vertices: &[Point3]) -> Vec<u8> {
+fn parse_line(parser: &mut ObjParser, raw: &[u8]) -> Result<(), GeomError> {
+    // Names and comments may be in any 8-bit encoding; numbers are ASCII either way.
+    let line = String::from_utf8_lossy(raw);
+    parser.line(line.trim_end_matches(['\n', '\r']))
+}
+
+/// The source text with `vertices` as positions and the normals carried along (see the module documentation),
+/// streamed into `out`.
+pub(crate) fn write_like(source: &ObjSource, rest: &Mesh, vertices: &[Point3], out: &mut dyn Write) -> io::Result<()> {
     let normals = if source.normals.is_empty() {
         Vec::new()
     } else {
@@ -49,26 +79,73 @@ pub(crate) fn write_like(source: &ObjSource, rest: &Mesh, vertices: &[Point3]) -
         let group_of: Vec<u32> = (0..values.len() as u32).collect();
         carry_normals(&rest.vertices, vertices, &rest.faces, &source.corner_normals, &group_of, &values)
     };
-    let mut out = Vec::with_capacity(source.text.len() + source.text.len() / 8);
     let (mut v, mut vn) = (0usize, 0usize);
-    for line in source.text.split_inclusive(|&b| b == b'\n') {
+    let mut scratch = Vec::new();
+    let mut emit = |line: &[u8], out: &mut dyn Write| -> io::Result<()> {
         match keyword(line) {
-            b"v" => {
-                // The parser accepted this line, so it has three coordinates and `vertices` has its entry.
-                replace_numbers(line, vertices[v], &mut out);
+            // The parser accepted this file, so a `v` line has three coordinates and `vertices` its entry.
+            b"v" if v < vertices.len() => {
+                scratch.clear();
+                replace_numbers(line, vertices[v], &mut scratch);
                 v += 1;
+                out.write_all(&scratch)
             }
-            b"vn" => {
-                match source.normals[vn] {
-                    Some(_) => replace_numbers(line, normals[vn], &mut out),
-                    None => out.extend_from_slice(line),
-                }
+            b"vn" if vn < source.normals.len() => {
                 vn += 1;
+                match source.normals[vn - 1] {
+                    Some(_) => {
+                        scratch.clear();
+                        replace_numbers(line, normals[vn - 1], &mut scratch);
+                        out.write_all(&scratch)
+                    }
+                    None => out.write_all(line),
+                }
             }
-            _ => out.extend_from_slice(line),
+            _ => out.write_all(line),
+        }
+    };
+    match &source.text {
+        Text::Kept(text) => {
+            for line in text.split_inclusive(|&b| b == b'\n') {
+                emit(line, out)?;
+            }
+        }
+        Text::File { path, len, hash } => {
+            let mut reader = BufReader::with_capacity(1 << 16, fs::File::open(path)?);
+            let (mut raw, mut seen, mut fnv) = (Vec::new(), 0u64, Fnv::new());
+            loop {
+                raw.clear();
+                if reader.read_until(b'\n', &mut raw)? == 0 {
+                    break;
+                }
+                seen += raw.len() as u64;
+                fnv.update(&raw);
+                emit(&raw, out)?;
+            }
+            if seen != *len || fnv.0 != *hash {
+                return Err(io::Error::other(format!(
+                    "the input {} changed while nsdp worked on it (write another format, or run again)",
+                    path.display()
+                )));
+            }
         }
     }
-    out
+    Ok(())
+}
+
+/// FNV-1a, 64 bit: a cheap fingerprint of the input file.
+struct Fnv(u64);
+
+impl Fnv {
+    fn new() -> Fnv {
+        Fnv(0xcbf2_9ce4_8422_2325)
+    }
+
+    fn update(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.0 = (self.0 ^ b as u64).wrapping_mul(0x0100_0000_01b3);
+        }
+    }
 }
 
 /// The first whitespace-separated token of a line (before any `#`).
@@ -120,6 +197,12 @@ mod tests {
 v 1 1 0 0.5 0.25 0.125\r\nv 0 1 0\r\nv 0.5 0.5 1\r\nvt 0 0\r\nvt 1 0\r\nvt 1 1\r\nvn 0 0 1\r\nvn 0 0 1\r\n\
 g back\r\nusemtl fur\r\ns 1\r\nf 1/1/1 2/2/1 3/3/1 4/1/1\r\ns off\r\nf 3/3/2 4/1/2 5/2/2\r\n";
 
+    fn like(source: &ObjSource, rest: &Mesh, vertices: &[Point3]) -> Vec<u8> {
+        let mut out = Vec::new();
+        write_like(source, rest, vertices, &mut out).unwrap();
+        out
+    }
+
     fn parsed() -> (Mesh, ObjSource) {
         parse(TEXTURED.as_bytes().to_vec()).unwrap()
     }
@@ -129,7 +212,7 @@ g back\r\nusemtl fur\r\ns 1\r\nf 1/1/1 2/2/1 3/3/1 4/1/1\r\ns off\r\nf 3/3/2 4/1
         let (mesh, source) = parsed();
         assert_eq!(mesh.faces, vec![[0, 1, 2], [0, 2, 3], [2, 3, 4]]);
         assert_eq!(source.corner_normals, vec![0, 0, 0, 0, 0, 0, 1, 1, 1]);
-        let out = write_like(&source, &mesh, &mesh.vertices);
+        let out = like(&source, &mesh, &mesh.vertices);
         assert_eq!(String::from_utf8(out).unwrap(), TEXTURED);
     }
 
@@ -138,7 +221,7 @@ g back\r\nusemtl fur\r\ns 1\r\nf 1/1/1 2/2/1 3/3/1 4/1/1\r\ns off\r\nf 3/3/2 4/1
         let (mesh, source) = parsed();
         // Rotate 90° about x: (x, y, z) ↦ (x, −z, y).
         let moved: Vec<Point3> = mesh.vertices.iter().map(|p| [p[0], 0.0 - p[2], p[1]]).collect();
-        let out = String::from_utf8(write_like(&source, &mesh, &moved)).unwrap();
+        let out = String::from_utf8(like(&source, &mesh, &moved)).unwrap();
         let lines: Vec<&str> = out.split_inclusive('\n').collect();
         let input: Vec<&str> = TEXTURED.split_inclusive('\n').collect();
         assert_eq!(lines.len(), input.len());
@@ -157,11 +240,27 @@ g back\r\nusemtl fur\r\ns 1\r\nf 1/1/1 2/2/1 3/3/1 4/1/1\r\ns off\r\nf 3/3/2 4/1
     }
 
     #[test]
+    fn a_file_is_read_again_when_written_and_refused_if_it_changed() {
+        let dir = std::env::temp_dir().join(format!("nsdp-geom-obj-{}", std::process::id()));
+        fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("in.obj");
+        fs::write(&path, TEXTURED).unwrap();
+        let (mesh, source) = read(&path).unwrap();
+        assert!(matches!(source.text, Text::File { .. }), "a file is not kept in memory");
+        assert_eq!(like(&source, &mesh, &mesh.vertices), TEXTURED.as_bytes());
+        fs::write(&path, TEXTURED.replace("usemtl fur", "usemtl fox")).unwrap();
+        let mut out = Vec::new();
+        let e = write_like(&source, &mesh, &mesh.vertices, &mut out).unwrap_err().to_string();
+        assert!(e.contains("changed while nsdp worked on it"), "{e}");
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
     fn malformed_normals_are_kept_as_written() {
         let text = "v 0 0 0\nv 1 0 0\nv 0 1 0\nvn 0 0 x\nf 1//1 2//1 3//1\n";
         let (mesh, source) = parse(text.as_bytes().to_vec()).unwrap();
         let moved: Vec<Point3> = mesh.vertices.iter().map(|p| [p[0], 0.0 - p[2], p[1]]).collect();
-        let out = String::from_utf8(write_like(&source, &mesh, &moved)).unwrap();
+        let out = String::from_utf8(like(&source, &mesh, &moved)).unwrap();
         assert!(out.contains("vn 0 0 x\n"), "{out}");
     }
 }
