@@ -1357,6 +1357,12 @@ mod tests {
         let uv_view = f.b.view([0.0f32; 8].iter().flat_map(|x| x.to_le_bytes()), None);
         let uv = f.b.accessor(json!({ "bufferView": uv_view, "componentType": FLOAT, "count": 4, "type": "VEC2" }));
         let idx = f.indices(5123, &[0, 1, 2, 0, 2, 3]);
+        let joints_view = f.b.view([0u8; 16], None);
+        let joints =
+            f.b.accessor(json!({ "bufferView": joints_view, "componentType": 5121, "count": 4, "type": "VEC4" }));
+        let weights_view = f.b.view([[1.0f32, 0.0, 0.0, 0.0]; 4].iter().flatten().flat_map(|x| x.to_le_bytes()), None);
+        let weights =
+            f.b.accessor(json!({ "bufferView": weights_view, "componentType": FLOAT, "count": 4, "type": "VEC4" }));
         let times = f.b.scalars(&[0.0, 1.0], true);
         let rot_view = f.b.view([0.0f32, 0.0, 0.0, 1.0, 0.0, 0.0, 1.0, 0.0].iter().flat_map(|x| x.to_le_bytes()), None);
         let rots = f.b.accessor(json!({ "bufferView": rot_view, "componentType": FLOAT, "count": 2, "type": "VEC4" }));
@@ -1365,15 +1371,16 @@ mod tests {
             "extensionsUsed": ["KHR_materials_unlit", "VENDOR_thing"],
             "extensionsRequired": ["KHR_materials_unlit"],
             "scene": 0,
-            "scenes": [{ "nodes": [0, 1], "extras": { "s": 1 } }],
+            "scenes": [{ "nodes": [0, 1, 2], "extras": { "s": 1 } }],
             "nodes": [
                 { "name": "body", "mesh": 0, "translation": [1, 2, 3], "rotation": [0, 0.6, 0, 0.8], "scale": [2, 2, 2],
                   "extras": { "tag": "n0" }, "extensions": { "VENDOR_thing": { "x": 1 } } },
-                { "name": "joint", "children": [2] },
+                { "name": "joint" },
                 { "name": "skinned", "mesh": 0, "skin": 0 },
             ],
             "meshes": [{ "name": "quad", "primitives": [{
-                "attributes": { "POSITION": p, "NORMAL": n, "TEXCOORD_0": uv }, "indices": idx, "material": 0,
+                "attributes": { "POSITION": p, "NORMAL": n, "TEXCOORD_0": uv, "JOINTS_0": joints, "WEIGHTS_0": weights },
+                "indices": idx, "material": 0,
                 "extras": { "prim": true } }] }],
             "materials": [{ "name": "skin", "pbrMetallicRoughness": { "baseColorTexture": { "index": 0 } },
                             "extensions": { "KHR_materials_unlit": {} } }],
@@ -1613,5 +1620,29 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Writes sample outputs for checks outside Rust (`tools/gltf_check.mjs`: the Khronos glTF-Validator and
+    /// three.js's GLTFLoader): `NSDP_GLTF_SAMPLES=DIR cargo test -p nsdp-geom -- --ignored write_gltf_samples`.
+    #[test]
+    #[ignore]
+    fn write_gltf_samples() {
+        let dir = std::path::PathBuf::from(std::env::var("NSDP_GLTF_SAMPLES").expect("NSDP_GLTF_SAMPLES=DIR"));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (mesh, source) = read(&rich());
+        let moved: Vec<Point3> = mesh.vertices.iter().map(|v| [v[0], -v[2], v[1] + 0.25 * v[0]]).collect();
+        std::fs::write(dir.join("rich_in.glb"), rich()).unwrap();
+        // The 1×1 PNG the rich fixture's relative image URI names.
+        let png = "iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mNkYPhfDwAChwGA60e6kgAAAABJRU5ErkJggg==";
+        std::fs::create_dir_all(dir.join("textures")).unwrap();
+        std::fs::write(dir.join("textures/skin.png"), base64_decode(png).unwrap()).unwrap();
+        std::fs::write(dir.join("rich_moved.glb"), write_like(&source, &mesh, &moved, true).unwrap()).unwrap();
+        std::fs::write(dir.join("rich_moved.gltf"), write_like(&source, &mesh, &moved, false).unwrap()).unwrap();
+        let quad = Mesh { vertices: QUAD.to_vec(), faces: vec![[0, 1, 2], [0, 2, 3]] };
+        std::fs::write(dir.join("plain.glb"), write_plain(&quad, true)).unwrap();
+        std::fs::write(dir.join("plain.gltf"), write_plain(&quad, false)).unwrap();
+        let frames: Vec<Vec<Point3>> =
+            (1..=4).map(|i| QUAD.iter().map(|p| [p[0], p[1], i as f32 * 0.1 * p[0]]).collect()).collect();
+        std::fs::write(dir.join("morph.glb"), write_morph_animation(&quad, &frames, 12.0)).unwrap();
     }
 }
