@@ -201,8 +201,8 @@ fn check_extensions(root: &gj::Root) -> Result<(), String> {
     Ok(())
 }
 
-/// The `gltf` crate's validation, less what is checked (required extensions) or tolerated (POSITION without
-/// `min`/`max`) here.
+/// The `gltf` crate's validation, less what is checked here (required extensions) or tolerated: POSITION
+/// without `min`/`max`, an accessor without bufferView (all zeros, as the glTF spec allows).
 fn validate(root: &gj::Root) -> Result<(), String> {
     // The crate's primitive check indexes `accessors` with the POSITION index before checking it.
     for (m, mesh) in root.meshes.iter().enumerate() {
@@ -221,8 +221,11 @@ fn validate(root: &gj::Root) -> Result<(), String> {
     let mut errors = Vec::new();
     root.validate(root, gj::Path::new, &mut |path, error| {
         let path = path().to_string();
+        let missing = error == gj::validation::Error::Missing;
         let tolerated = path.starts_with("extensionsRequired")
-            || (path.contains("POSITION") && (path.ends_with(".min") || path.ends_with(".max")));
+            || (path.contains("POSITION") && (path.ends_with(".min") || path.ends_with(".max")))
+            // The spec allows an accessor without bufferView (zeros); the crate does not.
+            || (missing && path.starts_with("accessors[") && path.ends_with("].bufferView"));
         if !tolerated {
             errors.push(format!("{path}: {error}"));
         }
@@ -412,9 +415,6 @@ impl Doc<'_> {
         if instances.is_empty() {
             return Err("glTF's default scene has no triangle primitives".into());
         }
-        if mesh.vertices.len() > u32::MAX as usize {
-            return Err(format!("{} vertices (at most {} are supported)", mesh.vertices.len(), u32::MAX));
-        }
         Ok((mesh, instances, rest_normals))
     }
 
@@ -438,9 +438,19 @@ impl Doc<'_> {
             .get(&Checked::Valid(Semantic::Positions))
             .ok_or_else(|| format!("{}: no POSITION", label()))?
             .value();
+        let draco = self.value["meshes"][m]["primitives"][p]["extensions"].get(DRACO).is_some();
+        if draco && self.root.accessors.get(position).is_some_and(|a| a.buffer_view.is_none()) {
+            return Err(format!(
+                "{}: compressed with {DRACO} (no fallback data), which nsdp does not support",
+                label()
+            ));
+        }
         let positions = self.read_vec3(position).map_err(|e| format!("{}: POSITION {e}", label()))?;
         let count = positions.values.len() / 3;
         let first = mesh.vertices.len();
+        if first + count > u32::MAX as usize {
+            return Err(format!("more than {} vertices", u32::MAX));
+        }
         for (k, p) in positions.values.chunks_exact(3).enumerate() {
             let w = world.point([p[0], p[1], p[2]]).map(|x| x as f32);
             if !w.iter().all(|x| x.is_finite()) {
@@ -561,7 +571,10 @@ impl Doc<'_> {
                 let offset = accessor.byte_offset.map_or(0, |o| o.0) as usize;
                 let needed = match count {
                     0 => Some(0),
-                    n => (n - 1).checked_mul(stride).and_then(|x| x.checked_add(offset + element)),
+                    n => (n - 1)
+                        .checked_mul(stride)
+                        .and_then(|x| x.checked_add(offset))
+                        .and_then(|x| x.checked_add(element)),
                 };
                 match needed {
                     Some(needed) if needed <= bytes.len() => {}
@@ -1620,6 +1633,27 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn draco_fallback_is_read_and_its_extension_dropped_on_write() {
+        let with_fallback = edited(|d| {
+            d["extensionsUsed"] = json!([DRACO]);
+            d["meshes"][0]["primitives"][0]["extensions"] =
+                json!({ DRACO: { "bufferView": 0, "attributes": { "POSITION": 0 } } });
+        });
+        let (mesh, source) = read(&with_fallback);
+        assert_eq!(mesh.vertices, TRI.to_vec());
+        let (_, again) = read(&write_like(&source, &mesh, &mesh.vertices, true).unwrap());
+        assert_eq!(again.json["meshes"][0]["primitives"][0].get("extensions"), None);
+        assert_eq!(again.json["extensionsUsed"], json!([]));
+        let compressed_only = edited(|d| {
+            d["extensionsUsed"] = json!([DRACO]);
+            d["meshes"][0]["primitives"][0]["extensions"] =
+                json!({ DRACO: { "bufferView": 0, "attributes": { "POSITION": 0 } } });
+            d["accessors"][0].as_object_mut().unwrap().remove("bufferView");
+        });
+        assert!(err(&compressed_only).contains("compressed with KHR_draco_mesh_compression"));
     }
 
     /// Writes sample outputs for checks outside Rust (`tools/gltf_check.mjs`: the Khronos glTF-Validator and
