@@ -19,6 +19,7 @@ const require = createRequire(process.env.NODE_PATH ? process.env.NODE_PATH + "/
 const validator = require("gltf-validator");
 const modules = process.env.NODE_PATH ?? "node_modules";
 const { GLTFLoader } = await import(`${modules}/three/examples/jsm/loaders/GLTFLoader.js`);
+const { Box3 } = await import(`${modules}/three/build/three.module.js`);
 
 // three's FileLoader (used for data: URIs) reports progress with a DOM event node lacks.
 globalThis.ProgressEvent ??= class ProgressEvent extends Event {
@@ -46,6 +47,10 @@ for (const file of process.argv.slice(2)) {
     const desc = meshes.map((m) => `${m.geometry.attributes.position.count} vertices, ${(m.geometry.morphAttributes.position ?? []).length} targets${m.morphTargetDictionary ? " " + Object.keys(m.morphTargetDictionary).slice(0, 2).join(",") : ""}`);
     const anims = gltf.animations.map((a) => `${a.name}: ${a.tracks.map((t) => `${t.name} ${t.times.length} keys ${t.getInterpolation() === 2300 ? "STEP" : t.getInterpolation()}`).join("; ")}`);
     console.log(`  three.js: ${meshes.length} meshes [${desc.join(" | ")}], animations [${anims.join(" | ")}]`);
+    gltf.scene.updateMatrixWorld(true);
+    const box = new Box3().setFromObject(gltf.scene, true);
+    const f = (v) => [v.x, v.y, v.z].map((x) => x.toFixed(5)).join(", ");
+    console.log(`  three.js world bounds: [${f(box.min)}] .. [${f(box.max)}]`);
   } catch (e) {
     console.log(`  three.js failed: ${e.message ?? e}`);
     failed = true;

@@ -1679,4 +1679,32 @@ mod tests {
             (1..=4).map(|i| QUAD.iter().map(|p| [p[0], p[1], i as f32 * 0.1 * p[0]]).collect()).collect();
         std::fs::write(dir.join("morph.glb"), write_morph_animation(&quad, &frames, 12.0)).unwrap();
     }
+
+    /// Reads every `.glb`/`.gltf` in `NSDP_GLTF_FOREIGN` (e.g. from `tools/gltf_three_export.mjs`), checks the
+    /// rest round trip and writes a sheared copy of each to `NSDP_GLTF_FOREIGN/out/` for tools/gltf_check.mjs.
+    #[test]
+    #[ignore]
+    fn parses_foreign_files() {
+        let dir = std::path::PathBuf::from(std::env::var("NSDP_GLTF_FOREIGN").expect("NSDP_GLTF_FOREIGN=DIR"));
+        std::fs::create_dir_all(dir.join("out")).unwrap();
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let Some(ext) = path.extension().and_then(|e| e.to_str()).filter(|e| *e == "glb" || *e == "gltf") else {
+                continue;
+            };
+            let (mesh, source) = parse(&std::fs::read(&path).unwrap(), Some(&dir)).unwrap();
+            println!("{}: {} vertices, {} faces", path.display(), mesh.vertices.len(), mesh.faces.len());
+            let (again, _) = read(&write_like(&source, &mesh, &mesh.vertices, ext == "glb").unwrap());
+            close(&again.vertices, &mesh.vertices, 1e-5);
+            let sheared: Vec<Point3> = mesh.vertices.iter().map(|v| [v[0] + 0.5 * v[1], v[1], v[2]]).collect();
+            let bounds = |k: usize| {
+                let xs = sheared.iter().map(|v| v[k]);
+                (xs.clone().fold(f32::INFINITY, f32::min), xs.fold(f32::NEG_INFINITY, f32::max))
+            };
+            println!("  sheared world bounds: x {:?} y {:?} z {:?}", bounds(0), bounds(1), bounds(2));
+            let bytes = write_like(&source, &mesh, &sheared, ext == "glb").unwrap();
+            close(&read(&bytes).0.vertices, &sheared, 1e-5);
+            std::fs::write(dir.join("out").join(path.file_name().unwrap()), bytes).unwrap();
+        }
+    }
 }
