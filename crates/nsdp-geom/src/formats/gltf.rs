@@ -946,8 +946,11 @@ fn glb_bytes(json: &[u8], bin: &[u8]) -> Result<Vec<u8>, String> {
 /// extras, names. The output has one buffer (the GLB BIN chunk, or a `data:` URI for `.gltf`): every input
 /// buffer in order, then new POSITION (and NORMAL, where the input had one) accessors for each primitive
 /// instance, the primitives repointed to them; the old ones stay in the file, unreferenced. A mesh used by
-/// several nodes gets a copy per further node, so each instance keeps its own deformation. Images referenced
-/// by a relative URI are written as they were and so resolve against the output's folder.
+/// several nodes gets a copy per further node, so each instance keeps its own deformation (a node outside the
+/// default scene that shares the first instance's mesh sees that instance's positions). A skinned instance's
+/// positions are written as given (bind pose, no node transform). Images referenced by a relative URI are
+/// written as they were and so resolve against the output's folder. TANGENTs are kept as they were (not
+/// recomputed); a Draco extension on a rewritten primitive is dropped, as its data holds the old shape.
 pub(crate) fn write_like(source: &GltfSource, rest: &Mesh, vertices: &[Point3], glb: bool) -> Result<Vec<u8>, String> {
     let total = source.instances.last().map_or(0, |i| i.first + i.count);
     if vertices.len() != total || rest.vertices.len() != total || source.rest_normals.len() != total {
@@ -1102,8 +1105,12 @@ pub(crate) fn write_plain(mesh: &Mesh, glb: bool) -> Vec<u8> {
 /// `fps` that shows frame i at time i / fps (STEP interpolation of the mesh weights).
 ///
 /// Targets are named `frame_0000`, ... (`extras.targetNames`, which three.js and Blender read) and carry NORMAL
-/// displacements too, so shading follows the motion. Panics if a frame's length differs from `base`'s.
+/// displacements too, so shading follows the motion. An `fps` that is not positive and finite is taken as 1;
+/// positions must be finite. Panics if a frame's length differs from `base`'s.
 pub fn write_morph_animation(base: &Mesh, frames: &[Vec<Point3>], fps: f32) -> Vec<u8> {
+    if base.vertices.is_empty() {
+        return write_plain(base, true);
+    }
     let mut b = Builder::new(Vec::new(), 0, 0);
     let position = b.vec3(&base.vertices, true, Some(ARRAY_BUFFER));
     let base_normals = smooth_normals(base);
@@ -1479,6 +1486,10 @@ mod tests {
             assert_eq!(again, mesh);
             assert_eq!(source.rest_normals, vec![[0.0, 0.0, 1.0]; 4]);
         }
+        let empty = Mesh { vertices: Vec::new(), faces: Vec::new() };
+        assert!(err(&write_plain(&empty, true)).contains("no triangle primitives"));
+        assert!(err(&write_morph_animation(&empty, &[], 24.0)).contains("no triangle primitives"));
+        assert_eq!(read(&write_morph_animation(&mesh, &[], 24.0)).0, mesh);
         let frames: Vec<Vec<Point3>> =
             (1..=3).map(|i| QUAD.iter().map(|p| [p[0], p[1], i as f32 * p[0]]).collect()).collect();
         let bytes = write_morph_animation(&mesh, &frames, 24.0);
