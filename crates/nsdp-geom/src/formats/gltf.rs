@@ -1667,6 +1667,58 @@ mod tests {
         assert!(err(&compressed_only).contains("compressed with KHR_draco_mesh_compression"));
     }
 
+    /// Numbers of the rich fixture's JSON replaced by hostile ones (indices, offsets, counts, strides out of
+    /// range): errors, never a panic.
+    #[test]
+    fn hostile_numbers_never_panic() {
+        let glb = rich();
+        let (json, bin) = split_container(&glb).unwrap();
+        let doc: Value = serde_json::from_slice(json).unwrap();
+        /// JSON pointers of every number in `v`.
+        fn numbers(v: &Value, at: String, out: &mut Vec<String>) {
+            match v {
+                Value::Number(_) => out.push(at),
+                Value::Array(a) => a.iter().enumerate().for_each(|(i, x)| numbers(x, format!("{at}/{i}"), out)),
+                Value::Object(o) => o.iter().for_each(|(k, x)| numbers(x, format!("{at}/{k}"), out)),
+                _ => {}
+            }
+        }
+        let mut slots = Vec::new();
+        numbers(&doc, String::new(), &mut slots);
+        let hostile =
+            [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 7.0, 13.0, 255.0, 65535.0, 4294967295.0, 1e19, -1.0, 0.5, 5126.0, 5121.0];
+        let iterations = std::env::var("NSDP_GLTF_FUZZ").ok().and_then(|n| n.parse().ok()).unwrap_or(3000);
+        let mut state = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let mut parsed = 0;
+        for _ in 0..iterations {
+            let mut d = doc.clone();
+            for _ in 0..1 + next() % 3 {
+                let slot = &slots[(next() % slots.len() as u64) as usize];
+                let x: f64 = hostile[(next() % hostile.len() as u64) as usize];
+                let x = match x {
+                    x if x.fract() == 0.0 && x >= 0.0 => json!(x as u64),
+                    x if x.fract() == 0.0 => json!(x as i64),
+                    x => json!(x),
+                };
+                *d.pointer_mut(slot).unwrap() = x;
+            }
+            let bytes = glb_bytes(&serde_json::to_vec(&d).unwrap(), bin.unwrap()).unwrap();
+            if let Ok((mesh, source)) = parse(&bytes, None) {
+                parsed += 1;
+                let moved: Vec<Point3> = mesh.vertices.iter().map(|v| [v[0] + 1.0, v[1], v[2]]).collect();
+                let _ = write_like(&source, &mesh, &moved, true).map(|out| parse(&out, None).map(|_| ()));
+            }
+        }
+        eprintln!("{parsed} of {iterations} hostile files parsed");
+        assert!(parsed > iterations / 10 && parsed < iterations, "{parsed} of {iterations} parsed");
+    }
+
     /// Writes sample outputs for checks outside Rust (`tools/gltf_check.mjs`: the Khronos glTF-Validator and
     /// three.js's GLTFLoader): `NSDP_GLTF_SAMPLES=DIR cargo test -p nsdp-geom -- --ignored write_gltf_samples`.
     #[test]
