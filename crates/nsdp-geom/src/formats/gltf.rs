@@ -11,9 +11,12 @@
 //!   out, and written back as it was.
 //!
 //! Morph targets are read as their base positions. Indexed (u8/u16/u32) or not, sparse accessors, interleaved
-//! (`byteStride`) buffer views, `data:` URIs, external buffers relative to the file and the GLB BIN chunk are
-//! read; quantized positions (KHR_mesh_quantization) are dequantized. A required extension that changes
-//! geometry (Draco, meshopt, ...) is an error naming it.
+//! (`byteStride`) buffer views, `data:` URIs, external buffers relative to the file (relative paths only, and
+//! only when the caller gives a folder) and the GLB BIN chunk are read; quantized positions
+//! (KHR_mesh_quantization) are dequantized. A required extension other than those that only shade
+//! (`KHR_materials_*`, texture and light extensions, [`HARMLESS_REQUIRED`]) is an error naming it (Draco,
+//! meshopt, GPU instancing, ...); meshopt is an error even when only used, as its fallback holds no data;
+//! Draco when only used is read from its uncompressed fallback. Extensions that are only used pass through.
 //!
 //! The JSON is read twice: as `gltf::json::Root` (structure, validated by the `gltf` crate) and as a
 //! `serde_json::Value`, which keeps every extension, extra and unknown key. Writing edits the `Value`, so what
