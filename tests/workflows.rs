@@ -83,6 +83,19 @@ fn animate_frames_at_the_keys_are_the_keys_deformations() {
     let (f1, f2) =
         (std::fs::read(frames.join("frame_0001.obj")).unwrap(), std::fs::read(frames.join("frame_0002.obj")));
     assert!(f1 != f2.unwrap(), "in-between frames move");
+
+    // The same animation as a GLB: the source with one morph target per frame, played by a STEP animation.
+    let glb = dir.join("anim.glb");
+    ok(&nsdp(&["animate", "--mesh", s(&fox()), "--keys", s(&keys), "-o", s(&glb), "--model", &model, "-q"]));
+    let bytes = std::fs::read(&glb).unwrap();
+    assert_eq!(&bytes[..4], b"glTF");
+    let json_len = u32::from_le_bytes(bytes[12..16].try_into().unwrap()) as usize;
+    let doc: serde_json::Value = serde_json::from_slice(&bytes[20..20 + json_len]).unwrap();
+    let primitive = &doc["meshes"][0]["primitives"][0];
+    assert_eq!(primitive["targets"].as_array().unwrap().len(), 5, "one morph target per frame");
+    assert_eq!(doc["animations"][0]["samplers"][0]["interpolation"], "STEP");
+    let (base, _) = nsdp::read_mesh(&glb).unwrap();
+    assert_eq!(base.faces, nsdp::read_mesh(&fox()).unwrap().0.faces, "the base is the source");
 }
 
 #[test]
@@ -234,4 +247,4 @@ fn every_format_deforms_as_the_obj_does() {
     }
 }
 
-const FORMATS: [&str; 1] = ["ply"];
+const FORMATS: [&str; 3] = ["ply", "glb", "gltf"];

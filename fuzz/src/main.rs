@@ -1,6 +1,6 @@
 //! A seeded mutation fuzzer for the parsers nsdp feeds with user input, on the stable toolchain (no
 //! cargo-fuzz, no instrumentation). Usage: `nsdp-fuzz TARGET SECONDS [SEED]`, TARGET one of `obj`,
-//! `ply`, `handles`, `keys`, `model`, `refine` or `all` (each target for SECONDS). See `fuzz/README.md`.
+//! `ply`, `gltf`, `handles`, `keys`, `model`, `refine` or `all` (each target for SECONDS). See `fuzz/README.md`.
 //!
 //! Each input is made from the target's corpus (`fuzz/corpus/TARGET/`, and for `model` tiny model files built
 //! here) by byte flips, interesting bytes, inserts, deletes, duplications, splices and dictionary tokens, then
@@ -19,7 +19,7 @@ use nsdp::refine::Refine;
 use nsdp_geom::{parse_mesh, Format, Mesh, Rng, Similarity, UpAxis};
 use nsdp_nn::{Config, Model};
 
-const TARGETS: [&str; 6] = ["obj", "ply", "handles", "keys", "model", "refine"];
+const TARGETS: [&str; 7] = ["obj", "ply", "gltf", "handles", "keys", "model", "refine"];
 /// Largest input the mutator builds (the seeds may be larger).
 const MAX_LEN: usize = 64 * 1024;
 /// Most inputs kept in the in-memory corpus of a target.
@@ -27,7 +27,7 @@ const MAX_CORPUS: usize = 4096;
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let usage = "usage: nsdp-fuzz obj|ply|handles|keys|model|refine|all SECONDS [SEED]";
+    let usage = "usage: nsdp-fuzz obj|ply|gltf|handles|keys|model|refine|all SECONDS [SEED]";
     let (target, seconds) = match (args.first(), args.get(1).and_then(|s| s.parse::<f64>().ok())) {
         (Some(t), Some(s)) if s >= 0.0 && (t == "all" || TARGETS.contains(&t.as_str())) => (t.clone(), s),
         _ => {
@@ -134,6 +134,8 @@ fn run(target: &str, input: &[u8]) -> String {
         "obj" => format!("{} {}", run_obj(&String::from_utf8_lossy(input)), run_mesh(input, Format::Obj)),
         "keys" => run_keys(&String::from_utf8_lossy(input)),
         "ply" => run_mesh(input, Format::Ply),
+        // glTF JSON or GLB: the reader tells them apart by the GLB magic; the output is a GLB.
+        "gltf" => run_mesh(input, Format::Glb),
         "handles" => run_handles(&String::from_utf8_lossy(input)),
         "model" => run_model(input),
         "refine" => run_refine(&String::from_utf8_lossy(input)),
@@ -455,6 +457,40 @@ fn dictionary(target: &str) -> Vec<&'static [u8]> {
             b"\x00\x00\x80\x7f",
             b"\x03",
         ]),
+        "gltf" => {
+            out.extend(json);
+            out.extend([
+                b"\"accessors\"" as &[u8],
+                b"\"bufferView\"",
+                b"\"byteOffset\"",
+                b"\"byteStride\"",
+                b"\"count\"",
+                b"\"componentType\"",
+                b"5126",
+                b"5125",
+                b"5123",
+                b"5121",
+                b"\"VEC3\"",
+                b"\"SCALAR\"",
+                b"\"indices\"",
+                b"\"POSITION\"",
+                b"\"NORMAL\"",
+                b"\"mode\"",
+                b"\"nodes\"",
+                b"\"children\"",
+                b"\"matrix\"",
+                b"\"scale\"",
+                b"\"rotation\"",
+                b"\"translation\"",
+                b"\"skin\"",
+                b"\"sparse\"",
+                b"\"extensionsRequired\"",
+                b"\"KHR_mesh_quantization\"",
+                b"\"normalized\"",
+                b"\"targets\"",
+                b"\"data:application/octet-stream;base64,AAAA\"",
+            ]);
+        }
         "keys" => {
             out.extend(json);
             out.extend([
@@ -547,6 +583,23 @@ fn mutate(rng: &mut Rng, corpus: &[Vec<u8>], dictionary: &[&[u8]], target: &str)
             out.extend(mutate_bytes(rng, body, end, corpus, dictionary, target));
             return out;
         }
+    }
+    if target == "gltf" && data.len() >= 20 && &data[..4] == b"glTF" && below(rng, 3) != 0 {
+        // Most GLB inputs: edit the JSON chunk alone and write the chunk and file lengths back, so the edit
+        // reaches the document instead of failing the container's checks.
+        let json_len = u32::from_le_bytes(data[12..16].try_into().expect("4 bytes")) as usize;
+        let end = 20usize.saturating_add(json_len).min(data.len());
+        let mut json = mutate_bytes(rng, data[20..end].to_vec(), end - 20, corpus, dictionary, target);
+        while json.len() % 4 != 0 {
+            json.push(b' ');
+        }
+        let mut out = data[..20].to_vec();
+        out[12..16].copy_from_slice(&(json.len() as u32).to_le_bytes());
+        out.extend_from_slice(&json);
+        out.extend_from_slice(&data[end..]);
+        let total = out.len() as u32;
+        out[8..12].copy_from_slice(&total.to_le_bytes());
+        return out;
     }
     if target != "model" || data.len() < 8 || below(rng, 4) == 0 {
         let end = data.len();

@@ -32,7 +32,7 @@ use gj::validation::{Checked, Validate};
 use gltf::json as gj;
 use serde_json::{json, Value};
 
-use super::normals::{grouped_normals, vertex_normal_groups};
+use super::normals::{carry_normals, grouped_normals, vertex_normal_groups};
 use crate::{Mesh, Point3};
 
 const GLB_MAGIC: &[u8; 4] = b"glTF";
@@ -986,15 +986,15 @@ pub(crate) fn write_like(source: &GltfSource, rest: &Mesh, vertices: &[Point3], 
     let accessor_count = doc["accessors"].as_array().map_or(0, Vec::len);
     let mut builder = Builder::new(bin, view_count, accessor_count);
 
-    // Normals by group: welded position + equal rest normal (so a UV seam stays smooth).
+    // Normals carried with the surface, grouped by welded position + equal rest normal (so a UV seam stays
+    // smooth): the rest normal turned as its group's surface normal turned.
     let any_normal = source.instances.iter().any(|i| i.has_normal);
-    let (group_of, new_normals) = if any_normal {
-        let (group_of, groups) = vertex_normal_groups(&rest.vertices, &source.rest_normals);
+    let new_normals = if any_normal {
+        let (group_of, _) = vertex_normal_groups(&rest.vertices, &source.rest_normals);
         let corners: Vec<u32> = rest.faces.iter().flatten().map(|&v| group_of[v as usize]).collect();
-        let normals = grouped_normals(vertices, &rest.faces, &corners, groups);
-        (group_of, normals)
+        carry_normals(&rest.vertices, vertices, &rest.faces, &corners, &group_of, &source.rest_normals)
     } else {
-        (Vec::new(), Vec::new())
+        Vec::new()
     };
 
     let mut mesh_of_node: HashMap<usize, usize> = HashMap::new();
@@ -1031,13 +1031,8 @@ pub(crate) fn write_like(source: &GltfSource, rest: &Mesh, vertices: &[Point3], 
         let prim = &mut doc["meshes"][mesh]["primitives"][inst.primitive];
         prim["attributes"]["POSITION"] = json!(position);
         if inst.has_normal {
-            let normals: Vec<Point3> = range
-                .map(|v| {
-                    let n = new_normals[group_of[v] as usize];
-                    let n = if n == [0.0; 3] { source.rest_normals[v] } else { n };
-                    unit64(inst.world.transpose_apply(n.map(f64::from)))
-                })
-                .collect();
+            let normals: Vec<Point3> =
+                range.map(|v| unit64(inst.world.transpose_apply(new_normals[v].map(f64::from)))).collect();
             let normal = builder.vec3(&normals, false, Some(ARRAY_BUFFER));
             doc["meshes"][mesh]["primitives"][inst.primitive]["attributes"]["NORMAL"] = json!(normal);
         }
