@@ -590,7 +590,7 @@ fn mutate(rng: &mut Rng, corpus: &[Vec<u8>], dictionary: &[&[u8]], target: &str)
         let json_len = u32::from_le_bytes(data[12..16].try_into().expect("4 bytes")) as usize;
         let end = 20usize.saturating_add(json_len).min(data.len());
         let mut json = mutate_bytes(rng, data[20..end].to_vec(), end - 20, corpus, dictionary, target);
-        while json.len() % 4 != 0 {
+        while !json.len().is_multiple_of(4) {
             json.push(b' ');
         }
         let mut out = data[..20].to_vec();
