@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Print the criterion medians of the nsdp benches as a Markdown table.
 
-  benches/criterion_medians.py [--criterion target/criterion] [--targets BENCH_VS_TORCH.json]
+  PYTHONPATH=tools python3 benches/criterion_medians.py [--criterion target/criterion] [--targets BENCH_VS_TORCH.json]
 
 Reads `<group>/<bench>/<param>/new/estimates.json` (the last `cargo bench` run) and prints, per benchmark,
 the median time and its 95 % confidence interval, the FLOPs the bench does (counted from the workload's
@@ -18,7 +18,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 WORKLOAD = ROOT / "target" / "bench-workload"
-sys.path.insert(0, str(ROOT / "tools"))
 
 
 def bench_flops(bench: str) -> int | None:

@@ -50,8 +50,8 @@ import torch
 
 TOOLS = Path(__file__).resolve().parent
 ROOT = TOOLS.parent
-sys.path.insert(0, str(TOOLS))
 
+from nsdp_mesh import on_triangles, read_obj, sample_surface  # noqa: E402
 from nsdp_ref.config import Config  # noqa: E402
 from nsdp_ref.modelfile import load_model  # noqa: E402
 
@@ -165,29 +165,14 @@ def counted_by_torch(fn) -> int:
 # ---------------------------------------------------------------- inputs
 
 
-def read_obj(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    v, f = [], []
-    for line in path.read_text().splitlines():
-        if line.startswith("v "):
-            v.append([float(x) for x in line.split()[1:4]])
-        elif line.startswith("f "):
-            f.append([int(x.split("/")[0]) - 1 for x in line.split()[1:4]])
-    return np.asarray(v, dtype=np.float32), np.asarray(f, dtype=np.int64)
-
-
 def surface_cloud(vertices, faces, mask, target, n: int, seed: int):
     """SPEC 5 transfer to n area-weighted samples (float64 sampling, float32 result): a sample is a handle iff
     its face's three vertices are, target their barycentric combination; then the handle vertices appended.
     Returns (points [n+H,3], mask [n+H], target·mask [n+H,3], handle vertex indices [H])."""
-    rng = np.random.default_rng(seed)
     v = vertices.astype(np.float64)
-    a, b, c = (v[faces[:, i]] for i in range(3))
-    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-    face = rng.choice(len(faces), size=n, p=area / area.sum())
-    s, r2 = np.sqrt(rng.random(n)), rng.random(n)
-    w = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
+    face, w = sample_surface(v, faces, n, np.random.default_rng(seed))
     fv = faces[face]
-    points = np.einsum("nk,nkc->nc", w, v[fv])
+    points = on_triangles(v, faces, face, w)
     is_handle = mask[fv].min(axis=1) > 0
     sample_target = np.einsum("nk,nkc->nc", w, target.astype(np.float64)[fv]) * is_handle[:, None]
     handles = np.flatnonzero(mask > 0)
@@ -366,7 +351,7 @@ def measure(args, workload: Path, paused: PausedTraining) -> dict:
     model, _ = load_model(workload / "model.safetensors")
     model.eval()
     cfg = model.config
-    vertices_np, faces = read_obj(workload / "source.obj")
+    vertices_np, faces = read_obj(workload / "source.obj", np.float32)
     handles = np.load(workload / "handles.npz")
     mask_np, target_np = handles["handles.mask"], handles["handles.target"]
     vertices = torch.from_numpy(vertices_np)[None]
@@ -428,7 +413,7 @@ def measure(args, workload: Path, paused: PausedTraining) -> dict:
                     run = run_nsdp(args.nsdp, workload, out_obj, threads, points_arg[mode])
                     nsdp_runs.append(run)
                     if mode == "vertices":
-                        got, _ = read_obj(out_obj)
+                        got, _ = read_obj(out_obj, np.float32)
                         errors.append(np.abs(got - out[0].numpy()).max(axis=1))
                         outputs.setdefault("torch", []).append(out[0].numpy())
                         outputs.setdefault("nsdp", []).append(got)

@@ -9,7 +9,7 @@ vertices and free vertices:
   canonical      Ω_b(source) against the rest pose
   none           output = source
 
-BatchNorm is calibrated as for export (tools/train.py calibrate_batchnorm), so the numbers are those of the
+BatchNorm is calibrated as for export (nsdp_train.batchnorm.calibrate_batchnorm), so the numbers are those of the
 exported eval-mode network.
 
 --legs NAME[,NAME...] instead runs controlled leg edits on those identities: the source is the rest pose, the
@@ -25,17 +25,17 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
-TOOLS = Path(__file__).resolve().parent
-if str(TOOLS) not in sys.path:
-    sys.path.insert(0, str(TOOLS))
-
-import train as T  # noqa: E402  (tools/ on the path first)
+from nsdp_train.batching import collate
+from nsdp_train.batchnorm import calibrate_batchnorm, calibration_batch
+from nsdp_train.checkpoint import checkpoint_config, load_checkpoint, load_weights
+from nsdp_train.data import open_dataset
+from nsdp_train.examples import make_example, release_handles
+from nsdp_train.model import build_model, end_to_end, fast_knn, forward_input
 
 ROWS = ("forward only", "end to end", "canonical", "none")
 # Leg swings in degrees (+ moves the foot backward) from the rest pose; the other legs stay where they are.
@@ -52,32 +52,32 @@ def load(run_dir):
     path = Path(run_dir) / "last.pt"
     if not path.is_file():
         raise SystemExit(f"{path}: no checkpoint (train first: tools/train.py --run-dir {run_dir})")
-    blob = T.load_checkpoint(path)
-    cfg = T.checkpoint_config(blob)
-    model = T.build_model(cfg)
-    T.load_weights(model, blob)  # the weights export writes
+    blob = load_checkpoint(path)
+    cfg = checkpoint_config(blob)
+    model = build_model(cfg)
+    load_weights(model, blob)  # the weights export writes
     return model, cfg, blob["state"]
 
 
 def forward_encoding(model, batch):
     """The forward net's encoding of a batch's canonical cloud and handle targets (SPEC 2)."""
-    return model.model_deform.encode(T.forward_input(batch["cloud_canonical"], batch["cloud_target"],
+    return model.model_deform.encode(forward_input(batch["cloud_canonical"], batch["cloud_target"],
                                                      batch["cloud_mask"]))
 
 
 @torch.no_grad()
 def pair_errors(model, pair, example):
     """Mean squared vertex errors (handles, free) per row of ROWS for one pair."""
-    batch = T.collate([example], np.random.default_rng(0))
+    batch = collate([example], np.random.default_rng(0))
     as_batch = lambda a: torch.tensor(np.asarray(a), dtype=torch.float32)[None]
     source, canonical, target = (np.asarray(p) for p in (pair.source, pair.canonical, pair.target))
-    handles = T.release_handles(pair.regions)
+    handles = release_handles(pair.regions)
     deform = model.model_deform
     enc = forward_encoding(model, batch)
     forward_only = deform.decode(enc, as_batch(canonical))[0].numpy()
-    query_c, end_to_end = T.end_to_end(model, {**batch, "query_source": as_batch(source)})
-    end_to_end = end_to_end[0].numpy()
-    predicted = [(forward_only, target), (end_to_end, target), (query_c[0].numpy(), canonical), (source, target)]
+    query_c, e2e = end_to_end(model, {**batch, "query_source": as_batch(source)})
+    e2e = e2e[0].numpy()
+    predicted = [(forward_only, target), (e2e, target), (query_c[0].numpy(), canonical), (source, target)]
     err = lambda a, b, m: float(((a - b)[m] ** 2).sum(-1).mean())
     return [(err(a, b, handles), err(a, b, ~handles)) for a, b in predicted]
 
@@ -101,7 +101,7 @@ def leg_edit_pair(dataset, name, swings):
 def leg_edit_example(dataset, name, swings, tcfg, n_cloud):
     """leg_edit_pair and its training example with the release handles (fixed seed)."""
     pair = leg_edit_pair(dataset, name, swings)
-    return pair, T.make_example(pair, np.random.default_rng(0), tcfg, n_cloud, T.release_handles(pair.regions))
+    return pair, make_example(pair, np.random.default_rng(0), tcfg, n_cloud, release_handles(pair.regions))
 
 
 def leg_edit_table(model, dataset, names, tcfg, n_cloud):
@@ -142,7 +142,7 @@ def decoder_attention(model, dataset, name, tcfg, n_cloud, foot="back-left-foot"
     outputs = {}
     for label in ("rest", dragged, "both hind feet back 30"):
         pair, example = leg_edit_example(dataset, name, LEG_EDITS.get(label, {}), tcfg, n_cloud)
-        enc = forward_encoding(model, T.collate([example], np.random.default_rng(0)))
+        enc = forward_encoding(model, collate([example], np.random.default_rng(0)))
         canonical = torch.tensor(np.asarray(pair.canonical), dtype=torch.float32)[None]
         with recorded_attention() as record:
             outputs[label] = model.model_deform.decode(enc, canonical)[0].numpy()
@@ -151,7 +151,7 @@ def decoder_attention(model, dataset, name, tcfg, n_cloud, foot="back-left-foot"
             offset = (np.asarray(pair.target) - np.asarray(pair.source))[at_foot].mean(0)
             weights = record[-1][0, at_foot].mean(dim=(0, 2)).numpy()
             queries = canonical[:, at_foot]
-            nearest = T.fast_knn(queries, enc.anchors, len(weights) - 1)[0]
+            nearest = fast_knn(queries, enc.anchors, len(weights) - 1)[0]
             distances = (queries[0, :, None] - enc.anchors[0, nearest]).norm(dim=-1).mean(0).numpy()
     moved = {}
     for label in (dragged, "both hind feet back 30"):
@@ -183,8 +183,8 @@ def main(argv=None):
     model, cfg, state = load(args.run_dir)
     tcfg = dict(cfg["train"], n_handle_queries=0)
     n_cloud = cfg["model"]["encoder_kwargs"]["npoints_per_layer"][0]
-    datasets = {s: T.open_dataset(s, tcfg) for s in {"train", args.split}}
-    T.calibrate_batchnorm(model, T.calibration_batch(tcfg, n_cloud, datasets["train"]))
+    datasets = {s: open_dataset(s, tcfg) for s in {"train", args.split}}
+    calibrate_batchnorm(model, calibration_batch(tcfg, n_cloud, datasets["train"]))
     model.eval()
     if args.legs:
         print(f"{args.run_dir} step {state['step']} (stage {state['stage']}): leg edits of the rest pose on "
@@ -208,7 +208,7 @@ def main(argv=None):
     errors = []
     for _ in range(args.pairs):
         pair = datasets[args.split].sample_pair(rng)
-        example = T.make_example(pair, rng, tcfg, n_cloud, T.release_handles(pair.regions))
+        example = make_example(pair, rng, tcfg, n_cloud, release_handles(pair.regions))
         errors.append(pair_errors(model, pair, example))
     mean = np.mean(errors, axis=0) * 1e3
     print(f"{args.run_dir} step {state['step']} (stage {state['stage']}): {args.split}, {args.pairs} pairs "

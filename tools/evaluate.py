@@ -54,8 +54,6 @@ import numpy as np
 
 TOOLS = Path(__file__).resolve().parent
 REPO = TOOLS.parent
-if str(TOOLS) not in sys.path:
-    sys.path.insert(0, str(TOOLS))
 
 SPLITS = ("val", "s1", "s2")
 DEFAULT_SPLITS = ("s1", "s2")
@@ -128,7 +126,7 @@ def write_if_absent(path, write):
 def prepare_split(split, args, cache):
     """Draws the split's pairs and writes source/target OBJ and both handle files; returns (one dict per pair,
     the synthquad Dataset)."""
-    from synthquad.obj import write_obj
+    from nsdp_mesh.obj import write_obj
     ds = open_split(split, args.data_root, args.data_seed)
     cases = []
     for i in range(args.pairs):
@@ -181,7 +179,7 @@ def arap_deform(verts, faces, idx, targets, iterations):
 
 def handle_error(pred_path, handles_path):
     """Mean squared distance of the handle vertices to their targets (OBJ units = synthquad model space)."""
-    from synthquad.obj import read_obj
+    from nsdp_mesh.obj import read_obj
     verts, _ = read_obj(pred_path)
     idx, targets = read_handles(handles_path)
     return float(((verts[idx] - targets) ** 2).sum(axis=1).mean())
@@ -266,7 +264,7 @@ def run_job(job):
         if job["method"] == "none":
             pred = source
         elif job["method"] == "arap-igl":
-            from synthquad.obj import read_obj, write_obj
+            from nsdp_mesh.obj import read_obj, write_obj
             verts, faces = read_obj(source)
             idx, targets = read_handles(handles)
             deformed = arap_deform(verts, faces, idx, targets, job["arap_iterations"])

@@ -22,8 +22,6 @@ from pathlib import Path
 import torch
 import yaml
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
 from nsdp_ref.config import Config, config_from_document  # noqa: E402
 from nsdp_ref.model import NSDP  # noqa: E402
 from nsdp_ref.modelfile import (  # noqa: E402

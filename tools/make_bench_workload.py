@@ -30,12 +30,12 @@ from pathlib import Path
 import numpy as np
 
 TOOLS = Path(__file__).resolve().parent
-sys.path.insert(0, str(TOOLS))
 
 import export_weights  # noqa: E402
 from make_golden import (  # noqa: E402
     MIN_ORIGIN_DISTANCE, REGION_RANGE, animal_mesh, check_region_margins, normalise_to_model_space,
 )
+from nsdp_mesh.obj import write_obj  # noqa: E402
 from nsdp_ref.config import RELEASED  # noqa: E402
 
 SCRIPT = "tools/make_bench_workload.py"
@@ -124,14 +124,6 @@ def vertex_handles(vertices: np.ndarray, handles: dict) -> tuple[np.ndarray, np.
     return mask.astype(np.float32), target * mask[:, None].astype(np.float32)
 
 
-def write_obj(path: Path, vertices: np.ndarray, faces: np.ndarray) -> None:
-    # %.9g round-trips float32 exactly.
-    lines = [f"# {SCRIPT}: {len(vertices)} vertices, {len(faces)} faces, model space (SPEC 4)"]
-    lines += [f"v {a:.9g} {b:.9g} {c:.9g}" for a, b, c in vertices.astype(np.float64)]
-    lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
-    path.write_text("\n".join(lines) + "\n")
-
-
 def parse_args(argv=None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", default=str(TOOLS.parent / "target" / "bench-workload"), help="output folder")
@@ -153,7 +145,8 @@ def main(argv=None) -> int:
     vertices, faces, spacing = source_mesh(args.vertices)
     box = (vertices.min(0).astype(np.float64), vertices.max(0).astype(np.float64))
     check_region_margins(vertices, box)
-    write_obj(out / "source.obj", vertices, faces)
+    write_obj(out / "source.obj", vertices, faces,
+              f"{SCRIPT}: {len(vertices)} vertices, {len(faces)} faces, model space (SPEC 4)", "{:.9g}")
     arrays = {}
     for name, handles in (("handles", HANDLES), ("handles_b", HANDLES_B)):
         (out / f"{name}.json").write_text(json.dumps(handles, indent=1) + "\n")

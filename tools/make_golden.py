@@ -19,9 +19,8 @@ import numpy as np
 import torch
 from skimage import measure
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
 from export_weights import random_state  # noqa: E402
+from nsdp_mesh.sampling import sample_points  # noqa: E402
 from nsdp_ref.config import RELEASED, SMALL, Config  # noqa: E402
 from nsdp_ref.geometry import farthest_point_sampling, knn  # noqa: E402
 from nsdp_ref.model import NSDP  # noqa: E402
@@ -92,17 +91,6 @@ def normalise_to_model_space(vertices: np.ndarray, faces: np.ndarray) -> np.ndar
     second = sum(np.einsum("f,fi,fj->ij", area, p, p) for p in (a, b, c, s)) / 12.0 / total
     sigma1 = np.sqrt(np.linalg.eigvalsh(second - np.outer(mu, mu))[-1])
     return (vertices - mu) * (0.35 / sigma1)
-
-
-def sample_surface(vertices: np.ndarray, faces: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
-    """n points, area-weighted face choice, uniform barycentric coordinates."""
-    a, b, c = (vertices[faces[:, i]] for i in range(3))
-    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
-    face = rng.choice(len(faces), size=n, p=area / area.sum())
-    r1, r2 = rng.random(n), rng.random(n)
-    s = np.sqrt(r1)
-    w = np.stack([1 - s, s * (1 - r2), s * r2], axis=1)
-    return w[:, 0:1] * a[face] + w[:, 1:2] * b[face] + w[:, 2:3] * c[face]
 
 
 # ---------------------------------------------------------------- handles
@@ -211,8 +199,8 @@ def as_tensors(*arrays):
 
 
 def make_cloud_case(vertices, faces, box, n, q, handles, rng):
-    cloud = sample_surface(vertices.astype(np.float64), faces, n, rng).astype(np.float32)
-    queries = sample_surface(vertices.astype(np.float64), faces, q, rng)
+    cloud = sample_points(vertices.astype(np.float64), faces, n, rng).astype(np.float32)
+    queries = sample_points(vertices.astype(np.float64), faces, q, rng)
     queries = (queries + rng.normal(0.0, 0.01, queries.shape)).astype(np.float32)
     mask, target = apply_handles(cloud.astype(np.float64), box, handles)
     return as_tensors(cloud, target, mask, queries)

@@ -6,14 +6,18 @@ golden-file names of tests/golden/README.md (without the `backward.`/`forward.` 
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Callable, NamedTuple
 
 import torch
 from torch import nn
 
 from .config import Config, DecoderConfig, EncoderConfig
-from .geometry import farthest_point_sampling, gather_points, knn
+from . import geometry
+from .geometry import farthest_point_sampling, gather_points
 from .layers import CrossTransformerBlock, ElementwiseMLP, ResnetBlockFC, TransformerBlock, TransitionDown, mlp2
+
+Knn = Callable[[torch.Tensor, torch.Tensor, int], torch.Tensor]
+"""(queries [B, Q, 3], points [B, N, 3], k) -> indices [B, Q, k] of the k nearest points, nearest first."""
 
 HANDLE_CHANNELS = 4
 """The forward network's extra input channels per point: handle target xyz (masked) and the 0/1 mask."""
@@ -35,10 +39,11 @@ def _record(trace: dict | None, name: str, value: torch.Tensor) -> None:
 class PointTransformerEncoder(nn.Module):
     """`encoder`: PTB, then per stage PAB / ElementwiseMLP / PTB (/ fc1) / ElementwiseMLP, then final PTBs."""
 
-    def __init__(self, cfg: EncoderConfig, deform: bool):
+    def __init__(self, cfg: EncoderConfig, deform: bool, knn: Knn | None = None):
         super().__init__()
         self.cfg = cfg
         self.deform = deform
+        self.knn = knn or geometry.knn
         d, r = cfg.d_transformer, cfg.d_reduced
         self.fc_middle = mlp2(d, d)
         if deform:
@@ -66,7 +71,7 @@ class PointTransformerEncoder(nn.Module):
         _record(trace, "input", cloud)
         xyz = cloud[..., :3]
         # Both networks' first block uses nneighbor_reduced (the pos-only one too: matched against release-small).
-        neighbours = knn(xyz, xyz, cfg.nneighbor_reduced)
+        neighbours = self.knn(xyz, xyz, cfg.nneighbor_reduced)
         features = self.enc_sdf(cloud[..., 3:]) if self.deform else None
         f = self.transformer_begin(xyz, features, neighbours)
         _record(trace, "knn.transformer_begin", neighbours)
@@ -74,7 +79,7 @@ class PointTransformerEncoder(nn.Module):
 
         for t in range(cfg.nstages):
             centres = farthest_point_sampling(xyz, cfg.npoints_per_layer[t + 1])
-            neighbours = knn(gather_points(xyz, centres), xyz, min(cfg.nneighbor, xyz.shape[1]))
+            neighbours = self.knn(gather_points(xyz, centres), xyz, min(cfg.nneighbor, xyz.shape[1]))
             xyz, f = self.transition_downs[t](xyz, f, centres, neighbours)
             _record(trace, f"fps.{t}", centres)
             _record(trace, f"knn.transition_downs.{t}", neighbours)
@@ -83,7 +88,7 @@ class PointTransformerEncoder(nn.Module):
             f = self.elementwise_extras[t](f)
             _record(trace, f"stage.elementwise_extras.{t}", f)
 
-            neighbours = knn(xyz, xyz, min(cfg.nneighbor, xyz.shape[1]))
+            neighbours = self.knn(xyz, xyz, min(cfg.nneighbor, xyz.shape[1]))
             f = self.transformer_downs[t](xyz, f, neighbours)
             _record(trace, f"knn.transformer_downs.{t}", neighbours)
             _record(trace, f"stage.transformer_downs.{t}", f)
@@ -99,7 +104,7 @@ class PointTransformerEncoder(nn.Module):
                 everyone = torch.arange(xyz.shape[1], device=xyz.device)
                 neighbours = everyone.expand(xyz.shape[0], xyz.shape[1], -1)
             else:
-                neighbours = knn(xyz, xyz, min(2 * cfg.nneighbor, xyz.shape[1]))
+                neighbours = self.knn(xyz, xyz, min(2 * cfg.nneighbor, xyz.shape[1]))
                 _record(trace, f"knn.final_transformers.{i}", neighbours)
             f = self.final_transformers[i](xyz, f, neighbours)
             _record(trace, f"stage.final_transformers.{i}", f)
@@ -116,9 +121,10 @@ class PointTransformerEncoder(nn.Module):
 class CrossTransformerDecoder(nn.Module):
     """`decoder`: cross attention to the anchors, then Res-FC blocks conditioned on it; outputs a position."""
 
-    def __init__(self, cfg: DecoderConfig):
+    def __init__(self, cfg: DecoderConfig, knn: Knn | None = None):
         super().__init__()
         self.cfg = cfg
+        self.knn = knn or geometry.knn
         self.ct1 = CrossTransformerBlock(cfg.dim_inp, cfg.dim)
         self.init_enc = nn.Linear(cfg.dim, cfg.hidden_dim)
         self.blocks = nn.ModuleList(ResnetBlockFC(cfg.hidden_dim) for _ in range(cfg.n_blocks))
@@ -127,7 +133,7 @@ class CrossTransformerDecoder(nn.Module):
 
     def forward(self, encoding: Encoding, queries: torch.Tensor, trace: dict | None = None) -> torch.Tensor:
         """queries [B, Q, 3] -> positions [B, Q, out_dim] in the network's target space."""
-        neighbours = knn(queries, encoding.anchors, self.cfg.nneigh)
+        neighbours = self.knn(queries, encoding.anchors, self.cfg.nneigh)
         h = self.ct1(queries, encoding.anchors, encoding.local, encoding.global_, neighbours)
         net = self.init_enc(h)
         for block, fc_c in zip(self.blocks, self.fc_c):
@@ -140,13 +146,14 @@ class CrossTransformerDecoder(nn.Module):
 
 
 class TDNet(nn.Module):
-    """One TD-Net: `TDNet(config, deform=False)` is Ω_b (xyz input), `deform=True` is Ω_f (7 channels)."""
+    """One TD-Net: `TDNet(config, deform=False)` is Ω_b (xyz input), `deform=True` is Ω_f (7 channels).
+    `knn` replaces the reference kNN (geometry.knn, bit parity with Rust) in this network only."""
 
-    def __init__(self, config: Config, deform: bool):
+    def __init__(self, config: Config, deform: bool, knn: Knn | None = None):
         super().__init__()
         self.config = config
-        self.encoder = PointTransformerEncoder(config.encoder, deform)
-        self.decoder = CrossTransformerDecoder(config.decoder)
+        self.encoder = PointTransformerEncoder(config.encoder, deform, knn)
+        self.decoder = CrossTransformerDecoder(config.decoder, knn)
 
     def encode(self, cloud: torch.Tensor, trace: dict | None = None) -> Encoding:
         """cloud [B, N, 3|7] -> Encoding; depends only on the cloud, so compute it once per shape."""
@@ -161,13 +168,14 @@ class TDNet(nn.Module):
 
 
 class NSDP(nn.Module):
-    """The end-to-end model: `model_canonicalize` (Ω_b) then `model_deform` (Ω_f), SPEC section 2 "Pipeline"."""
+    """The end-to-end model: `model_canonicalize` (Ω_b) then `model_deform` (Ω_f), SPEC section 2 "Pipeline".
+    `knn`: as for TDNet (training passes a faster one); every other model keeps the reference's."""
 
-    def __init__(self, config: Config):
+    def __init__(self, config: Config, knn: Knn | None = None):
         super().__init__()
         self.config = config
-        self.model_canonicalize = TDNet(config, deform=False)
-        self.model_deform = TDNet(config, deform=True)
+        self.model_canonicalize = TDNet(config, deform=False, knn=knn)
+        self.model_deform = TDNet(config, deform=True, knn=knn)
 
     def forward(
         self,

@@ -11,7 +11,7 @@ import numpy as np
 
 from .dataset import SPLITS, Dataset
 from .identity import GENERATOR_VERSION
-from .obj import write_obj
+from nsdp_mesh.obj import write_obj
 
 
 def cmd_build(args) -> None:

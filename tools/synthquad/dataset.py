@@ -113,9 +113,16 @@ class Dataset:
     """Identities and motions of one split; identities are built once and cached under `root`."""
 
     def __init__(self, split: str = "train", root: str | Path = "data/synthquad", seed: int = 0,
-                 lazy: bool = False, progress: bool = True, augment: bool | float = False):
+                 lazy: bool = False, progress: bool = True, augment: bool | float = False,
+                 frame_scale: str = "source"):
         """`augment`: True adds TRAIN_ONLY_MOTIONS to the train split as families like the others (each drawn
-        as often as any); a float in (0, 1) draws them for that share of the sequences instead."""
+        as often as any); a float in (0, 1) draws them for that share of the sequences instead.
+        `frame_scale`: "source" (the default) scales both frames of a pair by the source frame's own sigma_1,
+        as `nsdp deform` does; "rest" scales each by the rest pose's, as synthquad did before commit e13a7f6
+        (steps 0-1,852 of the default model's training; docs/MODEL.md)."""
+        if frame_scale not in ("source", "rest"):
+            raise ValueError(f"frame_scale must be 'source' or 'rest', got {frame_scale!r}")
+        self.frame_scale = frame_scale
         self.split = split
         self.identities = split_identities(split)
         self.motions = split_motions(split, bool(augment))
@@ -232,11 +239,15 @@ class Dataset:
         seq = self.sample_sequence(rng)
         t_src, t_tgt = (float(x) for x in rng.uniform(0.0, 1.0, size=2))
         faces = seq.identity.faces
+        canonical, adjacency = self._identity_derived(seq.identity)
+        if self.frame_scale == "rest":
+            source = seq.model(t_src)
+            return Pair(faces, source, canonical, seq.model(t_tgt), regions(source), seq.identity.name,
+                        seq.identity.body_type, seq.motion, (t_src, t_tgt), adjacency)
         src_world, tgt_world = seq.world(t_src), seq.world(t_tgt)
         # Both frames take the SOURCE's own scale, as `nsdp deform` normalises a source by its own sigma_1
         # (SPEC 4) and maps handle targets with the same transform; centroids stay per frame.
         scale = model_scale(src_world, faces)
         source = to_model(src_world, faces, scale)
-        canonical, adjacency = self._identity_derived(seq.identity)
         return Pair(faces, source, canonical, to_model(tgt_world, faces, scale), regions(source),
                     seq.identity.name, seq.identity.body_type, seq.motion, (t_src, t_tgt), adjacency)

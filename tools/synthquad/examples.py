@@ -10,7 +10,7 @@ import numpy as np
 
 from . import motion as mo
 from .dataset import Dataset, Sequence
-from .obj import write_obj
+from nsdp_mesh.obj import write_obj
 from .rig import forward_kinematics, skin
 from .space import REGIONS, model_scale, regions, surface_centroid
 

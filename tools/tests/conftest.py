@@ -1,6 +1,5 @@
-"""Shared fixtures: the release-small reference data and the import path of nsdp_ref."""
+"""Shared fixtures: the release-small reference data (tools/ is on the import path through tools/pyproject.toml's pytest pythonpath)."""
 
-import sys
 from pathlib import Path
 
 import pytest
@@ -9,8 +8,6 @@ TOOLS = Path(__file__).resolve().parents[1]
 REPO = TOOLS.parent
 RELEASE_SMALL = REPO.parent / "shared" / "reference" / "release-small"
 GOLDEN = REPO / "tests" / "golden"
-
-sys.path.insert(0, str(TOOLS))
 
 
 @pytest.fixture(scope="session")

@@ -40,7 +40,6 @@ def test_recorded_attention_sees_the_decoder_weights_and_restores_attend():
     import pytest
     torch = pytest.importorskip("torch")
     layers = pytest.importorskip("nsdp_ref.layers")
-    sys.path.insert(0, str(TOOLS))
     import diagnose
     original = layers.attend
     logits, values = torch.randn(1, 5, 8, 4), torch.randn(1, 5, 8, 4)

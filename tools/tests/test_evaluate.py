@@ -17,12 +17,11 @@ TOOLS = Path(__file__).resolve().parents[1]
 REPO = TOOLS.parent
 NSDP = REPO / "target" / "release" / "nsdp"
 DATA = REPO / "data" / "synthquad"
-sys.path.insert(0, str(TOOLS))
 import evaluate  # noqa: E402
 import tune_refine  # noqa: E402
 from synthquad import split_identities  # noqa: E402
 from synthquad.identity import GENERATOR_VERSION  # noqa: E402
-from synthquad.obj import read_obj  # noqa: E402
+from nsdp_mesh.obj import read_obj  # noqa: E402
 from synthquad.space import model_scale  # noqa: E402
 
 PAIRS = 2

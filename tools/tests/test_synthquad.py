@@ -12,7 +12,7 @@ from synthquad import motion as mo
 from synthquad.examples import validate_handles
 from synthquad.identity import (GENERATOR_VERSION, PER_TYPE, VERTEX_RANGE, build_identity, catalogue, save_identity,
                                 validation_specs)
-from synthquad.obj import read_obj, write_obj
+from nsdp_mesh.obj import read_obj, write_obj
 from synthquad.rig import Pose, forward_kinematics, skin
 from synthquad.skeleton import BODY_TYPES
 from synthquad.skin import mesh_problems

@@ -12,8 +12,8 @@ import pytest
 torch = pytest.importorskip("torch")
 
 TOOLS = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(TOOLS))
-import train  # noqa: E402
+from nsdp_mesh.sampling import sample_surface
+from nsdp_train import batching, batchnorm, checkpoint, config, ema, examples, export, loop, model, schedule, workers
 
 
 # ---------------------------------------------------------------- fakes
@@ -106,12 +106,14 @@ def tiny_config(**train_overrides):
                      "decoder_kwargs": {"dim_inp": 16, "dim": 16, "nneigh": 4, "hidden_dim": 16, "n_blocks": 2,
                                         "out_dim": 3}},
            "train": {"batch_size": 2, "n_surface": 32, "n_space": 32, "val_pairs": 2, "log_every": 1,
-                     "val_every": 2, "stage1_steps": 3, **train_overrides}}
-    return train.complete_config(raw)
+                     "val_every": 2, "stage1_steps": 3,
+                     "resume_precision": "float32",  # exact resumes; the compact state has its own test
+                     **train_overrides}}
+    return config.complete_config(raw)
 
 
 def fake_datasets():
-    return {"train": FakeDataset(), "s1": FakeDataset(), "s2": FakeDataset()}
+    return {"train": FakeDataset(), "val": FakeDataset()}
 
 
 # ---------------------------------------------------------------- sampling
@@ -122,7 +124,7 @@ def test_samples_share_barycentrics_across_poses():
     verts, faces = uv_sphere()
     R, t = rotation(0.7), np.array([0.1, -0.2, 0.3])
     moved = verts.astype(np.float64) @ R.T + t
-    q = train.sample_queries([verts.astype(np.float64), moved], faces, 50, 60, [0.02, 0.1], rng)
+    q = examples.sample_queries([verts.astype(np.float64), moved], faces, 50, 60, [0.02, 0.1], rng)
     np.testing.assert_allclose(q[0] @ R.T + t, q[1], atol=1e-9)
 
 
@@ -131,7 +133,7 @@ def test_space_samples_split_over_sigmas_along_normals():
     verts = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], dtype=np.float64)
     faces = np.array([[0, 1, 2], [0, 2, 3]])
     rng = np.random.default_rng(1)
-    (q,) = train.sample_queries([verts], faces, 100, 20000, [0.02, 0.1], rng)
+    (q,) = examples.sample_queries([verts], faces, 100, 20000, [0.02, 0.1], rng)
     assert np.all(q[:100, 2] == 0)
     assert np.std(q[100:10100, 2]) == pytest.approx(0.02, rel=0.05)
     assert np.std(q[10100:, 2]) == pytest.approx(0.1, rel=0.05)
@@ -141,7 +143,7 @@ def test_space_samples_split_over_sigmas_along_normals():
 def test_surface_sampling_is_area_weighted():
     verts = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 0], [3, 0, 0], [0, 3, 0]], dtype=np.float64)
     faces = np.array([[0, 1, 2], [3, 4, 5]])  # areas 0.5 and 4.5
-    fidx, bary = train.sample_surface(verts, faces, 20000, np.random.default_rng(2))
+    fidx, bary = sample_surface(verts, faces, 20000, np.random.default_rng(2))
     assert np.mean(fidx == 1) == pytest.approx(0.9, abs=0.01)
     assert np.allclose(bary.sum(1), 1) and bary.min() >= 0
 
@@ -149,13 +151,13 @@ def test_surface_sampling_is_area_weighted():
 def test_cloud_sample_is_handle_iff_all_three_vertices_are():
     faces = np.array([[0, 1, 2], [1, 2, 3], [2, 3, 4]])
     vmask = np.array([True, True, True, True, False])
-    assert train.cloud_handle_mask(faces, np.array([0, 1, 2, 0]), vmask).tolist() == [True, True, False, True]
+    assert examples.cloud_handle_mask(faces, np.array([0, 1, 2, 0]), vmask).tolist() == [True, True, False, True]
 
 
 def test_release_handles_are_head_tail_feet():
     regions = regions_of(uv_sphere()[0])
     expected = regions["head"] | regions["tail"] | regions["feet"]
-    assert np.array_equal(train.release_handles(regions), expected)
+    assert np.array_equal(examples.release_handles(regions), expected)
 
 
 def test_at_least_half_of_pairs_use_release_handles_and_the_rest_vary():
@@ -164,7 +166,7 @@ def test_at_least_half_of_pairs_use_release_handles_and_the_rest_vary():
     pair = FakePair(rng)
     kinds, masks = [], set()
     for _ in range(400):
-        mask, kind = train.choose_handles(pair, rng, cfg)
+        mask, kind = examples.choose_handles(pair, rng, cfg)
         assert mask.any()
         kinds.append(kind)
         if kind == "random":
@@ -176,14 +178,14 @@ def test_at_least_half_of_pairs_use_release_handles_and_the_rest_vary():
 def test_a_config_with_a_base_keeps_its_model_and_overrides_train_keys(tmp_path):
     for cpu_name, gpu_name in [("small", "small-gpu"), ("small-a192", "small-a192-gpu"),
                                ("small-a256", "small-a256-gpu")]:
-        cpu = train.load_config(train.TOOLS / "train_config" / f"{cpu_name}.yaml")
-        gpu = train.load_config(train.TOOLS / "train_config" / f"{gpu_name}.yaml")
+        cpu = config.load_config(TOOLS / "train_config" / f"{cpu_name}.yaml")
+        gpu = config.load_config(TOOLS / "train_config" / f"{gpu_name}.yaml")
         assert gpu["model"] == cpu["model"] and gpu["name"] == cpu["name"]
         assert gpu["train"]["data_workers"] > 0 and gpu["train"]["lr_restart"] == cpu["train"]["lr_restart"]
         assert gpu["train"]["batch_size"] > cpu["train"]["batch_size"]
     (tmp_path / "bad.yaml").write_text("base: ../x.yaml\nmodel: {}\n")
-    with pytest.raises(ValueError, match="only name and train"):
-        train.load_config(tmp_path / "bad.yaml")
+    with pytest.raises(ValueError, match="may set only name, model_overrides and train"):
+        config.load_config(tmp_path / "bad.yaml")
 
 
 def test_config_refuses_less_than_half_release_handles_and_unknown_keys():
@@ -197,8 +199,8 @@ def test_example_appends_handle_vertices_with_their_targets():
     cfg = tiny_config()["train"]
     rng = np.random.default_rng(4)
     pair = FakePair(rng)
-    vmask = train.release_handles(pair.regions)
-    ex = train.make_example(pair, rng, cfg, 64, vmask)
+    vmask = examples.release_handles(pair.regions)
+    ex = examples.make_example(pair, rng, cfg, 64, vmask)
     n_handles = int(vmask.sum())
     assert len(ex["cloud_source"]) == 64 + n_handles
     np.testing.assert_allclose(ex["cloud_target"][64:], pair.target[vmask], atol=1e-6)
@@ -211,8 +213,8 @@ def test_handle_queries_are_handle_vertices_in_all_three_poses_and_have_their_ow
     cfg = tiny_config(n_handle_queries=10, w_handle=3.0)["train"]
     rng = np.random.default_rng(5)
     pair = FakePair(rng)
-    vmask = train.release_handles(pair.regions)
-    ex = train.make_example(pair, rng, cfg, 64, vmask)
+    vmask = examples.release_handles(pair.regions)
+    ex = examples.make_example(pair, rng, cfg, 64, vmask)
     assert ex["query_source"].shape == (64 + 10, 3) and ex["n_handle"] == 10
     handles = {name: getattr(pair, name)[vmask] for name in ["source", "canonical", "target"]}
     for name in handles:  # each handle query is a handle vertex, the same vertex in every pose
@@ -220,27 +222,27 @@ def test_handle_queries_are_handle_vertices_in_all_three_poses_and_have_their_ow
         assert d.min(axis=1).max() < 1e-6
         assert (d.argmin(axis=1) == np.linalg.norm(ex["query_source"][-10:, None] - handles["source"][None],
                                                   axis=-1).argmin(axis=1)).all()
-    batch = train.collate([ex, train.make_example(pair, rng, cfg, 64, vmask)], rng)
+    batch = batching.collate([ex, examples.make_example(pair, rng, cfg, 64, vmask)], rng)
     pred = batch["query_target"].clone()
     pred[:, -10:] += 0.1  # a miss on the handle rows only
-    surface, space, handle = train.squared_error(pred, batch["query_target"], 32, 10)
+    surface, space, handle = model.squared_error(pred, batch["query_target"], 32, 10)
     assert surface == 0 and space == 0 and abs(handle.item() - 0.03) < 1e-6
-    assert abs(train.weighted(cfg, surface, space, handle).item() - 0.09) < 1e-6
-    _, terms = train.stage2_losses(FakeNSDP(), batch, cfg)
+    assert abs(model.weighted(cfg, surface, space, handle).item() - 0.09) < 1e-6
+    _, terms = model.stage2_losses(FakeNSDP(), batch, cfg)
     assert "e2e_handle" in terms
 
 
 def test_collate_pads_with_own_points_and_builds_seven_channel_input():
     cfg = tiny_config()["train"]
     rng = np.random.default_rng(5)
-    examples = [train.make_example(FakePair(rng), rng, cfg, 64) for _ in range(3)]
-    batch = train.collate(examples, rng)
-    longest = max(len(e["cloud_mask"]) for e in examples)
+    exs = [examples.make_example(FakePair(rng), rng, cfg, 64) for _ in range(3)]
+    batch = batching.collate(exs, rng)
+    longest = max(len(e["cloud_mask"]) for e in exs)
     assert batch["cloud_source"].shape == (3, longest, 3)
-    for b, e in enumerate(examples):
+    for b, e in enumerate(exs):
         own = {tuple(p) for p in e["cloud_source"].tolist()}
         assert {tuple(p) for p in batch["cloud_source"][b].tolist()} <= own
-    x = train.forward_input(batch["cloud_canonical"], batch["cloud_target"], batch["cloud_mask"])
+    x = model.forward_input(batch["cloud_canonical"], batch["cloud_target"], batch["cloud_mask"])
     assert x.shape == (3, longest, 7)
     m = batch["cloud_mask"][..., 0] > 0
     assert torch.all(x[..., 3:6][~m] == 0) and torch.equal(x[..., 3:6][m], batch["cloud_target"][m])
@@ -250,7 +252,7 @@ def test_collate_pads_with_own_points_and_builds_seven_channel_input():
 
 def run_trainer(tmp_path, name, steps, cfg=None, forced=None):
     cfg = cfg or tiny_config()
-    trainer = train.Trainer(cfg, tmp_path / name, fake_datasets(), model_factory=FakeNSDP,
+    trainer = loop.Trainer(cfg, tmp_path / name, fake_datasets(), model_factory=FakeNSDP,
                             forced_stage=forced, log=lambda *_: None)
     trainer.run(max_steps=steps)
     return trainer
@@ -262,10 +264,11 @@ def train_losses(run_dir):
 
 
 def test_resume_continues_exactly_where_it_stopped(tmp_path):
-    """Two runs of 3 + 3 steps (checkpoint between) log the same losses as one run of 6."""
-    run_trainer(tmp_path, "whole", 6)
-    run_trainer(tmp_path, "split", 3)
-    resumed = run_trainer(tmp_path, "split", 6)
+    """Two runs of 3 + 3 steps (an exact float32 checkpoint between) log the same losses as one run of 6."""
+    cfg = tiny_config(resume_precision="float32")
+    run_trainer(tmp_path, "whole", 6, cfg)
+    run_trainer(tmp_path, "split", 3, cfg)
+    resumed = run_trainer(tmp_path, "split", 6, cfg)
     assert resumed.state["step"] == 6 and resumed.state["stage"] == 2
     whole, split = train_losses(tmp_path / "whole"), train_losses(tmp_path / "split")
     assert [s for s, _ in split] == [1, 2, 3, 4, 5, 6]
@@ -275,13 +278,13 @@ def test_resume_continues_exactly_where_it_stopped(tmp_path):
 def test_init_from_continues_another_run_under_a_new_config(tmp_path):
     pytest.importorskip("nsdp_ref")
     old = tiny_config()
-    first = train.Trainer(old, tmp_path / "old", fake_datasets(), log=lambda *_: None)
+    first = loop.Trainer(old, tmp_path / "old", fake_datasets(), log=lambda *_: None)
     first.run(max_steps=2)
     new = tiny_config()
     new["model"]["encoder_kwargs"]["npoints_per_layer"] = [64, 16, 12]  # more anchors, same tensors
     with pytest.raises(SystemExit, match="model config differs"):
-        train.Trainer(new, tmp_path / "old", fake_datasets(), log=lambda *_: None)
-    second = train.Trainer(new, tmp_path / "new", fake_datasets(), log=lambda *_: None,
+        loop.Trainer(new, tmp_path / "old", fake_datasets(), log=lambda *_: None)
+    second = loop.Trainer(new, tmp_path / "new", fake_datasets(), log=lambda *_: None,
                            init_from=tmp_path / "old" / "last.pt")
     assert second.state["step"] == 2
     for a, b in zip(first.model.state_dict().values(), second.model.state_dict().values()):
@@ -289,13 +292,13 @@ def test_init_from_continues_another_run_under_a_new_config(tmp_path):
     records = [json.loads(l) for l in (tmp_path / "new" / "log.jsonl").read_text().splitlines()]
     assert [r["kind"] for r in records].count("train") == 2 and records[-1]["kind"] == "init"
     second.run(max_steps=3)
-    again = train.Trainer(new, tmp_path / "new", fake_datasets(), log=lambda *_: None,
+    again = loop.Trainer(new, tmp_path / "new", fake_datasets(), log=lambda *_: None,
                           init_from=tmp_path / "old" / "last.pt")  # its own last.pt wins
     assert again.state["step"] == 3
     wider = tiny_config()
     wider["model"]["decoder_kwargs"]["hidden_dim"] = 24
     with pytest.raises(SystemExit, match="do not fit"):
-        train.Trainer(wider, tmp_path / "wider", fake_datasets(), log=lambda *_: None,
+        loop.Trainer(wider, tmp_path / "wider", fake_datasets(), log=lambda *_: None,
                       init_from=tmp_path / "old" / "last.pt")
 
 
@@ -310,24 +313,24 @@ def test_widen_starts_from_the_same_function_and_then_trains(tmp_path):
     """--init-from with --widen: more channels everywhere, the same outputs (BatchNorm on batch statistics
     and on running ones), Adam moments of the new shapes, and training goes on from the same step."""
     pytest.importorskip("nsdp_ref")
-    first = train.Trainer(tiny_config(), tmp_path / "old", fake_datasets(), log=lambda *_: None)
+    first = loop.Trainer(tiny_config(), tmp_path / "old", fake_datasets(), log=lambda *_: None)
     first.run(max_steps=4)  # into stage 2, so BatchNorm statistics and Adam moments are not the initial ones
-    wide = train.Trainer(wider_tiny_config(), tmp_path / "wide", fake_datasets(), log=lambda *_: None,
+    wide = loop.Trainer(wider_tiny_config(), tmp_path / "wide", fake_datasets(), log=lambda *_: None,
                          init_from=tmp_path / "old" / "last.pt", widen=True)
     assert wide.state["step"] == 4 and wide.state["widened_at"] == 4
-    assert "encoder 8/16, decoder 16/16/16" in train.trained_on(wide.cfg, wide.state)
+    assert "encoder 8/16, decoder 16/16/16" in export.trained_on(wide.cfg, wide.state)
     old_shape = first.model.state_dict()["model_deform.decoder.fc_out.weight"].shape
     assert wide.model.state_dict()["model_deform.decoder.fc_out.weight"].shape[1] > old_shape[1]
-    batch = train.to_tensors(train.batch_arrays(FakeDataset(), np.random.default_rng(3), wide.tcfg, 64))
+    batch = batching.to_tensors(batching.batch_arrays(FakeDataset(), np.random.default_rng(3), wide.tcfg, 64))
     for mode in ["eval", "train"]:
         for m in (first.model, wide.model):
             getattr(m, mode)()
-        for a, b in zip(train.end_to_end(first.model, batch), train.end_to_end(wide.model, batch)):
+        for a, b in zip(model.end_to_end(first.model, batch), model.end_to_end(wide.model, batch)):
             assert a.abs().max() > 0.01
             torch.testing.assert_close(b, a, rtol=1e-5, atol=1e-5)
-    with train.swapped_in(first.model, first.ema), train.swapped_in(wide.model, wide.ema):
+    with ema.swapped_in(first.model, first.ema), ema.swapped_in(wide.model, wide.ema):
         first.model.eval(), wide.model.eval()
-        torch.testing.assert_close(train.end_to_end(wide.model, batch)[1], train.end_to_end(first.model, batch)[1],
+        torch.testing.assert_close(model.end_to_end(wide.model, batch)[1], model.end_to_end(first.model, batch)[1],
                                    rtol=1e-5, atol=1e-5)
     with_moments = [p for p in wide.model.parameters() if "exp_avg_sq" in wide.optimizer.state[p]]
     assert len(with_moments) > 50
@@ -340,23 +343,23 @@ def test_widen_starts_from_the_same_function_and_then_trains(tmp_path):
     w = wide.model.state_dict()["model_deform.decoder.fc_out.weight"]
     assert w[:, old_shape[1]:].abs().max() > 0
     with pytest.raises(SystemExit, match="cannot widen"):
-        train.Trainer(tiny_config(), tmp_path / "narrow", fake_datasets(), log=lambda *_: None,
+        loop.Trainer(tiny_config(), tmp_path / "narrow", fake_datasets(), log=lambda *_: None,
                       init_from=tmp_path / "wide" / "last.pt", widen=True)
-    grouped = train.Trainer(tiny_config(lr_mult={"decoder.ct1.fc_delta.0.weight": 10.0}), tmp_path / "grouped",
+    grouped = loop.Trainer(tiny_config(lr_mult={"decoder.ct1.fc_delta.0.weight": 10.0}), tmp_path / "grouped",
                             fake_datasets(), log=lambda *_: None)
     grouped.run(max_steps=4)
     with pytest.raises(SystemExit, match="widen a checkpoint saved without lr_mult"):
-        train.Trainer(wider_tiny_config(), tmp_path / "wide2", fake_datasets(), log=lambda *_: None,
+        loop.Trainer(wider_tiny_config(), tmp_path / "wide2", fake_datasets(), log=lambda *_: None,
                       init_from=tmp_path / "grouped" / "last.pt", widen=True)
 
 
 def test_lr_mult_trains_named_parameters_faster_and_takes_over_a_one_group_checkpoint(tmp_path):
     pytest.importorskip("nsdp_ref")
-    first = train.Trainer(tiny_config(), tmp_path / "old", fake_datasets(), log=lambda *_: None)
+    first = loop.Trainer(tiny_config(), tmp_path / "old", fake_datasets(), log=lambda *_: None)
     first.run(max_steps=4)
     suffix = "decoder.ct1.fc_delta.0.weight"
     boosted = tiny_config(lr_mult={suffix: 10.0})
-    second = train.Trainer(boosted, tmp_path / "new", fake_datasets(), log=lambda *_: None,
+    second = loop.Trainer(boosted, tmp_path / "new", fake_datasets(), log=lambda *_: None,
                            init_from=tmp_path / "old" / "last.pt")
     assert [len(g["params"]) for g in second.optimizer.param_groups][1] == 2  # one per network
     old_params, new_params = dict(first.model.named_parameters()), dict(second.model.named_parameters())
@@ -367,28 +370,28 @@ def test_lr_mult_trains_named_parameters_faster_and_takes_over_a_one_group_check
     second.step()
     normal, fast = second.optimizer.param_groups
     assert fast["lr"] == pytest.approx(10.0 * normal["lr"]) and normal["lr"] > 0
-    assert "decoder.ct1.fc_delta.0.weight at 10x the lr" in train.trained_on(second.cfg, second.state)
+    assert "decoder.ct1.fc_delta.0.weight at 10x the lr" in export.trained_on(second.cfg, second.state)
     second.save()
-    again = train.Trainer(boosted, tmp_path / "new", fake_datasets(), log=lambda *_: None)  # its own groups
+    again = loop.Trainer(boosted, tmp_path / "new", fake_datasets(), log=lambda *_: None)  # its own groups
     assert again.state["step"] == 5
     with pytest.raises(SystemExit, match="no parameter name ends with"):
-        train.Trainer(tiny_config(lr_mult={"nonesuch.weight": 2.0}), tmp_path / "bad", fake_datasets(),
+        loop.Trainer(tiny_config(lr_mult={"nonesuch.weight": 2.0}), tmp_path / "bad", fake_datasets(),
                       log=lambda *_: None)
 
 
 def test_data_workers_hand_out_the_batches_of_their_steps_in_order():
     tcfg = tiny_config(data_workers=2)["train"]
-    prefetch = train.Prefetcher(FakeDataset(), tcfg, 64, 2, start=5)
+    prefetch = workers.Prefetcher(FakeDataset(), tcfg, 64, 2, start=5)
     try:
         got = [prefetch.get() for _ in range(3)]
     finally:
         prefetch.close()
     for step, batch in zip([5, 6, 7], got):
-        want = train.to_tensors(train.batch_arrays_for_step(FakeDataset(), tcfg, 64, step))
+        want = batching.to_tensors(batching.batch_arrays_for_step(FakeDataset(), tcfg, 64, step))
         assert batch.keys() == want.keys()
         for k, v in want.items():
             assert torch.equal(batch[k], v) if torch.is_tensor(v) else batch[k] == v, (step, k)
-    a, b = (train.batch_arrays_for_step(FakeDataset(), tcfg, 64, k)["cloud_source"] for k in (5, 6))
+    a, b = (batching.batch_arrays_for_step(FakeDataset(), tcfg, 64, k)["cloud_source"] for k in (5, 6))
     assert not np.array_equal(a, b)
 
 
@@ -403,35 +406,36 @@ def test_a_run_with_data_workers_resumes_on_the_batch_of_its_step(tmp_path):
 
 def test_checkpoint_holds_model_optimizer_step_rng_and_config(tmp_path):
     run_trainer(tmp_path, "r", 2)
-    blob = train.load_checkpoint(tmp_path / "r" / "last.pt")
+    blob = checkpoint.load_checkpoint(tmp_path / "r" / "last.pt")
     assert set(blob) >= {"model_state_dict", "optimizer", "state", "numpy_rng", "torch_rng", "config"}
     assert blob["state"]["step"] == 2
     assert json.loads(blob["config"])["name"] == "tiny"
     vals = [json.loads(l) for l in (tmp_path / "r" / "log.jsonl").read_text().splitlines()]
     val = [v for v in vals if v["kind"] == "val"]
-    assert val and {"s1_l2", "s2_l2", "s2_free_l2"} <= set(val[0])
-    text = train.summary(tmp_path / "r")
+    assert val and {"val_l2", "val_free_l2", "score"} <= set(val[0])
+    assert not any(k.startswith(("s1", "s2")) for k in val[0])  # S1/S2 are never read in training
+    text = export.summary(tmp_path / "r")
     assert "step 2, stage 1" in text and "| 2 | 1 |" in text and "no deformation" in text
 
 
 def test_stage_schedule_and_forced_stage():
     t = tiny_config()["train"]
-    assert [train.stage_for(s, None, t) for s in [0, 2, 3, 10]] == [1, 1, 2, 2]
-    assert train.stage_for(0, 2, t) == 2 and train.stage_for(100, 1, t) == 1
+    assert [schedule.stage_for(s, None, t) for s in [0, 2, 3, 10]] == [1, 1, 2, 2]
+    assert schedule.stage_for(0, 2, t) == 2 and schedule.stage_for(100, 1, t) == 1
 
 
 def test_learning_rate_is_constant_by_default_and_halves_when_asked():
     t = tiny_config(stage1_steps=100)["train"]
-    assert train.learning_rate(0, 1, t) == train.learning_rate(99, 1, t) == t["lr"]
-    assert train.learning_rate(150, 2, t) == t["lr_stage2"]
+    assert schedule.learning_rate(0, 1, t) == schedule.learning_rate(99, 1, t) == t["lr"]
+    assert schedule.learning_rate(150, 2, t) == t["lr_stage2"]
     t = tiny_config(stage1_steps=100, lr_halve_every=40)["train"]
-    assert [train.learning_rate(s, 1, t) / t["lr"] for s in [0, 39, 40, 80]] == [1, 1, 0.5, 0.25]
-    assert train.learning_rate(100, 2, t) == t["lr_stage2"] and train.learning_rate(140, 2, t) == t["lr_stage2"] / 2
+    assert [schedule.learning_rate(s, 1, t) / t["lr"] for s in [0, 39, 40, 80]] == [1, 1, 0.5, 0.25]
+    assert schedule.learning_rate(100, 2, t) == t["lr_stage2"] and schedule.learning_rate(140, 2, t) == t["lr_stage2"] / 2
     t = tiny_config(stage1_steps=100, lr_halve_every=40, lr_restart=[200, 1e-3])["train"]
-    assert train.learning_rate(199, 2, t) == t["lr_stage2"] / 4
-    assert [train.learning_rate(s, 2, t) for s in [200, 239, 240]] == [1e-3, 1e-3, 5e-4]
+    assert schedule.learning_rate(199, 2, t) == t["lr_stage2"] / 4
+    assert [schedule.learning_rate(s, 2, t) for s in [200, 239, 240]] == [1e-3, 1e-3, 5e-4]
     t = tiny_config(stage1_steps=100, lr_halve_every=40, lr_restart=[[300, 2e-3], [200, 1e-3]])["train"]
-    assert [train.learning_rate(s, 2, t) for s in [199, 200, 240, 299, 300, 340]] == \
+    assert [schedule.learning_rate(s, 2, t) for s in [199, 200, 240, 299, 300, 340]] == \
         [t["lr_stage2"] / 4, 1e-3, 5e-4, 2.5e-4, 2e-3, 1e-3]
 
 
@@ -439,7 +443,7 @@ def test_frozen_batchnorm_trains_the_inference_function(tmp_path):
     """From freeze_bn_step on, BatchNorm layers run in eval mode (running stats unchanged) while training."""
     pytest.importorskip("nsdp_ref")
     cfg = tiny_config(stage1_steps=10, freeze_bn_step=1)
-    trainer = train.Trainer(cfg, tmp_path / "bn", fake_datasets(), log=lambda *_: None)
+    trainer = loop.Trainer(cfg, tmp_path / "bn", fake_datasets(), log=lambda *_: None)
     trainer.step()
     bns = [m for m in trainer.model.modules() if isinstance(m, torch.nn.BatchNorm1d)]
     assert bns and all(m.training for m in bns)
@@ -454,15 +458,15 @@ def test_stage1_trains_networks_separately():
     """Stage 1's backward loss does not reach the forward net and vice versa (GT canonical feeds it)."""
     cfg = tiny_config()
     rng = np.random.default_rng(6)
-    batch = train.collate([train.make_example(FakePair(rng), rng, cfg["train"], 64) for _ in range(2)], rng)
-    model = FakeNSDP()
-    _, terms = train.stage1_losses(model, batch, cfg["train"])
+    batch = batching.collate([examples.make_example(FakePair(rng), rng, cfg["train"], 64) for _ in range(2)], rng)
+    net = FakeNSDP()
+    _, terms = model.stage1_losses(net, batch, cfg["train"])
     (terms["backward_surface"] + terms["backward_space"]).backward()
-    assert all(p.grad is None for p in model.model_deform.parameters())
-    model.zero_grad(set_to_none=True)
-    _, terms = train.stage2_losses(model, batch, cfg["train"])
+    assert all(p.grad is None for p in net.model_deform.parameters())
+    net.zero_grad(set_to_none=True)
+    _, terms = model.stage2_losses(net, batch, cfg["train"])
     terms["e2e_surface"].backward()
-    assert all(p.grad is not None for p in model.model_canonicalize.parameters())
+    assert all(p.grad is not None for p in net.model_canonicalize.parameters())
 
 
 def test_training_reduces_the_loss(tmp_path):
@@ -481,7 +485,7 @@ def test_reference_model_trains_a_step(tmp_path):
     """The real TD-Nets under the recipe: one step of each stage runs and gives finite losses."""
     pytest.importorskip("nsdp_ref")
     cfg = tiny_config(stage1_steps=1)
-    trainer = train.Trainer(cfg, tmp_path / "ref", fake_datasets(), log=lambda *_: None)
+    trainer = loop.Trainer(cfg, tmp_path / "ref", fake_datasets(), log=lambda *_: None)
     for _ in range(2):
         terms = trainer.step()
         assert all(np.isfinite(v) for v in terms.values())
@@ -492,28 +496,28 @@ def test_fast_knn_finds_the_reference_neighbours():
     geometry = pytest.importorskip("nsdp_ref.geometry")
     g = torch.Generator().manual_seed(7)
     queries, points = torch.randn(2, 1500, 3, generator=g), torch.randn(2, 700, 3, generator=g)
-    fast, ref = train.fast_knn(queries, points, 10), geometry.knn(queries, points, 10)
+    fast, ref = model.fast_knn(queries, points, 10), geometry.knn(queries, points, 10)
     same_set = (fast.sort(-1).values == ref.sort(-1).values).all(-1)
     assert same_set.float().mean() >= 0.999  # rounding may swap a near-tie at the k-th place
     # self-neighbours of a cloud come first, as the encoder's blocks expect
-    assert torch.equal(train.fast_knn(points, points, 1)[..., 0], torch.arange(700).expand(2, 700))
+    assert torch.equal(model.fast_knn(points, points, 1)[..., 0], torch.arange(700).expand(2, 700))
 
 
 def test_export_writes_a_model_file_naming_data_recipe_and_steps(tmp_path):
     modelfile = pytest.importorskip("nsdp_ref.modelfile")
     cfg = tiny_config(stage1_steps=1)
-    trainer = train.Trainer(cfg, tmp_path / "run", fake_datasets(), log=lambda *_: None)
+    trainer = loop.Trainer(cfg, tmp_path / "run", fake_datasets(), log=lambda *_: None)
     trainer.run(max_steps=2)
     out = tmp_path / "m.safetensors"
-    train.export(tmp_path / "run", out, train_dataset=FakeDataset())
-    model, meta = modelfile.load_model(str(out))
+    export.export(tmp_path / "run", out, train_dataset=FakeDataset(), which="last")
+    loaded, meta = modelfile.load_model(str(out))
     assert "synthquad" in meta["nsdp.trained_on"] and "stage 2 (end to end) 1 steps" in meta["nsdp.trained_on"]
     assert "recalibrated" in meta["nsdp.trained_on"]
     state = trainer.model.state_dict()
-    exported = model.state_dict()
+    exported = loaded.state_dict()
     for name, p in trainer.model.named_parameters():
         assert torch.equal(exported[name], p.detach()), name
-    resumed = train.Trainer(cfg, tmp_path / "run", fake_datasets(), log=lambda *_: None)
+    resumed = loop.Trainer(cfg, tmp_path / "run", fake_datasets(), log=lambda *_: None)
     assert resumed.state["step"] == 2 and resumed.state["stage"] == 2
     for name, tensor in resumed.model.state_dict().items():
         assert torch.equal(tensor, state[name]), name
@@ -522,7 +526,7 @@ def test_export_writes_a_model_file_naming_data_recipe_and_steps(tmp_path):
 def test_moving_average_of_the_weights_is_kept_resumed_validated_and_exported(tmp_path):
     modelfile = pytest.importorskip("nsdp_ref.modelfile")
     cfg = tiny_config(stage1_steps=1, ema_decay=0.5, val_every=1000)
-    trainer = train.Trainer(cfg, tmp_path / "run", fake_datasets(), log=lambda *_: None)
+    trainer = loop.Trainer(cfg, tmp_path / "run", fake_datasets(), log=lambda *_: None)
     start = {n: p.detach().clone() for n, p in trainer.model.named_parameters()}
     trainer.step()
     after_one = {n: p.detach().clone() for n, p in trainer.model.named_parameters()}
@@ -534,10 +538,10 @@ def test_moving_average_of_the_weights_is_kept_resumed_validated_and_exported(tm
     assert all(torch.equal(p, raw[n]) for n, p in trainer.model.named_parameters())
     assert json.loads((tmp_path / "run" / "log.jsonl").read_text().splitlines()[-1])["weights"] == "ema"
     trainer.save()
-    resumed = train.Trainer(cfg, tmp_path / "run", fake_datasets(), log=lambda *_: None)
+    resumed = loop.Trainer(cfg, tmp_path / "run", fake_datasets(), log=lambda *_: None)
     assert all(torch.equal(resumed.ema[n], trainer.ema[n]) for n in raw)
     out = tmp_path / "m.safetensors"
-    train.export(tmp_path / "run", out, train_dataset=FakeDataset())
+    export.export(tmp_path / "run", out, train_dataset=FakeDataset())
     model, meta = modelfile.load_model(str(out))
     assert "moving average (decay 0.5)" in meta["nsdp.trained_on"]
     exported = model.state_dict()
@@ -548,13 +552,148 @@ def test_moving_average_of_the_weights_is_kept_resumed_validated_and_exported(tm
 def test_calibrated_batchnorm_makes_eval_mode_match_train_mode_on_the_calibration_batch():
     pytest.importorskip("nsdp_ref")
     cfg = tiny_config(calib_pairs=6)
-    model = train.build_model(cfg)
-    batch = train.calibration_batch(cfg["train"], 64, FakeDataset())
-    model.train()
+    net = model.build_model(cfg)
+    batch = batchnorm.calibration_batch(cfg["train"], 64, FakeDataset())
+    net.train()
     with torch.no_grad():
-        _, trained = train.end_to_end(model, batch)
-    train.calibrate_batchnorm(model, batch)
-    model.eval()
+        _, trained = model.end_to_end(net, batch)
+    batchnorm.calibrate_batchnorm(net, batch)
+    net.eval()
     with torch.no_grad():
-        _, inferred = train.end_to_end(model, batch)
+        _, inferred = model.end_to_end(net, batch)
     torch.testing.assert_close(inferred, trained, rtol=1e-4, atol=1e-4)
+
+
+# ---------------------------------------------------------------- issue 19: recipe, selection, resume state
+
+RECIPE = TOOLS / "train_config" / "default-recipe.yaml"
+
+
+def test_the_default_recipe_ends_in_the_default_runs_config_at_the_documented_stage_steps():
+    """The recipe's last stage is runs/small-a256's config (the default model's run), and its stage boundaries
+    are the steps docs/MODEL.md names (and the runs' logs show: init records at 11,267 and 27,604)."""
+    from nsdp_train.recipe import load_recipe, stage_index
+    stages = load_recipe(RECIPE)
+    assert [s["start"] for s in stages] == [0, 1853, 4537, 5925, 11000, 11267, 11387, 12201, 15765, 18755,
+                                            23352, 27604]
+    run = json.loads((TOOLS.parent / "runs" / "small-a256" / "config.json").read_text())
+    last = stages[-1]["cfg"]
+    assert last["model"] == run["model"]
+    new_keys = {"frame_scale", "knn", "val_split", "resume_precision"}  # added since; their defaults
+    assert {k: v for k, v in last["train"].items() if k not in new_keys} == run["train"]
+    assert last["train"]["frame_scale"] == "source" and last["train"]["knn"] == "product"
+    a192 = json.loads((TOOLS.parent / "runs" / "small-a192" / "config.json").read_text())
+    assert stages[stage_index(stages, 27603)]["cfg"]["model"] == a192["model"]
+    small = json.loads((TOOLS.parent / "runs" / "small" / "config.json").read_text())
+    assert stages[stage_index(stages, 18754)]["cfg"]["model"] == small["model"]
+    assert stages[0]["cfg"]["model"]["encoder_kwargs"]["npoints_per_layer"] == [1024, 192, 64]
+    assert stage_index(stages, 10 ** 9) == len(stages) - 1  # the last stage trains on
+
+
+def test_recipe_stages_name_only_their_changes(tmp_path):
+    from nsdp_train.recipe import load_recipe
+    (tmp_path / "r.yaml").write_text("stages:\n  - {until: 2, model: {encoder_kwargs: {a: 1}, decoder_kwargs: {}}}\n"
+                                     "  - {until: 4, model: {encoder_kwargs: {a: 2}, decoder_kwargs: {}}}\n")
+    with pytest.raises(ValueError, match="model_overrides"):
+        load_recipe(tmp_path / "r.yaml")
+    (tmp_path / "r.yaml").write_text("stages:\n  - {until: 2, model: {encoder_kwargs: {a: 1, b: 1}, decoder_kwargs: {}},"
+                                     " train: {lr: 0.1}}\n"
+                                     "  - {model_overrides: {encoder_kwargs: {a: 2}}, train: {seed: 3}}\n")
+    first, second = load_recipe(tmp_path / "r.yaml")
+    assert second["cfg"]["model"]["encoder_kwargs"] == {"a": 2, "b": 1}
+    assert second["cfg"]["train"]["lr"] == 0.1 and second["cfg"]["train"]["seed"] == 3
+    assert second["start"] == 2 and second["until"] is None
+
+
+def test_a_recipe_run_hands_over_between_stages_and_resumes(tmp_path):
+    """Stage 2 changes the anchors (no tensor shape) and a train key; the run resumes where it stopped."""
+    from nsdp_train.recipe import RecipeRun, load_recipe
+    cfg = tiny_config(resume_precision="float32")
+    recipe = {"name": "tiny", "stages": [
+        {"name": "a", "until": 2, "model": cfg["model"], "train": {k: cfg["train"][k] for k in
+                                                                   ("batch_size", "n_surface", "n_space", "val_pairs",
+                                                                    "log_every", "val_every", "stage1_steps",
+                                                                    "resume_precision")}},
+        {"name": "b", "model_overrides": {"encoder_kwargs": {"npoints_per_layer": [64, 16, 12]}},
+         "train": {"lr": 1e-4}}]}
+    import yaml
+    (tmp_path / "r.yaml").write_text(yaml.safe_dump(recipe))
+    stages = load_recipe(tmp_path / "r.yaml")
+    run = RecipeRun(stages, tmp_path / "run", log=lambda *_: None, open_datasets=lambda _t: fake_datasets())
+    assert run.run(max_steps=3) == 3
+    assert RecipeRun(stages, tmp_path / "run", log=lambda *_: None,
+                     open_datasets=lambda _t: fake_datasets()).run(max_steps=4) == 4
+    records = [json.loads(l) for l in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    assert [(r["step"], r["name"]) for r in records if r["kind"] == "stage"] == [(0, "a"), (2, "b")]
+    assert [r["step"] for r in records if r["kind"] == "train"] == [1, 2, 3, 4]
+    assert [r["lr"] for r in records if r["kind"] == "train"] == [cfg["train"]["lr"]] * 2 + [1e-4] * 2
+    blob = checkpoint.load_checkpoint(tmp_path / "run" / "last.pt")
+    assert json.loads(blob["config"])["model"]["encoder_kwargs"]["npoints_per_layer"] == [64, 16, 12]
+
+
+def test_training_never_reads_s1_or_s2():
+    with pytest.raises(ValueError, match="not S1/S2"):
+        tiny_config(val_split="s1")
+    trainer = loop.Trainer(tiny_config(), "/tmp/nsdp-unused", {"train": FakeDataset()}, model_factory=FakeNSDP,
+                           log=lambda *_: None)
+    assert trainer.val_sets == {}  # no val split given: no validation, and nothing else is read
+
+
+def test_export_writes_the_checkpoint_chosen_on_validation(tmp_path):
+    cfg = tiny_config(stage1_steps=1, val_every=1)
+    trainer = loop.Trainer(cfg, tmp_path / "run", fake_datasets(), model_factory=FakeNSDP, log=lambda *_: None)
+    trainer.run(max_steps=4)
+    vals = [json.loads(l) for l in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    scores = {r["step"]: r["score"] for r in vals if r["kind"] == "val"}
+    best = min(scores, key=scores.get)
+    assert trainer.state["best"]["step"] == best
+    blob = checkpoint.load_checkpoint(tmp_path / "run" / "best.pt")
+    assert blob["state"]["step"] == best and blob["selection"]["split"] == "val"
+    assert export.export_source(tmp_path / "run") == tmp_path / "run" / "best.pt"
+    assert export.export_source(tmp_path / "run", "last") == tmp_path / "run" / "last.pt"
+    assert "chosen on synthquad val" in export.trained_on(cfg, blob["state"], "raw", blob["selection"])
+
+
+def test_compact_resume_state_is_smaller_loads_like_the_old_format_and_resumes_close(tmp_path):
+    cfg = tiny_config(ema_decay=0.9, val_every=1000, resume_precision="bfloat16")
+    exact = tiny_config(ema_decay=0.9, val_every=1000, resume_precision="float32")
+    run_trainer(tmp_path, "compact", 3, cfg)
+    run_trainer(tmp_path, "exact", 3, exact)
+    small, big = (tmp_path / "compact" / "last.pt").stat().st_size, (tmp_path / "exact" / "last.pt").stat().st_size
+    assert small < big
+    a = checkpoint.load_checkpoint(tmp_path / "compact" / "last.pt")
+    b = checkpoint.load_checkpoint(tmp_path / "exact" / "last.pt")
+    assert "format" not in b and a["format"] == 2 and set(a) - {"format"} == set(b)
+    for name, t in b["model_state_dict"].items():
+        assert torch.equal(a["model_state_dict"][name], t)
+    for name, t in b["ema"].items():
+        torch.testing.assert_close(a["ema"][name], t, rtol=0, atol=1e-6)
+    for k, s in b["optimizer"]["state"].items():
+        for m in ("exp_avg", "exp_avg_sq"):
+            assert a["optimizer"]["state"][k][m].dtype == torch.float32
+            torch.testing.assert_close(a["optimizer"]["state"][k][m], s[m], rtol=1e-2, atol=1e-12)
+    run_trainer(tmp_path, "compact", 6, cfg)
+    run_trainer(tmp_path, "exact", 6, exact)
+    np.testing.assert_allclose([l for _, l in train_losses(tmp_path / "compact")],
+                               [l for _, l in train_losses(tmp_path / "exact")], rtol=1e-3)
+
+
+def test_a_resume_drops_the_log_records_it_redoes(tmp_path):
+    cfg = tiny_config(resume_precision="float32", val_every=1000)
+    run_trainer(tmp_path, "r", 2, cfg)
+    with open(tmp_path / "r" / "log.jsonl", "a") as f:  # logged after the last checkpoint, then killed
+        f.write(json.dumps({"kind": "train", "step": 3, "loss": 1.0}) + "\n")
+    run_trainer(tmp_path, "r", 4, cfg)
+    assert [s for s, _ in train_losses(tmp_path / "r")] == [1, 2, 3, 4]
+
+
+def test_the_training_knn_is_the_models_own_not_the_references():
+    pytest.importorskip("nsdp_ref")
+    from nsdp_ref import NSDP, Config, geometry
+    trained = model.build_model(tiny_config())
+    assert trained.model_canonicalize.encoder.knn is model.fast_knn
+    assert model.build_model(tiny_config(knn="exact")).model_deform.decoder.knn is model.exact_topk_knn
+    plain = NSDP(Config.from_dict(config.net_config(tiny_config())))
+    assert plain.model_canonicalize.encoder.knn is geometry.knn and plain.model_deform.decoder.knn is geometry.knn
+    import nsdp_ref.model
+    assert not hasattr(nsdp_ref.model, "knn")  # no module-level name left for anyone to replace

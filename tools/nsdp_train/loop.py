@@ -1,0 +1,229 @@
+"""The Trainer: one run's model, optimiser, data and loop; resumable from `run_dir/last.pt`."""
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .batching import batch_arrays, to_device, to_tensors
+from .batchnorm import calibrate_batchnorm, calibration_batch, set_train_mode
+from .checkpoint import load_checkpoint, save_checkpoint, save_selected
+from .config import widths
+from .ema import parameter_copy, swapped_in, update_ema
+from .model import build_model, losses
+from .schedule import learning_rate, make_optimizer, regrouped_optimizer_state, set_lr, stage_for
+from .validation import evaluate, selection_score, validation_sets
+from .workers import Prefetcher
+
+
+def read_log(path):
+    """The records of a log.jsonl (none if it does not exist)."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def keep_log_until(path, step):
+    """Drops the records after `step` from the log at `path`: a resume redoes them, and the log keeps one
+    record per step (issue 19: logs repeated steps after a resume)."""
+    path = Path(path)
+    if not path.is_file():
+        return
+    lines = [line for line in path.read_text().splitlines() if line.strip()]
+    kept = [line for line in lines if json.loads(line)["step"] <= step]
+    if len(kept) != len(lines):
+        path.write_text("".join(line + "\n" for line in kept))
+
+
+class Trainer:
+    """One run: model, optimiser, data and the loop; resumable from `run_dir/last.pt`.
+
+    `datasets`: {"train": ..., and the val split to validate and select on}. `model_change`: resuming a
+    last.pt saved under another model config is allowed (a recipe stage that changes no tensor shape, e.g.
+    more anchors); otherwise it is refused."""
+
+    def __init__(self, cfg, run_dir, datasets, model_factory=build_model, forced_stage=None, log=print,
+                 init_from=None, widen=False, device="cpu", model_change=False):
+        self.cfg, self.tcfg = cfg, cfg["train"]
+        self.run_dir = Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.datasets = datasets
+        self.forced_stage = forced_stage
+        self.log = log
+        self.n_cloud = cfg["model"]["encoder_kwargs"]["npoints_per_layer"][0]
+        torch.manual_seed(self.tcfg["seed"])
+        self.device = torch.device(device)
+        self.model = model_factory(cfg).to(self.device)
+        self.model.train()
+        self.prefetch = None
+        self.rng = np.random.default_rng(self.tcfg["seed"])
+        self.state = {"step": 0, "stage": 1, "elapsed_s": 0.0}
+        self.optimizer = make_optimizer(self.model, self.tcfg, self.tcfg["lr"])
+        self.ckpt = self.run_dir / "last.pt"
+        self.best = self.run_dir / "best.pt"
+        self.ema = None
+        if self.ckpt.exists():
+            self._resume(self.ckpt, same_model=not model_change)
+            keep_log_until(self.run_dir / "log.jsonl", self.state["step"])
+        elif init_from:
+            self._init_from(Path(init_from), widen)
+        if self.tcfg["ema_decay"] and self.ema is None:  # starts at the current weights
+            self.ema = parameter_copy(self.model)
+        split = self.tcfg["val_split"]
+        self.val_sets = validation_sets(self.tcfg, self.n_cloud, datasets[split]) if split in datasets else {}
+        self.val_sets = {name: to_device(b, self.device) for name, b in self.val_sets.items()}
+        self.calib = None
+        self.stop = False
+
+    def _resume(self, path, same_model=True, widen=False):
+        blob = load_checkpoint(path)
+        saved = json.loads(blob["config"])
+        if same_model and saved["model"] != self.cfg["model"]:
+            raise SystemExit(f"{path}: its model config differs from the one given; use another --run-dir")
+        if widen:
+            import widen as widening
+            try:
+                blob = widening.widen_checkpoint(blob, self.model)
+            except ValueError as e:
+                raise SystemExit(f"--widen {path}: {e}")
+        try:
+            self.model.load_state_dict(blob["model_state_dict"])
+        except RuntimeError as e:  # a tensor the other model lacks or shapes it differently
+            raise SystemExit(f"{path}: its weights do not fit this model config: {e}")
+        if self.tcfg["ema_decay"] and "ema" in blob:
+            self.ema = {name: t.to(self.device, copy=True) for name, t in blob["ema"].items()}
+        self.state = dict(blob["state"])
+        self.optimizer.load_state_dict(regrouped_optimizer_state(blob["optimizer"], self.optimizer, self.model))
+        self.rng.bit_generator.state = json.loads(blob["numpy_rng"])
+        torch.set_rng_state(blob["torch_rng"])
+        self.log(f"resumed {path} at step {self.state['step']} (stage {self.state['stage']}, "
+                 f"{self.state['elapsed_s'] / 3600:.2f} h trained)")
+        return saved
+
+    def _init_from(self, path, widen=False):
+        """A new run that continues another run's checkpoint under a model config with the same weights (for
+        example more anchors: npoints_per_layer sets no tensor shape), or with `widen` under one with more
+        channels (tools/widen.py: the same function to start with): weights, optimiser, step, elapsed time
+        and RNG carry over, and so does the other run's log up to that step, so the history stays whole."""
+        if not path.is_file():
+            raise SystemExit(f"--init-from {path}: no such checkpoint")
+        saved = self._resume(path, same_model=False, widen=widen)
+        kept = [r for r in read_log(path.parent / "log.jsonl") if r["step"] <= self.state["step"]]
+        (self.run_dir / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in kept))
+        self.write_log({"kind": "init", "step": self.state["step"], "from": str(path), "widened": widen,
+                        "from_model": saved["model"], "model": self.cfg["model"]})
+        if widen:
+            self.state["widened_at"] = self.state["step"]
+            self.state["widened_from"] = widths(saved["model"])
+        self.save()
+
+    def save(self, precision=None):
+        """last.pt in `train.resume_precision` (or `precision`: "float32" for an exact hand-over)."""
+        save_checkpoint(self.ckpt, self.model, self.optimizer, self.state, self.rng, self.cfg, self.ema,
+                        precision or self.tcfg["resume_precision"])
+
+    def write_log(self, record):
+        with open(self.run_dir / "log.jsonl", "a") as f:
+            f.write(json.dumps(record) + "\n")
+
+    def next_batch(self):
+        if self.tcfg["data_workers"]:
+            if self.prefetch is None:
+                self.prefetch = Prefetcher(self.datasets["train"], self.tcfg, self.n_cloud,
+                                           self.tcfg["data_workers"], self.state["step"])
+            return self.prefetch.get()
+        return to_tensors(batch_arrays(self.datasets["train"], self.rng, self.tcfg, self.n_cloud))
+
+    def step(self):
+        """One optimiser step; returns the loss terms as floats."""
+        stage = stage_for(self.state["step"], self.forced_stage, self.tcfg)
+        if stage != self.state["stage"]:
+            self.log(f"step {self.state['step']}: entering stage {stage}")
+            self.optimizer = make_optimizer(self.model, self.tcfg, self.tcfg["lr"])  # fresh moments per stage
+            self.state["stage"] = stage
+        set_lr(self.optimizer, learning_rate(self.state["step"], stage, self.tcfg))
+        freeze = self.tcfg["freeze_bn_step"] is not None and self.state["step"] >= self.tcfg["freeze_bn_step"]
+        if freeze and not self.state.get("bn_frozen"):
+            self.log(f"step {self.state['step']}: BatchNorm frozen (running statistics) from here on")
+            self.state["bn_frozen"] = True
+        set_train_mode(self.model, freeze)
+        batch = to_device(self.next_batch(), self.device)
+        loss, terms = losses(stage)(self.model, batch, self.tcfg)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        if self.tcfg["grad_clip"]:
+            torch.nn.utils.clip_grad_norm_(self.model.parameters(), self.tcfg["grad_clip"])
+        self.optimizer.step()
+        if self.ema is not None:
+            update_ema(self.ema, self.model, self.tcfg["ema_decay"])
+        self.state["step"] += 1
+        out = {"loss": loss.item()}
+        out.update({k: v.item() for k, v in terms.items()})
+        return out
+
+    def validate(self):
+        """Metrics on the fixed val batches (BatchNorm calibrated, moving average swapped in); the lowest
+        selection score so far is saved as best.pt, what export writes."""
+        if not self.val_sets:
+            return
+        if self.calib is None:
+            self.calib = to_device(calibration_batch(self.tcfg, self.n_cloud, self.datasets["train"]), self.device)
+        weights = "raw" if self.ema is None else "ema"
+        split = self.tcfg["val_split"]
+        with swapped_in(self.model, self.ema):
+            calibrate_batchnorm(self.model, self.calib)
+            metrics = evaluate(self.model, self.val_sets)
+            score = selection_score(metrics, split)
+            best = self.state.get("best") or {}
+            if math.isfinite(score) and score < best.get("score", math.inf):
+                self.state["best"] = {"step": self.state["step"], "score": score, "split": split}
+                save_selected(self.best, self.model, self.state, self.cfg, weights, self.state["best"])
+        record = {"kind": "val", "step": self.state["step"], "stage": self.state["stage"], "weights": weights,
+                  "elapsed_s": round(self.state["elapsed_s"], 1), **metrics, "score": score}
+        self.write_log(record)
+        self.log("val " + " ".join(f"{k}={v:.5f}" for k, v in metrics.items() if not k.endswith("identity_l2"))
+                 + f" score={score:.5f} (best: step {self.state['best']['step']})")
+
+    def run(self, max_minutes=None, max_steps=None):
+        """Trains until `max_minutes` of wall time, `max_steps` total steps, or a stop signal; then saves."""
+        start = time.time()
+        last_ckpt = start
+        window = []
+        if self.state["step"] == 0:
+            self.validate()
+        while not self.stop:
+            if max_steps is not None and self.state["step"] >= max_steps:
+                break
+            if max_minutes is not None and time.time() - start >= 60.0 * max_minutes:
+                break
+            t0 = time.time()
+            terms = self.step()
+            dt = time.time() - t0
+            self.state["elapsed_s"] += dt
+            if self.device.type != "cpu":
+                self.state["gpu_s"] = self.state.get("gpu_s", 0.0) + dt
+            window.append((terms, dt))
+            step = self.state["step"]
+            if step % self.tcfg["log_every"] == 0:
+                mean = {k: float(np.mean([t[k] for t, _ in window])) for k in window[0][0]}
+                sps = len(window) / sum(d for _, d in window)
+                self.write_log({"kind": "train", "step": step, "stage": self.state["stage"],
+                                "elapsed_s": round(self.state["elapsed_s"], 1), "steps_per_s": round(sps, 4),
+                                "lr": self.optimizer.param_groups[0]["lr"], **mean})
+                self.log(f"step {step} stage {self.state['stage']} loss {mean['loss']:.5f} "
+                         f"({sps:.3f} steps/s, {self.state['elapsed_s'] / 3600:.2f} h)")
+                window = []
+            if step % self.tcfg["val_every"] == 0:
+                self.validate()
+            if time.time() - last_ckpt >= 60.0 * self.tcfg["checkpoint_minutes"]:
+                self.save()
+                last_ckpt = time.time()
+        self.save()
+        if self.prefetch is not None:
+            self.prefetch.close()
+            self.prefetch = None
+        self.log(f"saved {self.ckpt} at step {self.state['step']}")

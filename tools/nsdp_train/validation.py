@@ -1,0 +1,49 @@
+"""The fixed validation batches and their metrics: training-time monitors and the checkpoint selection.
+
+They come from synthquad's `val` split (issue 16; docs/MODEL.md "Data"), never from S1/S2, which are read once
+per exported model by tools/evaluate.py (issue 19)."""
+
+import numpy as np
+import torch
+
+from .batching import collate
+from .examples import make_example, random_handles, release_handles
+from .model import end_to_end, squared_error
+
+
+def validation_sets(tcfg, n_cloud, dataset):
+    """Fixed batches of `val_pairs` pairs of `dataset` (the `val_split`), seeded apart from training: the
+    release's handles ("val") and the same pairs with random patches only ("val_free"). No handle queries."""
+    tcfg = dict(tcfg, n_handle_queries=0)
+    name = tcfg["val_split"]
+    rng = np.random.default_rng([tcfg["val_seed"], 3])
+    pairs = [dataset.sample_pair(rng) for _ in range(tcfg["val_pairs"])]
+    free = dict(tcfg, max_random_regions=0)
+    return {
+        name: collate([make_example(p, rng, tcfg, n_cloud, release_handles(p.regions)) for p in pairs], rng),
+        f"{name}_free": collate([make_example(p, rng, tcfg, n_cloud, random_handles(p, rng, free)) for p in pairs], rng),
+    }
+
+
+def selection_score(metrics, split="val"):
+    """What selection minimises: the end-to-end l2 with release handles plus that with free handles."""
+    return metrics[f"{split}_l2"] + metrics[f"{split}_free_l2"]
+
+
+@torch.no_grad()
+def evaluate(model, val_sets):
+    """Surface l2 of the end-to-end output, of the canonical pose, and of 'no deformation', per val set."""
+    model.eval()  # the next Trainer.step sets the training mode again
+    out = {}
+    for name, batch in val_sets.items():
+        ns = batch["n_surface"]
+        query_c, query_t = end_to_end(model, batch)
+        out[f"{name}_l2"] = squared_error(query_t, batch["query_target"], ns)[0].item()
+        out[f"{name}_canonical_l2"] = squared_error(query_c, batch["query_canonical"], ns)[0].item()
+        out[f"{name}_identity_l2"] = squared_error(batch["query_source"], batch["query_target"], ns)[0].item()
+        # the handle points of the cloud, decoded: how far the output misses the targets it was given
+        _, cloud_t = end_to_end(model, dict(batch, query_source=batch["cloud_source"]))
+        miss = ((cloud_t - batch["cloud_target"]) ** 2).sum(-1)
+        mask = batch["cloud_mask"][..., 0]
+        out[f"{name}_handle_l2"] = ((miss * mask).sum() / mask.sum()).item()
+    return out
