@@ -187,7 +187,8 @@ impl<'a> Sink<'a> {
     fn finish(&mut self, fps: f64) -> Result<(), Error> {
         match self.output {
             Output::Glb(path) => {
-                let bytes = nsdp::write_morph_animation(self.rest, &self.frames, fps as f32);
+                let bytes =
+                    self.source.encode_animation(path, self.rest, &self.frames, fps as f32).map_err(output_error)?;
                 nsdp::write_atomic(path, &bytes).map_err(output_error)
             }
             Output::Folder { exists: true, .. } => Ok(()),

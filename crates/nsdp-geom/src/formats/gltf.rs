@@ -955,6 +955,50 @@ fn glb_bytes(json: &[u8], bin: &[u8]) -> Result<Vec<u8>, String> {
 /// written as they were and so resolve against the output's folder. TANGENTs are kept as they were (not
 /// recomputed); a Draco extension on a rewritten primitive is dropped, as its data holds the old shape.
 pub(crate) fn write_like(source: &GltfSource, rest: &Mesh, vertices: &[Point3], glb: bool) -> Result<Vec<u8>, String> {
+    write_like_with(source, rest, vertices, glb, None)
+}
+
+/// The input glTF with everything kept (as [`write_like`] with the rest positions) and the frames added: every
+/// primitive nsdp reads gets one morph target per frame (its POSITION displacement in the node's space), its
+/// mesh `weights` and `extras.targetNames`, and a new animation `nsdp` plays them (frame i at i / fps, STEP),
+/// beside the file's own animations. Refused when a deformed mesh already has morph targets (their weights
+/// would change meaning) or has primitives nsdp does not read (every primitive of a mesh needs the targets).
+pub(crate) fn write_like_animated(
+    source: &GltfSource,
+    rest: &Mesh,
+    frames: &[Vec<Point3>],
+    fps: f32,
+) -> Result<Vec<u8>, String> {
+    let doc = &source.json;
+    for inst in &source.instances {
+        let primitives = doc["meshes"][inst.mesh]["primitives"].as_array().map_or(0, Vec::len);
+        let read = source.instances.iter().filter(|i| i.node == inst.node && i.mesh == inst.mesh).count();
+        if primitives != read {
+            return Err(format!(
+                "mesh {} has primitives nsdp does not deform (points or lines): write the frames to a folder",
+                inst.mesh
+            ));
+        }
+        if doc["meshes"][inst.mesh]["primitives"][inst.primitive].get("targets").is_some() {
+            return Err(format!(
+                "mesh {} already has morph targets: write the frames to a folder, or a plain GLB from an OBJ",
+                inst.mesh
+            ));
+        }
+    }
+    if let Some(i) = frames.iter().position(|f| f.len() != rest.vertices.len()) {
+        return Err(format!("frame {i} has {} positions for {} vertices", frames[i].len(), rest.vertices.len()));
+    }
+    write_like_with(source, rest, &rest.vertices, true, Some((frames, fps)))
+}
+
+fn write_like_with(
+    source: &GltfSource,
+    rest: &Mesh,
+    vertices: &[Point3],
+    glb: bool,
+    frames: Option<(&[Vec<Point3>], f32)>,
+) -> Result<Vec<u8>, String> {
     let total = source.instances.last().map_or(0, |i| i.first + i.count);
     if vertices.len() != total || rest.vertices.len() != total || source.rest_normals.len() != total {
         return Err(format!("{} positions for a glTF mesh of {total} vertices", vertices.len()));
@@ -997,6 +1041,7 @@ pub(crate) fn write_like(source: &GltfSource, rest: &Mesh, vertices: &[Point3], 
         Vec::new()
     };
 
+    let mut animated: Vec<(usize, usize)> = Vec::new();
     let mut mesh_of_node: HashMap<usize, usize> = HashMap::new();
     let mut mesh_taken = vec![false; doc["meshes"].as_array().map_or(0, Vec::len)];
     let mut draco_removed = false;
@@ -1032,9 +1077,30 @@ pub(crate) fn write_like(source: &GltfSource, rest: &Mesh, vertices: &[Point3], 
         prim["attributes"]["POSITION"] = json!(position);
         if inst.has_normal {
             let normals: Vec<Point3> =
-                range.map(|v| unit64(inst.world.transpose_apply(new_normals[v].map(f64::from)))).collect();
+                range.clone().map(|v| unit64(inst.world.transpose_apply(new_normals[v].map(f64::from)))).collect();
             let normal = builder.vec3(&normals, false, Some(ARRAY_BUFFER));
             doc["meshes"][mesh]["primitives"][inst.primitive]["attributes"]["NORMAL"] = json!(normal);
+        }
+        if let Some((frames, _)) = frames {
+            let mut targets = Vec::with_capacity(frames.len());
+            for (f, frame) in frames.iter().enumerate() {
+                let moved: Vec<Point3> = frame[range.clone()]
+                    .iter()
+                    .zip(&local)
+                    .map(|(v, r)| {
+                        let p = inst.inverse.point(v.map(f64::from));
+                        std::array::from_fn(|k| (p[k] - r[k] as f64) as f32)
+                    })
+                    .collect();
+                if moved.iter().flatten().any(|x| !x.is_finite()) {
+                    return Err(format!("frame {f} is not finite in node {}'s space", inst.node));
+                }
+                targets.push(json!({ "POSITION": builder.vec3(&moved, true, Some(ARRAY_BUFFER)) }));
+            }
+            doc["meshes"][mesh]["primitives"][inst.primitive]["targets"] = Value::Array(targets);
+            if !animated.contains(&(inst.node, mesh)) {
+                animated.push((inst.node, mesh));
+            }
         }
         // Draco data would override the new positions in a viewer that reads it.
         let prim = &mut doc["meshes"][mesh]["primitives"][inst.primitive];
@@ -1050,8 +1116,40 @@ pub(crate) fn write_like(source: &GltfSource, rest: &Mesh, vertices: &[Point3], 
             used.retain(|e| e != DRACO);
         }
     }
+    if let Some((frames, fps)) = frames {
+        add_frame_animation(&mut doc, &mut builder, &animated, frames.len(), fps);
+    }
     let buffer = doc["buffers"][0].clone();
     builder.finish(doc, buffer, glb)
+}
+
+/// Mesh weights, target names and an animation `nsdp` showing frame i of `n` at i / fps (STEP) on every
+/// `(node, mesh)` of `animated`.
+fn add_frame_animation(doc: &mut Value, b: &mut Builder, animated: &[(usize, usize)], n: usize, fps: f32) {
+    if n == 0 || animated.is_empty() {
+        return;
+    }
+    let names: Vec<String> = (0..n).map(|i| format!("frame_{i:04}")).collect();
+    for &(_, mesh) in animated {
+        doc["meshes"][mesh]["weights"] = json!(vec![0.0; n]);
+        if !doc["meshes"][mesh]["extras"].is_object() {
+            doc["meshes"][mesh]["extras"] = json!({});
+        }
+        doc["meshes"][mesh]["extras"]["targetNames"] = json!(names);
+    }
+    let fps = if fps > 0.0 && fps.is_finite() { fps } else { 1.0 };
+    let times: Vec<f32> = (0..n).map(|i| i as f32 / fps).collect();
+    let weights: Vec<f32> = (0..n * n).map(|k| if k / n == k % n { 1.0 } else { 0.0 }).collect();
+    let input = b.scalars(&times, true);
+    let output = b.scalars(&weights, false);
+    let samplers: Vec<Value> =
+        animated.iter().map(|_| json!({ "input": input, "output": output, "interpolation": "STEP" })).collect();
+    let channels: Vec<Value> = animated
+        .iter()
+        .enumerate()
+        .map(|(s, &(node, _))| json!({ "sampler": s, "target": { "node": node, "path": "weights" } }))
+        .collect();
+    extend_array(doc, "animations", vec![json!({ "name": "nsdp", "samplers": samplers, "channels": channels })]);
 }
 
 /// Smooth unit normals of `mesh`, one per vertex; copies of a position share one (welded groups).
@@ -1133,19 +1231,7 @@ pub fn write_morph_animation(base: &Mesh, frames: &[Vec<Point3>], fps: f32) -> V
     let mut doc = plain_doc(primitive);
     if n > 0 {
         doc["meshes"][0]["primitives"][0]["targets"] = Value::Array(targets);
-        doc["meshes"][0]["weights"] = json!(vec![0.0; n]);
-        let names: Vec<String> = (0..n).map(|i| format!("frame_{i:04}")).collect();
-        doc["meshes"][0]["extras"] = json!({ "targetNames": names });
-        let fps = if fps > 0.0 && fps.is_finite() { fps } else { 1.0 };
-        let times: Vec<f32> = (0..n).map(|i| i as f32 / fps).collect();
-        let weights: Vec<f32> = (0..n * n).map(|k| if k / n == k % n { 1.0 } else { 0.0 }).collect();
-        let input = b.scalars(&times, true);
-        let output = b.scalars(&weights, false);
-        doc["animations"] = json!([{
-            "name": "frames",
-            "samplers": [{ "input": input, "output": output, "interpolation": "STEP" }],
-            "channels": [{ "sampler": 0, "target": { "node": 0, "path": "weights" } }],
-        }]);
+        add_frame_animation(&mut doc, &mut b, &[(0, 0)], n, fps);
     }
     b.finish(doc, json!({}), true).expect("a morph animation under 4 GiB")
 }

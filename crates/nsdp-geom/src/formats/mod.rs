@@ -160,6 +160,24 @@ impl MeshSource {
         })
     }
 
+    /// A GLB animation of `frames` (positions of `rest`'s vertices, one list a frame) at `fps`: from a glTF
+    /// input, the input file with one morph target per frame on every deformed primitive and an animation
+    /// `nsdp` that plays them (materials, skins and the file's own animations kept); from another format, the
+    /// plain mesh with the morph targets ([`write_morph_animation`]).
+    pub fn encode_animation(
+        &self,
+        path: &Path,
+        rest: &Mesh,
+        frames: &[Vec<Point3>],
+        fps: f32,
+    ) -> Result<Vec<u8>, GeomError> {
+        match &self.source {
+            Source::Gltf(source) => gltf::write_like_animated(source, rest, frames, fps)
+                .map_err(|message| GeomError::Format { path: path.to_path_buf(), message }),
+            _ => Ok(write_morph_animation(rest, frames, fps)),
+        }
+    }
+
     /// [`MeshSource::encode`], written to `path` atomically (an OBJ streams from its input file to the output).
     pub fn write(&self, path: &Path, rest: &Mesh, vertices: &[Point3]) -> Result<(), GeomError> {
         match (&self.source, Format::of_path(path)?) {
