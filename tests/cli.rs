@@ -66,7 +66,7 @@ fn deform_matches_the_pytorch_reference_end_to_end() {
 
 #[test]
 fn deform_on_the_portable_kernels_matches_the_reference_too() {
-    // NSDP_PORTABLE=1 rules the AVX-512 kernels out (on a CPU without them the default run is this one).
+    // NSDP_PORTABLE=1 rules the AVX-512 and AVX2 kernels out (on a CPU without them the default run is this one).
     let dir = temp_dir("portable");
     let (mesh, handles, golden) = mesh_case(&dir);
     let out = dir.join("out.obj");
@@ -88,16 +88,25 @@ fn deform_on_the_portable_kernels_matches_the_reference_too() {
 fn deform_is_byte_identical_across_runs_and_thread_counts() {
     let dir = temp_dir("determinism");
     let (mesh, handles, _) = mesh_case(&dir);
-    let mut outputs = Vec::new();
-    for (i, threads) in ["1", "2", "2"].iter().enumerate() {
-        let out = dir.join(format!("out{i}.obj"));
-        let run = deform(&mesh, &handles, &out, &["--points", "600", "--seed", "3", "--threads", threads, "-q"]);
-        assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
-        assert!(run.stderr.is_empty(), "--quiet printed {}", String::from_utf8_lossy(&run.stderr));
-        outputs.push(std::fs::read(&out).unwrap());
+    // Each kernel path on its own: the CPU's fastest (NSDP_PORTABLE empty), then the portable one.
+    for portable in ["", "1"] {
+        let mut outputs = Vec::new();
+        for (i, threads) in ["1", "2", "2"].iter().enumerate() {
+            let out = dir.join(format!("out{i}.obj"));
+            let (m, h, o, model) = (mesh.to_str().unwrap(), handles.to_str().unwrap(), out.to_str().unwrap(), model());
+            let run = Command::new(env!("CARGO_BIN_EXE_nsdp"))
+                .args(["deform", "--mesh", m, "--handles", h, "-o", o, "--model", &model])
+                .args(["--points", "600", "--seed", "3", "--threads", threads, "-q"])
+                .env("NSDP_PORTABLE", portable)
+                .output()
+                .expect("run nsdp");
+            assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+            assert!(run.stderr.is_empty(), "--quiet printed {}", String::from_utf8_lossy(&run.stderr));
+            outputs.push(std::fs::read(&out).unwrap());
+        }
+        assert_eq!(outputs[0], outputs[1], "1 vs 2 threads (NSDP_PORTABLE={portable:?})");
+        assert_eq!(outputs[1], outputs[2], "two runs with 2 threads (NSDP_PORTABLE={portable:?})");
     }
-    assert_eq!(outputs[0], outputs[1], "1 vs 2 threads");
-    assert_eq!(outputs[1], outputs[2], "two runs with 2 threads");
 }
 
 /// Surface centroid μ and largest covariance eigenvalue σ₁² of a triangle mesh, exact over the triangles

@@ -2,6 +2,26 @@
 
 use serde::{Deserialize, Serialize};
 
+/// Which of the two TD-Nets of SPEC section 2 a module belongs to; they differ in their input and first block.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Network {
+    /// Ω_b, source → canonical (the release's `model_canonicalize`): xyz input, a position-only first block.
+    Backward,
+    /// Ω_f, canonical → target (the release's `model_deform`): xyz plus the 4 handle channels (target·mask,
+    /// mask), encoded by `enc_sdf`.
+    Forward,
+}
+
+impl Network {
+    /// The network's tensor-name prefix in a model file (SPEC section 3).
+    pub fn tensor_prefix(self) -> &'static str {
+        match self {
+            Network::Backward => "model_canonicalize",
+            Network::Forward => "model_deform",
+        }
+    }
+}
+
 /// Encoder hyper-parameters (`model.encoder_kwargs` of the release).
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

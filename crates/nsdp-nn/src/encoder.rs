@@ -6,7 +6,7 @@ use ndarray::{Array1, Array2, ArrayView2, Axis};
 use nsdp_geom::{farthest_point_sampling, knn, Point3};
 
 use crate::attention::{Neighbours, TransformerBlock, TransformerSetAbstraction};
-use crate::config::EncoderConfig;
+use crate::config::{EncoderConfig, Network};
 use crate::linear::{Affine, Linear, Mlp2};
 use crate::scratch::{par_row_chunks, with_scratch, Buf};
 use crate::store::{LoadError, Params};
@@ -104,8 +104,9 @@ pub struct PointTransformerEncoder {
 }
 
 impl PointTransformerEncoder {
-    /// Loads `encoder` of the backward (`deform == false`, xyz input, pos-only first block) or forward network.
-    pub fn load(p: &Params, config: &EncoderConfig, deform: bool) -> Result<Self, LoadError> {
+    /// Loads `encoder` of `network` (its input and first block differ, see [`Network`]).
+    pub fn load(p: &Params, config: &EncoderConfig, network: Network) -> Result<Self, LoadError> {
+        let forward = network == Network::Forward;
         let (dr, dt) = (config.d_reduced, config.d_transformer);
         let width = |t: usize| if t == 0 { dr } else { dt };
         let mut stages = Vec::new();
@@ -129,8 +130,8 @@ impl PointTransformerEncoder {
             })
             .collect::<Result<Vec<_>, LoadError>>()?;
         Ok(PointTransformerEncoder {
-            enc_sdf: if deform { Some(Linear::load(&p.pp("enc_sdf"), 4, dr, true)?) } else { None },
-            transformer_begin: TransformerBlock::load(&p.pp("transformer_begin"), dr, !deform)?,
+            enc_sdf: if forward { Some(Linear::load(&p.pp("enc_sdf"), 4, dr, true)?) } else { None },
+            transformer_begin: TransformerBlock::load(&p.pp("transformer_begin"), dr, !forward)?,
             stages,
             fc1: if dr != dt { Some(Linear::load(&p.pp("fc1"), dr, dt, true)?) } else { None },
             finals,

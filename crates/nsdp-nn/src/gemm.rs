@@ -1,9 +1,12 @@
 //! The matrix product every layer runs on: `C = A Wᵀ + b` (optionally ReLU'd), with `W` packed once at load.
 //!
 //! On x86-64 with AVX-512 an in-house kernel computes 12 rows × 32 columns per step from panels of `W`
-//! packed as `[panel][k][32]` (zero-padded), with the bias and ReLU fused in. Elsewhere, for strided inputs, or
-//! with `NSDP_PORTABLE` set ([`crate::simd`]), `ndarray`'s `general_mat_mul` does the same product. Each output element is one sequential sum over
-//! `k`, independent of how rows are chunked, so results never depend on the thread count.
+//! packed as `[panel][k][32]` (zero-padded), with the bias and ReLU fused in; with AVX2+FMA but no AVX-512
+//! another computes 6 rows × 16 columns (half a panel) per step from the same panels. Both start each output
+//! at its bias and add one fused multiply-add per `k` in order, so they give the same bits. Elsewhere, for
+//! strided inputs, or with `NSDP_PORTABLE` set ([`crate::simd`]), `ndarray`'s `general_mat_mul` does the same
+//! product (rounded differently: it adds the bias last). Each output element is one sequential sum over `k`,
+//! independent of how rows are chunked, so results never depend on the thread count.
 
 use ndarray::linalg::general_mat_mul;
 use ndarray::{Array2, ArrayView2, ArrayViewMut2};
@@ -69,11 +72,17 @@ impl PackedLinear {
                 unsafe { avx512::linear(self, a, out, relu) };
                 return;
             }
+            if unit && crate::simd::avx2() {
+                // SAFETY: AVX2 and FMA are present (`simd::avx2` detected both); the shapes and strides are
+                // those of the AVX-512 call above, the same contract (see `avx2::linear`).
+                unsafe { avx2::linear(self, a, out, relu) };
+                return;
+            }
         }
         self.apply_portable(a, out, relu)
     }
 
-    /// [`PackedLinear::apply`] without the AVX-512 kernel (shapes as there).
+    /// [`PackedLinear::apply`] without the SIMD kernels (shapes as there).
     fn apply_portable(&self, a: ArrayView2<f32>, mut out: ArrayViewMut2<f32>, relu: bool) {
         let dim = out.raw_dim();
         let bias = ArrayView2::from_shape((1, self.bias.len()), &self.bias).expect("bias row");
@@ -192,6 +201,117 @@ mod avx512 {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    use ndarray::{ArrayView2, ArrayViewMut2};
+
+    use super::{PackedLinear, NR};
+
+    /// Rows per step: 6 rows × 2 vectors = 12 accumulators, plus 2 weight vectors and a broadcast, fill 15 of
+    /// the 16 registers.
+    const MR: usize = 6;
+    /// Columns per step: half a packed panel.
+    const HALF: usize = NR / 2;
+
+    /// # Safety
+    /// AVX2 and FMA must be available; `a` is `[m, k]` and `out` `[m, n]` for `pl`'s `[n, k]` weights, both
+    /// with unit column stride and non-negative row stride.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn linear(pl: &PackedLinear, a: ArrayView2<f32>, mut out: ArrayViewMut2<f32>, relu: bool) {
+        let (m, k) = a.dim();
+        let n = pl.w.nrows();
+        let (lda, ldc) = (a.strides()[0] as usize, out.strides()[0] as usize);
+        let (ap, cp) = (a.as_ptr(), out.as_mut_ptr());
+        let mut row = 0;
+        while row < m {
+            let rows = MR.min(m - row);
+            for c0 in (0..n).step_by(HALF) {
+                // Columns c0 .. c0 + 16 are half h of panel p: at offset h * 16 of each k-row of 32.
+                let (p, h) = (c0 / NR, (c0 % NR) / HALF);
+                let args = Tile {
+                    k,
+                    a: ap.add(row * lda),
+                    lda,
+                    b: pl.panels.as_ptr().add(p * k * NR + h * HALF),
+                    bias: pl.padded_bias.as_ptr().add(c0),
+                    c: cp.add(row * ldc + c0),
+                    ldc,
+                    cols: HALF.min(n - c0),
+                    relu,
+                };
+                match rows {
+                    6 => tile::<6>(&args),
+                    5 => tile::<5>(&args),
+                    4 => tile::<4>(&args),
+                    3 => tile::<3>(&args),
+                    2 => tile::<2>(&args),
+                    _ => tile::<1>(&args),
+                }
+            }
+            row += rows;
+        }
+    }
+
+    struct Tile {
+        k: usize,
+        a: *const f32,
+        lda: usize,
+        /// Half a panel: 16 weights per `k`, `NR` floats apart.
+        b: *const f32,
+        bias: *const f32,
+        c: *mut f32,
+        ldc: usize,
+        cols: usize,
+        relu: bool,
+    }
+
+    /// `R` rows × 16 columns: accumulators start at the bias, one FMA per row and vector per `k`.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn tile<const R: usize>(t: &Tile) {
+        let b0 = _mm256_loadu_ps(t.bias);
+        let b1 = _mm256_loadu_ps(t.bias.add(8));
+        let mut lo = [b0; R];
+        let mut hi = [b1; R];
+        for q in 0..t.k {
+            let w0 = _mm256_loadu_ps(t.b.add(q * NR));
+            let w1 = _mm256_loadu_ps(t.b.add(q * NR + 8));
+            for i in 0..R {
+                let x = _mm256_broadcast_ss(&*t.a.add(i * t.lda + q));
+                lo[i] = _mm256_fmadd_ps(x, w0, lo[i]);
+                hi[i] = _mm256_fmadd_ps(x, w1, hi[i]);
+            }
+        }
+        if t.relu {
+            let z = _mm256_setzero_ps();
+            for i in 0..R {
+                lo[i] = _mm256_max_ps(lo[i], z);
+                hi[i] = _mm256_max_ps(hi[i], z);
+            }
+        }
+        if t.cols == HALF {
+            for i in 0..R {
+                let c = t.c.add(i * t.ldc);
+                _mm256_storeu_ps(c, lo[i]);
+                _mm256_storeu_ps(c.add(8), hi[i]);
+            }
+        } else {
+            // Lane j of a mask is all ones when column j (of 16) is inside the output: masked-off lanes are
+            // neither written nor checked for faults.
+            let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+            let m0 = _mm256_cmpgt_epi32(_mm256_set1_epi32(t.cols as i32), lane);
+            let m1 = _mm256_cmpgt_epi32(_mm256_set1_epi32(t.cols as i32 - 8), lane);
+            for i in 0..R {
+                let c = t.c.add(i * t.ldc);
+                _mm256_maskstore_ps(c, m0, lo[i]);
+                _mm256_maskstore_ps(c.add(8), m1, hi[i]);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -232,20 +352,27 @@ mod tests {
         }
     }
 
-    #[test]
-    fn avx512_and_portable_products_agree() {
-        if let Some(why) = crate::simd::no_comparison() {
-            println!("skipped the AVX-512 vs portable comparison: {why}");
-            return;
-        }
-        let mut seed = 3u64;
+    fn random_layer(seed: u64, m: usize, k: usize, n: usize) -> (Array2<f32>, PackedLinear) {
+        let mut seed = seed;
         let mut next = || {
             seed = nsdp_geom::splitmix64(seed);
             (seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5
         };
-        for &(m, k, n) in &[(1, 3, 5), (13, 7, 33), (25, 200, 200), (12, 256, 768), (7, 120, 3), (0, 4, 8)] {
-            let a = Array2::from_shape_fn((m, k), |_| next());
-            let pl = PackedLinear::new(Array2::from_shape_fn((n, k), |_| next()), (0..n).map(|_| next()).collect());
+        let a = Array2::from_shape_fn((m, k), |_| next());
+        let pl = PackedLinear::new(Array2::from_shape_fn((n, k), |_| next()), (0..n).map(|_| next()).collect());
+        (a, pl)
+    }
+
+    const SHAPES: [(usize, usize, usize); 8] =
+        [(1, 3, 5), (13, 7, 33), (25, 200, 200), (12, 256, 768), (7, 120, 3), (0, 4, 8), (6, 16, 48), (19, 0, 9)];
+
+    fn fast_and_portable_products_agree(fast: crate::simd::Kernels) {
+        if let Some(why) = crate::simd::no_comparison(fast) {
+            println!("skipped the {} vs portable comparison: {why}", fast.name());
+            return;
+        }
+        for (s, &(m, k, n)) in SHAPES.iter().enumerate() {
+            let (a, pl) = random_layer(3 + s as u64, m, k, n);
             for relu in [false, true] {
                 let (mut fast, mut portable) = (Array2::zeros((m, n)), Array2::zeros((m, n)));
                 pl.apply(a.view(), fast.view_mut(), relu);
@@ -253,6 +380,59 @@ mod tests {
                 let err = (&fast - &portable).iter().fold(0.0f32, |e, v| e.max(v.abs()));
                 assert!(err < 1e-4, "{m}x{k}x{n} relu={relu}: {err}");
             }
+        }
+    }
+
+    #[test]
+    fn avx512_and_portable_products_agree() {
+        fast_and_portable_products_agree(crate::simd::Kernels::Avx512);
+    }
+
+    #[test]
+    fn avx2_and_portable_products_agree() {
+        fast_and_portable_products_agree(crate::simd::Kernels::Avx2);
+    }
+
+    /// Both SIMD kernels compute `bias + Σ_q a_q w_q` as one fused multiply-add per `q`, in order, so they
+    /// agree with that scalar sum (and therefore with each other) bit for bit.
+    #[test]
+    fn simd_products_are_the_sequential_fused_sum_exactly() {
+        if crate::simd::kernels() == crate::simd::Kernels::Portable {
+            println!("skipped the exact SIMD sum test: only the portable path runs here");
+            return;
+        }
+        for (s, &(m, k, n)) in SHAPES.iter().enumerate() {
+            let (a, pl) = random_layer(11 + s as u64, m, k, n);
+            let mut out = Array2::zeros((m, n));
+            pl.apply(a.view(), out.view_mut(), false);
+            for i in 0..m {
+                for j in 0..n {
+                    let want = (0..k).fold(pl.bias[j], |acc, q| a[[i, q]].mul_add(pl.w[[j, q]], acc));
+                    assert_eq!(out[[i, j]].to_bits(), want.to_bits(), "{m}x{k}x{n} at ({i}, {j})");
+                }
+            }
+        }
+    }
+
+    /// Rows computed in chunks of any size, on any number of threads, are the rows computed all at once.
+    #[test]
+    fn products_do_not_depend_on_row_chunks_or_threads() {
+        let (a, pl) = random_layer(5, 301, 200, 200);
+        let mut whole = Array2::zeros((301, 200));
+        pl.apply(a.view(), whole.view_mut(), true);
+        for (threads, rows) in [(1, 1), (2, 7), (2, 64), (1, 256)] {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            let mut chunked = Array2::zeros((301, 200));
+            pool.install(|| {
+                use ndarray::parallel::prelude::*;
+                chunked.axis_chunks_iter_mut(ndarray::Axis(0), rows).into_par_iter().enumerate().for_each(
+                    |(c, out)| {
+                        let first = c * rows;
+                        pl.apply(a.slice(ndarray::s![first..first + out.nrows(), ..]), out, true)
+                    },
+                );
+            });
+            assert_eq!(chunked, whole, "{threads} threads, chunks of {rows} rows ({})", crate::simd::kernels().name());
         }
     }
 

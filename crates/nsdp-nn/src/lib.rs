@@ -5,16 +5,20 @@ pub mod attention;
 pub mod config;
 pub mod decoder;
 pub mod encoder;
-pub mod gemm;
+mod gemm;
 pub mod linear;
 pub mod model;
-pub mod ops;
+mod ops;
 pub mod portable;
 mod scratch;
-pub mod simd;
+mod simd;
 pub mod store;
 
-pub use config::{Config, DecoderConfig, EncoderConfig};
+pub use config::{Config, DecoderConfig, EncoderConfig, Network};
 pub use encoder::{Encoding, Trace};
-pub use model::{portable_model_file, Encoded, Model, TdNet};
+/// The matrix product every layer runs on, public for `examples/gemm_rate.rs` and benchmarks only.
+pub use gemm::PackedLinear;
+pub use model::{portable_model_file, EncodingWithContext, Model, TdNet};
+/// Which kernels run on this CPU (and `NSDP_PORTABLE`), for benchmark and diagnostic output.
+pub use simd::{kernels, Kernels};
 pub use store::LoadError;

@@ -6,7 +6,7 @@ use ndarray::{ArrayView2, ArrayViewMut2};
 use nsdp_geom::Point3;
 use rayon::prelude::*;
 
-use crate::config::Config;
+use crate::config::{Config, Network};
 use crate::decoder::{CrossTransformerDecoder, DecoderContext, DecoderScratch};
 use crate::encoder::{Encoding, PointTransformerEncoder, Trace};
 use crate::scratch::with_scratch;
@@ -23,31 +23,32 @@ pub struct TdNet {
     pub decoder: CrossTransformerDecoder,
 }
 
-/// An encoding ready for decoding: the encoding and its query-independent decoder constants.
-pub struct Encoded {
+/// An encoding ready for decoding: the encoder's output and the decoder's query-independent constants
+/// precomputed from it.
+pub struct EncodingWithContext {
     /// The encoder's output.
     pub encoding: Encoding,
     context: DecoderContext,
 }
 
 impl TdNet {
-    /// Loads `encoder.*` and `decoder.*` under `p`.
-    pub fn load(p: &Params, config: &Config, deform: bool) -> Result<Self, LoadError> {
+    /// Loads `network`'s `encoder.*` and `decoder.*` under `p`.
+    pub fn load(p: &Params, config: &Config, network: Network) -> Result<Self, LoadError> {
         Ok(TdNet {
-            encoder: PointTransformerEncoder::load(&p.pp("encoder"), &config.encoder, deform)?,
+            encoder: PointTransformerEncoder::load(&p.pp("encoder"), &config.encoder, network)?,
             decoder: CrossTransformerDecoder::load(&p.pp("decoder"), &config.decoder)?,
         })
     }
 
     /// Encodes a cloud `[N, 3 | 7]` and precomputes the decoder's per-encoding constants.
-    pub fn encode(&self, input: ArrayView2<f32>, trace: Option<&mut Trace>) -> Encoded {
+    pub fn encode(&self, input: ArrayView2<f32>, trace: Option<&mut Trace>) -> EncodingWithContext {
         let encoding = self.encoder.encode(input, trace);
         let context = self.decoder.context(&encoding);
-        Encoded { encoding, context }
+        EncodingWithContext { encoding, context }
     }
 
     /// Decodes `queries` against `encoded` in parallel chunks: the predicted positions, `[Q, 3]`.
-    pub fn decode(&self, encoded: &Encoded, queries: &[Point3]) -> Vec<Point3> {
+    pub fn decode(&self, encoded: &EncodingWithContext, queries: &[Point3]) -> Vec<Point3> {
         let mut out = vec![[0.0f32; 3]; queries.len()];
         out.par_chunks_mut(QUERIES_PER_CHUNK).zip(queries.par_chunks(QUERIES_PER_CHUNK)).for_each(|(out, q)| {
             let out = ArrayViewMut2::from_shape((out.len(), 3), out.as_flattened_mut()).expect("[Q, 3]");
@@ -57,7 +58,7 @@ impl TdNet {
     }
 
     /// The anchors each query attends to (for tests), `[Q × nneigh]`.
-    pub fn decoder_neighbours(&self, encoded: &Encoded, queries: &[Point3]) -> Vec<u32> {
+    pub fn decoder_neighbours(&self, encoded: &EncodingWithContext, queries: &[Point3]) -> Vec<u32> {
         self.decoder.neighbours(&encoded.context, queries)
     }
 }
@@ -93,8 +94,8 @@ impl Model {
         }
         let config = Config::from_json(meta("nsdp.config")?).map_err(LoadError::Metadata)?;
         let root = store.root();
-        let backward = TdNet::load(&root.pp("model_canonicalize"), &config, false)?;
-        let forward = TdNet::load(&root.pp("model_deform"), &config, true)?;
+        let load = |network: Network| TdNet::load(&root.pp(network.tensor_prefix()), &config, network);
+        let (backward, forward) = (load(Network::Backward)?, load(Network::Forward)?);
         store.check_all_used()?;
         Ok(Model { backward, forward, config, parameters: store.parameter_count(), metadata })
     }
@@ -105,8 +106,9 @@ impl Model {
 pub fn portable_model_file(config: &Config, seed: u64) -> Vec<u8> {
     let store = TensorStore::portable(seed);
     let root = store.root();
-    TdNet::load(&root.pp("model_canonicalize"), config, false).expect("portable store invents every tensor");
-    TdNet::load(&root.pp("model_deform"), config, true).expect("portable store invents every tensor");
+    for network in [Network::Backward, Network::Forward] {
+        TdNet::load(&root.pp(network.tensor_prefix()), config, network).expect("portable store invents every tensor");
+    }
     let metadata: HashMap<String, String> = [
         ("nsdp.format", "1".to_string()),
         ("nsdp.config", config.to_json()),

@@ -70,6 +70,12 @@ pub fn softmax_weighted_sum(
             unsafe { avx512::softmax_weighted_sum(logits, values, k, extra, out) };
             return;
         }
+        if contiguous && d > 0 && crate::simd::avx2() {
+            // SAFETY: AVX2 and FMA are present (`simd::avx2` detected both); the asserts above and the
+            // standard layouts are the kernel's contract (see `avx2::softmax_weighted_sum`).
+            unsafe { avx2::softmax_weighted_sum(logits, values, k, extra, out) };
+            return;
+        }
     }
     softmax_weighted_sum_scalar(logits, values, k, extra, out, scratch)
 }
@@ -201,6 +207,94 @@ mod avx512 {
     }
 }
 
+/// The AVX-512 kernel's arithmetic in 8-wide AVX2+FMA: the same exp (float64, rounded once) and the same
+/// order of operations, so on the same inputs both give the same bits.
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    use ndarray::{ArrayView2, ArrayViewMut2};
+
+    /// `e^x` for `x <= 0`, as [`super::avx512::exp`]: float64 reduction and polynomial, rounded once.
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    pub unsafe fn exp(x: __m256) -> __m256 {
+        let x = _mm256_max_ps(x, _mm256_set1_ps(-104.0));
+        let lo = exp_f64(_mm256_cvtps_pd(_mm256_castps256_ps128(x)));
+        let hi = exp_f64(_mm256_cvtps_pd(_mm256_extractf128_ps::<1>(x)));
+        _mm256_insertf128_ps::<1>(_mm256_castps128_ps256(_mm256_cvtpd_ps(lo)), _mm256_cvtpd_ps(hi))
+    }
+
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn exp_f64(x: __m256d) -> __m256d {
+        let n = _mm256_round_pd::<{ _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC }>(_mm256_mul_pd(
+            x,
+            _mm256_set1_pd(std::f64::consts::LOG2_E),
+        ));
+        let r = _mm256_fnmadd_pd(n, _mm256_set1_pd(0.693_147_180_369_123_8), x);
+        let r = _mm256_fnmadd_pd(n, _mm256_set1_pd(1.908_214_929_270_587_7e-10), r);
+        let mut p = _mm256_set1_pd(1.0 / 362_880.0);
+        for c in [1.0 / 40_320.0, 1.0 / 5_040.0, 1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+            p = _mm256_fmadd_pd(p, r, _mm256_set1_pd(c));
+        }
+        // p · 2ⁿ, exact: n is an integer in [-151, 0] (x >= -104), so 2ⁿ is a normal float64 built from its
+        // exponent bits, and p · 2ⁿ stays normal (what AVX-512's scalef computes).
+        let bits = _mm256_slli_epi64::<52>(_mm256_add_epi64(
+            _mm256_cvtepi32_epi64(_mm256_cvtpd_epi32(n)),
+            _mm256_set1_epi64x(1023),
+        ));
+        _mm256_mul_pd(p, _mm256_castsi256_pd(bits))
+    }
+
+    /// # Safety
+    /// AVX2 and FMA must be available. `out` is `[n, d]`, `logits` and `values` are `[n·k, d]` with `k ≥ 1`,
+    /// all three in standard layout, and `extra`'s slices have `d` values. Then every masked load of
+    /// channels `c .. min(c + 8, d)` of token row `j < n·k` (or of `extra`) and every masked store to row
+    /// `i < n` of `out` stays inside its buffer; masked-off lanes are neither read nor written.
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn softmax_weighted_sum(
+        logits: ArrayView2<f32>,
+        values: ArrayView2<f32>,
+        k: usize,
+        extra: Option<(&[f32], &[f32])>,
+        mut out: ArrayViewMut2<f32>,
+    ) {
+        let d = logits.ncols();
+        let (l, v) = (logits.as_slice().expect("contiguous"), values.as_slice().expect("contiguous"));
+        assert!(out.ncols() == d && l.len() == out.nrows() * k * d && v.len() == l.len());
+        let o = out.as_slice_mut().expect("contiguous output");
+        let lane = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+        for i in 0..o.len() / d {
+            for c in (0..d).step_by(8) {
+                let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32((d - c).min(8) as i32), lane);
+                let at = |s: &[f32], j: usize| _mm256_maskload_ps(s.as_ptr().add(j * d + c), mask);
+                let rows = i * k..(i + 1) * k;
+                let mut m = match extra {
+                    Some((el, _)) => _mm256_maskload_ps(el.as_ptr().add(c), mask),
+                    None => at(l, rows.start),
+                };
+                for j in rows.clone() {
+                    m = _mm256_max_ps(m, at(l, j));
+                }
+                let (mut den, mut acc) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+                for j in rows {
+                    let e = exp(_mm256_sub_ps(at(l, j), m));
+                    den = _mm256_add_ps(den, e);
+                    acc = _mm256_fmadd_ps(e, at(v, j), acc);
+                }
+                if let Some((el, ev)) = extra {
+                    let e = exp(_mm256_sub_ps(_mm256_maskload_ps(el.as_ptr().add(c), mask), m));
+                    den = _mm256_add_ps(den, e);
+                    acc = _mm256_fmadd_ps(e, _mm256_maskload_ps(ev.as_ptr().add(c), mask), acc);
+                }
+                let res = _mm256_div_ps(acc, _mm256_blendv_ps(_mm256_set1_ps(1.0), den, _mm256_castsi256_ps(mask)));
+                _mm256_maskstore_ps(o.as_mut_ptr().add(i * d + c), mask, res);
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -218,53 +312,155 @@ mod tests {
         assert!((out[[0, 1]] - 3.0).abs() < 1e-6);
     }
 
+    /// Worst relative error of a vector exp on softmax arguments `[-100, 0]`, lane 0 of each call.
+    #[cfg(target_arch = "x86_64")]
+    fn worst_exp_error(exp: impl Fn(f32) -> f32) -> f64 {
+        let mut worst = 0.0f64;
+        for i in 0..200_000 {
+            let x = -(i as f32) * 5e-4;
+            let want = (x as f64).exp();
+            if want > 1e-37 {
+                worst = worst.max(((exp(x) as f64 - want) / want).abs());
+            }
+        }
+        worst
+    }
+
     #[cfg(target_arch = "x86_64")]
     #[test]
     fn vector_exp_is_accurate_on_softmax_arguments() {
-        if !crate::simd::avx512_detected() {
-            println!("skipped the vector exp test: this CPU has no AVX-512F");
-            return;
+        use std::arch::x86_64::*;
+        if crate::simd::avx512_detected() {
+            let worst = worst_exp_error(|x| {
+                let mut out = [0.0f32; 16];
+                // SAFETY: AVX-512F detected above.
+                unsafe { _mm512_storeu_ps(out.as_mut_ptr(), super::avx512::exp(_mm512_set1_ps(x))) };
+                out[0]
+            });
+            assert!(worst < 6.2e-8, "AVX-512: worst relative error {worst:e} (more than half an ulp)");
+        } else {
+            println!("skipped the AVX-512 vector exp test: this CPU has no AVX-512F");
         }
-        let mut worst = 0.0f64;
-        for i in 0..200_000 {
-            let x = -(i as f32) * 5e-4; // [-100, 0]
-            let mut out = [0.0f32; 16];
-            // SAFETY: feature detected above.
-            unsafe {
-                use std::arch::x86_64::*;
-                _mm512_storeu_ps(out.as_mut_ptr(), super::avx512::exp(_mm512_set1_ps(x)));
-            }
-            let want = (x as f64).exp();
-            if want > 1e-37 {
-                worst = worst.max(((out[0] as f64 - want) / want).abs());
-            }
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            let worst = worst_exp_error(|x| {
+                let mut out = [0.0f32; 8];
+                // SAFETY: AVX2 and FMA detected above.
+                unsafe { _mm256_storeu_ps(out.as_mut_ptr(), super::avx2::exp(_mm256_set1_ps(x))) };
+                out[0]
+            });
+            assert!(worst < 6.2e-8, "AVX2: worst relative error {worst:e} (more than half an ulp)");
+        } else {
+            println!("skipped the AVX2 vector exp test: this CPU has no AVX2+FMA");
         }
-        assert!(worst < 6.2e-8, "worst relative error {worst:e} (more than half an ulp)");
     }
 
-    #[test]
-    fn vector_and_scalar_paths_agree() {
-        if let Some(why) = crate::simd::no_comparison() {
-            println!("skipped the AVX-512 vs portable comparison: {why}");
+    fn vector_and_scalar_paths_agree(fast: crate::simd::Kernels) {
+        if let Some(why) = crate::simd::no_comparison(fast) {
+            println!("skipped the {} vs portable comparison: {why}", fast.name());
             return;
         }
-        let (n, k, d) = (5, 7, 37);
-        let mut seed = 9u64;
+        for (n, k, d) in [(5, 7, 37), (3, 1, 8), (2, 16, 120), (4, 5, 3)] {
+            let mut seed = 9u64;
+            let mut next = || {
+                seed = nsdp_geom::splitmix64(seed);
+                ((seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 40.0
+            };
+            let logits = Array2::from_shape_fn((n * k, d), |_| next());
+            let values = Array2::from_shape_fn((n * k, d), |_| next());
+            let (el, ev): (Vec<f32>, Vec<f32>) = (0..d).map(|_| (next(), next())).unzip();
+            for extra in [None, Some((el.as_slice(), ev.as_slice()))] {
+                let mut fast = Array2::zeros((n, d));
+                let mut slow = Array2::zeros((n, d));
+                softmax_weighted_sum(logits.view(), values.view(), k, extra, fast.view_mut(), &mut Vec::new());
+                softmax_weighted_sum_scalar(logits.view(), values.view(), k, extra, slow.view_mut(), &mut Vec::new());
+                let err = (&fast - &slow).iter().fold(0.0f32, |e, v| e.max(v.abs()));
+                assert!(err < 1e-5 * 20.0, "{n}x{k}x{d}: max abs error {err}");
+            }
+        }
+    }
+
+    /// The SIMD kernels' exp, one lane in scalar float64 steps (`fnmadd(a, b, c)` is `(-a).mul_add(b, c)`).
+    fn exp_as_the_simd_kernels(x: f32) -> f32 {
+        let x = x.max(-104.0) as f64;
+        let n = (x * std::f64::consts::LOG2_E).round_ties_even();
+        let r = (-n).mul_add(0.693_147_180_369_123_8, x);
+        let r = (-n).mul_add(1.908_214_929_270_587_7e-10, r);
+        let mut p: f64 = 1.0 / 362_880.0;
+        for c in [1.0 / 40_320.0, 1.0 / 5_040.0, 1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+            p = p.mul_add(r, c);
+        }
+        (p * 2f64.powi(n as i32)) as f32
+    }
+
+    /// Both SIMD softmax kernels do, per channel, max over the tokens, then `den += e`, `acc = e·v + acc`
+    /// (fused) in token order with the exp above, then `acc / den`: the same bits as this scalar loop, so
+    /// the AVX2 and AVX-512 paths agree exactly.
+    #[test]
+    fn simd_softmax_is_the_sequential_fused_sum_exactly() {
+        if crate::simd::kernels() == crate::simd::Kernels::Portable {
+            println!("skipped the exact SIMD softmax test: only the portable path runs here");
+            return;
+        }
+        let (n, k, d) = (6, 9, 21);
+        let mut seed = 4u64;
         let mut next = || {
             seed = nsdp_geom::splitmix64(seed);
-            ((seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 40.0
+            ((seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5) * 60.0
         };
         let logits = Array2::from_shape_fn((n * k, d), |_| next());
         let values = Array2::from_shape_fn((n * k, d), |_| next());
         let (el, ev): (Vec<f32>, Vec<f32>) = (0..d).map(|_| (next(), next())).unzip();
         for extra in [None, Some((el.as_slice(), ev.as_slice()))] {
-            let mut fast = Array2::zeros((n, d));
-            let mut slow = Array2::zeros((n, d));
-            softmax_weighted_sum(logits.view(), values.view(), k, extra, fast.view_mut(), &mut Vec::new());
-            softmax_weighted_sum_scalar(logits.view(), values.view(), k, extra, slow.view_mut(), &mut Vec::new());
-            let err = (&fast - &slow).iter().fold(0.0f32, |e, v| e.max(v.abs()));
-            assert!(err < 1e-5 * 20.0, "max abs error {err}");
+            let mut out = Array2::zeros((n, d));
+            softmax_weighted_sum(logits.view(), values.view(), k, extra, out.view_mut(), &mut Vec::new());
+            for i in 0..n {
+                for c in 0..d {
+                    let mut tokens: Vec<(f32, f32)> =
+                        (i * k..(i + 1) * k).map(|j| (logits[[j, c]], values[[j, c]])).collect();
+                    let m0 = extra.map_or(tokens[0].0, |(l, _)| l[c]);
+                    let m = tokens.iter().fold(m0, |m, t| m.max(t.0));
+                    tokens.extend(extra.map(|(l, v)| (l[c], v[c])));
+                    let (den, acc) = tokens.iter().fold((0.0f32, 0.0f32), |(den, acc), &(l, v)| {
+                        let e = exp_as_the_simd_kernels(l - m);
+                        (den + e, e.mul_add(v, acc))
+                    });
+                    assert_eq!(out[[i, c]].to_bits(), (acc / den).to_bits(), "centre {i}, channel {c}");
+                }
+            }
         }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn vector_exp_is_the_scalar_steps_exactly() {
+        use std::arch::x86_64::*;
+        let xs = (0..200_000).map(|i| -(i as f32) * 5.3e-4);
+        if crate::simd::avx512_detected() {
+            for x in xs.clone() {
+                let mut out = [0.0f32; 16];
+                // SAFETY: AVX-512F detected above.
+                unsafe { _mm512_storeu_ps(out.as_mut_ptr(), super::avx512::exp(_mm512_set1_ps(x))) };
+                assert_eq!(out[0].to_bits(), exp_as_the_simd_kernels(x).to_bits(), "AVX-512 exp({x})");
+            }
+        }
+        if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+            for x in xs {
+                let mut out = [0.0f32; 8];
+                // SAFETY: AVX2 and FMA detected above.
+                unsafe { _mm256_storeu_ps(out.as_mut_ptr(), super::avx2::exp(_mm256_set1_ps(x))) };
+                assert_eq!(out[0].to_bits(), exp_as_the_simd_kernels(x).to_bits(), "AVX2 exp({x})");
+            }
+        }
+    }
+
+    #[test]
+    fn avx512_and_scalar_softmax_agree() {
+        vector_and_scalar_paths_agree(crate::simd::Kernels::Avx512);
+    }
+
+    #[test]
+    fn avx2_and_scalar_softmax_agree() {
+        vector_and_scalar_paths_agree(crate::simd::Kernels::Avx2);
     }
 
     #[test]

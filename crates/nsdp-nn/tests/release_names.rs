@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use nsdp_nn::store::TensorStore;
-use nsdp_nn::{Config, TdNet};
+use nsdp_nn::{Config, Network, TdNet};
 
 /// `shared/` sits beside the repository root (the crate is `crates/nsdp-nn`).
 fn reference() -> PathBuf {
@@ -40,8 +40,9 @@ fn the_loader_asks_for_the_release_checkpoints_names_and_shapes() {
     let store = TensorStore::portable(0);
     let root = store.root();
     let config = Config::released();
-    TdNet::load(&root.pp("model_canonicalize"), &config, false).expect("portable store invents every tensor");
-    TdNet::load(&root.pp("model_deform"), &config, true).expect("portable store invents every tensor");
+    for network in [Network::Backward, Network::Forward] {
+        TdNet::load(&root.pp(network.tensor_prefix()), &config, network).expect("portable store invents every tensor");
+    }
     let asked: BTreeMap<String, Vec<usize>> = store.tensors().into_iter().map(|(n, s, _)| (n, s)).collect();
 
     let missing: Vec<&String> = release.keys().filter(|n| !asked.contains_key(*n)).collect();
