@@ -11,7 +11,8 @@ use crate::linear::{Affine, Linear, Mlp2};
 use crate::scratch::{par_row_chunks, with_scratch, Buf};
 use crate::store::{LoadError, Params};
 
-/// What an encoder produces: anchors `c`, their local codes `z` and the global code `z_glo`.
+/// What an encoder produces: anchors `c`, their local codes `z` and the global code `z_glo`
+/// ([`crate::EncodingWithContext`] adds the decoder's constants computed from it).
 #[derive(Debug, Clone)]
 pub struct Encoding {
     /// Anchor positions, `[A]`.
