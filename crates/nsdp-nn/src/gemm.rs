@@ -394,21 +394,37 @@ mod tests {
     }
 
     /// Both SIMD kernels compute `bias + Σ_q a_q w_q` as one fused multiply-add per `q`, in order, so they
-    /// agree with that scalar sum (and therefore with each other) bit for bit.
+    /// agree with that scalar sum (and therefore with each other) bit for bit. Each kernel the CPU has is
+    /// called directly, so an AVX-512 machine checks the AVX2 kernel too.
+    #[cfg(target_arch = "x86_64")]
     #[test]
     fn simd_products_are_the_sequential_fused_sum_exactly() {
-        if crate::simd::kernels() == crate::simd::Kernels::Portable {
-            println!("skipped the exact SIMD sum test: only the portable path runs here");
-            return;
-        }
-        for (s, &(m, k, n)) in SHAPES.iter().enumerate() {
-            let (a, pl) = random_layer(11 + s as u64, m, k, n);
-            let mut out = Array2::zeros((m, n));
-            pl.apply(a.view(), out.view_mut(), false);
-            for i in 0..m {
-                for j in 0..n {
-                    let want = (0..k).fold(pl.bias[j], |acc, q| a[[i, q]].mul_add(pl.w[[j, q]], acc));
-                    assert_eq!(out[[i, j]].to_bits(), want.to_bits(), "{m}x{k}x{n} at ({i}, {j})");
+        let avx512 = is_x86_feature_detected!("avx512f");
+        let avx2 = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
+        for (name, present) in [("AVX-512", avx512), ("AVX2+FMA", avx2)] {
+            if !present {
+                println!("skipped the exact {name} product test: this CPU lacks it");
+                continue;
+            }
+            for (s, &(m, k, n)) in SHAPES.iter().enumerate() {
+                let (a, pl) = random_layer(11 + s as u64, m, k, n);
+                for relu in [false, true] {
+                    let mut out = Array2::zeros((m, n));
+                    // SAFETY: the feature was detected above; `a` is [m, k] and `out` [m, n] for this layer,
+                    // both in standard layout.
+                    unsafe {
+                        match name {
+                            "AVX-512" => avx512::linear(&pl, a.view(), out.view_mut(), relu),
+                            _ => avx2::linear(&pl, a.view(), out.view_mut(), relu),
+                        }
+                    }
+                    for i in 0..m {
+                        for j in 0..n {
+                            let sum = (0..k).fold(pl.bias[j], |acc, q| a[[i, q]].mul_add(pl.w[[j, q]], acc));
+                            let want = if relu { sum.max(0.0) } else { sum };
+                            assert_eq!(out[[i, j]].to_bits(), want.to_bits(), "{name} {m}x{k}x{n} at ({i}, {j})");
+                        }
+                    }
                 }
             }
         }

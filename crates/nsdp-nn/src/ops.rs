@@ -379,6 +379,7 @@ mod tests {
         }
     }
 
+    #[cfg(target_arch = "x86_64")]
     /// The SIMD kernels' exp, one lane in scalar float64 steps (`fnmadd(a, b, c)` is `(-a).mul_add(b, c)`).
     fn exp_as_the_simd_kernels(x: f32) -> f32 {
         let x = x.max(-104.0) as f64;
@@ -394,13 +395,24 @@ mod tests {
 
     /// Both SIMD softmax kernels do, per channel, max over the tokens, then `den += e`, `acc = e·v + acc`
     /// (fused) in token order with the exp above, then `acc / den`: the same bits as this scalar loop, so
-    /// the AVX2 and AVX-512 paths agree exactly.
+    /// the AVX2 and AVX-512 paths agree exactly. Each kernel the CPU has is called directly, so an AVX-512
+    /// machine checks the AVX2 kernel too.
+    #[cfg(target_arch = "x86_64")]
     #[test]
     fn simd_softmax_is_the_sequential_fused_sum_exactly() {
-        if crate::simd::kernels() == crate::simd::Kernels::Portable {
-            println!("skipped the exact SIMD softmax test: only the portable path runs here");
-            return;
+        let avx512 = is_x86_feature_detected!("avx512f");
+        let avx2 = is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma");
+        for (name, present) in [("AVX-512", avx512), ("AVX2+FMA", avx2)] {
+            if present {
+                softmax_kernel_is_the_sequential_fused_sum_exactly(name);
+            } else {
+                println!("skipped the exact {name} softmax test: this CPU lacks it");
+            }
         }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    fn softmax_kernel_is_the_sequential_fused_sum_exactly(name: &str) {
         let (n, k, d) = (6, 9, 21);
         let mut seed = 4u64;
         let mut next = || {
@@ -412,7 +424,13 @@ mod tests {
         let (el, ev): (Vec<f32>, Vec<f32>) = (0..d).map(|_| (next(), next())).unzip();
         for extra in [None, Some((el.as_slice(), ev.as_slice()))] {
             let mut out = Array2::zeros((n, d));
-            softmax_weighted_sum(logits.view(), values.view(), k, extra, out.view_mut(), &mut Vec::new());
+            // SAFETY: the caller detected the kernel's features; shapes and layouts are the kernels' contract.
+            unsafe {
+                match name {
+                    "AVX-512" => avx512::softmax_weighted_sum(logits.view(), values.view(), k, extra, out.view_mut()),
+                    _ => avx2::softmax_weighted_sum(logits.view(), values.view(), k, extra, out.view_mut()),
+                }
+            }
             for i in 0..n {
                 for c in 0..d {
                     let mut tokens: Vec<(f32, f32)> =
@@ -424,7 +442,7 @@ mod tests {
                         let e = exp_as_the_simd_kernels(l - m);
                         (den + e, e.mul_add(v, acc))
                     });
-                    assert_eq!(out[[i, c]].to_bits(), (acc / den).to_bits(), "centre {i}, channel {c}");
+                    assert_eq!(out[[i, c]].to_bits(), (acc / den).to_bits(), "{name}: centre {i}, channel {c}");
                 }
             }
         }
