@@ -1454,6 +1454,41 @@ mod tests {
 
     /// A textured, skinned, animated fixture with extensions, extras and unknown keys; the mesh is on a
     /// rotated, translated, scaled node and has NORMAL and TEXCOORD_0.
+    #[test]
+    fn an_animation_of_a_gltf_keeps_the_file_and_adds_targets_per_instance() {
+        let (mesh, source) = read(&rich());
+        // The two instances of the quad (a moved node and a skinned one) move differently in each frame.
+        let frames: Vec<Vec<Point3>> =
+            (1..=3).map(|i| mesh.vertices.iter().map(|p| [p[0], p[1], p[2] + i as f32 * 0.1]).collect()).collect();
+        let bytes = write_like_animated(&source, &mesh, &frames, 12.0).unwrap();
+        let (again, out) = read(&bytes);
+        close(&again.vertices, &mesh.vertices, 1e-6);
+        let j = &out.json;
+        assert_eq!(j["materials"], source.json["materials"], "materials kept");
+        assert_eq!(j["skins"], source.json["skins"], "skins kept");
+        let animations = j["animations"].as_array().unwrap();
+        assert_eq!(animations.len(), 2, "the file's animation and nsdp's");
+        assert_eq!(animations[0]["name"], "turn");
+        assert_eq!(animations[1]["name"], "nsdp");
+        let nodes: Vec<u64> = animations[1]["channels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|c| c["target"]["node"].as_u64().unwrap())
+            .collect();
+        assert_eq!(nodes, vec![0, 2], "one weights channel per deformed node");
+        for node in [0usize, 2] {
+            let m = j["nodes"][node]["mesh"].as_u64().unwrap() as usize;
+            assert_eq!(j["meshes"][m]["primitives"][0]["targets"].as_array().unwrap().len(), 3);
+            assert_eq!(j["meshes"][m]["weights"], json!([0.0, 0.0, 0.0]));
+        }
+        // A mesh that already has morph targets is refused: its weights would change meaning.
+        let morphed = write_morph_animation(&mesh, &frames, 12.0);
+        let (m2, s2) = read(&morphed);
+        let e = write_like_animated(&s2, &m2, &frames, 12.0).unwrap_err();
+        assert!(e.contains("already has morph targets"), "{e}");
+    }
+
     fn rich() -> Vec<u8> {
         let mut f = Fixture::new(Value::Null);
         let p = f.vec3(&QUAD);
