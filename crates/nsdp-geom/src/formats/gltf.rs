@@ -1119,8 +1119,29 @@ fn write_like_with(
     if let Some((frames, fps)) = frames {
         add_frame_animation(&mut doc, &mut builder, &animated, frames.len(), fps);
     }
+    if glb {
+        embed_data_uri_images(&mut doc, &mut builder);
+    }
     let buffer = doc["buffers"][0].clone();
     builder.finish(doc, buffer, glb)
+}
+
+/// A GLB holds its images in the binary chunk: each `data:` URI image (a `.gltf` input's) becomes a buffer
+/// view with its MIME type. An image whose URI does not decode stays as it was.
+fn embed_data_uri_images(doc: &mut Value, b: &mut Builder) {
+    let Some(images) = doc.get_mut("images").and_then(Value::as_array_mut) else { return };
+    for image in images.iter_mut() {
+        let Some(uri) = image.get("uri").and_then(Value::as_str) else { continue };
+        let Some(mime) = uri.strip_prefix("data:").and_then(|rest| rest.split([';', ',']).next()) else { continue };
+        let (Ok(bytes), mime) = (decode_data_uri(uri), mime.to_string()) else { continue };
+        let view = b.view(bytes, None);
+        let Some(object) = image.as_object_mut() else { continue };
+        object.remove("uri");
+        object.insert("bufferView".into(), json!(view));
+        if !object.contains_key("mimeType") {
+            object.insert("mimeType".into(), json!(if mime.is_empty() { "image/png".to_string() } else { mime }));
+        }
+    }
 }
 
 /// Mesh weights, target names and an animation `nsdp` showing frame i of `n` at i / fps (STEP) on every
@@ -1487,6 +1508,23 @@ mod tests {
         let (m2, s2) = read(&morphed);
         let e = write_like_animated(&s2, &m2, &frames, 12.0).unwrap_err();
         assert!(e.contains("already has morph targets"), "{e}");
+    }
+
+    #[test]
+    fn a_glb_holds_data_uri_images_in_its_binary_chunk() {
+        let (mesh, mut source) = read(&rich());
+        let png = [0x89u8, b'P', b'N', b'G', 13, 10, 26, 10];
+        source.json["images"][0] = json!({ "uri": format!("data:image/png;base64,{}", base64_encode(&png)) });
+        let (_, out) = read(&write_like(&source, &mesh, &mesh.vertices, true).unwrap());
+        let image = &out.json["images"][0];
+        assert!(image.get("uri").is_none(), "{image}");
+        assert_eq!(image["mimeType"], "image/png");
+        let view = &out.json["bufferViews"][image["bufferView"].as_u64().unwrap() as usize];
+        let start = view["byteOffset"].as_u64().unwrap() as usize;
+        assert_eq!(&out.buffers[0][start..start + png.len()], &png);
+        // A .gltf output keeps the data URI as it was.
+        let (_, text) = read(&write_like(&source, &mesh, &mesh.vertices, false).unwrap());
+        assert_eq!(text.json["images"][0], source.json["images"][0]);
     }
 
     fn rich() -> Vec<u8> {
