@@ -244,9 +244,8 @@ impl Deformer {
         canonical: &Canonical,
         handles: &HandleFile,
     ) -> Result<(Vec<Point3>, HandleMiss), Error> {
-        let input = self.forward_input(canonical, handles)?;
-        let vertices = self.deform_model_space(&input, &canonical.canonical_vertices);
-        let miss = input.handles.miss(&vertices);
+        let (vertex_handles, vertices) = self.predict(canonical, handles)?;
+        let miss = vertex_handles.miss(&vertices);
         Ok((canonical.to_model.inverse_all(&vertices), miss))
     }
 
@@ -258,16 +257,21 @@ impl Deformer {
         handles: &HandleFile,
         refine: Refine,
     ) -> Result<Deformation, Error> {
-        let (vertex_handles, predicted) = self.predict(canonical, handles)?;
-        canonical.finish(&vertex_handles, predicted, refine)
+        self.deform_resolved(canonical, &canonical.resolve(handles)?, refine)
     }
 
     /// The network's prediction for `handles` at every vertex, in model space, and the handles resolved on
     /// the source; [`Canonical::finish`] makes it a [`Deformation`].
     pub fn predict(&self, canonical: &Canonical, handles: &HandleFile) -> Result<(VertexHandles, Vec<Point3>), Error> {
-        let input = self.forward_input(canonical, handles)?;
-        let predicted = self.deform_model_space(&input, &canonical.canonical_vertices);
-        Ok((input.handles, predicted))
+        let vertex_handles = canonical.resolve(handles)?;
+        let predicted = self.predict_resolved(canonical, &vertex_handles);
+        Ok((vertex_handles, predicted))
+    }
+
+    /// The network's prediction at every vertex (model space) for handles resolved on this source.
+    fn predict_resolved(&self, canonical: &Canonical, handles: &VertexHandles) -> Vec<Point3> {
+        let input = self.forward_input_resolved(canonical, handles.clone());
+        self.deform_model_space(&input, &canonical.canonical_vertices)
     }
 
     /// The network's deformation for handles resolved on this source, finished by `refine`: what
@@ -278,9 +282,7 @@ impl Deformer {
         handles: &VertexHandles,
         refine: Refine,
     ) -> Result<Deformation, Error> {
-        let input = self.forward_input_resolved(canonical, handles.clone());
-        let predicted = self.deform_model_space(&input, &canonical.canonical_vertices);
-        canonical.finish(handles, predicted, refine)
+        canonical.finish(handles, self.predict_resolved(canonical, handles), refine)
     }
 
     /// Ω_f of `queries` (canonical positions) conditioned on `input`, in model space.
