@@ -5,13 +5,13 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use nsdp::keyframes::Keyframes;
-use nsdp::pipeline::{Deformation, Deformer, GeometricSource, Options};
-use nsdp::refine::{Baseline, ARAP_ITERATIONS};
+use nsdp::pipeline::{Deformation, Deformer, GeometricSource};
+use nsdp::refine::Baseline;
 use nsdp::{Error, Format, Mesh, MeshSource};
 
 use super::progress::Progress;
-use super::{check_method_options, describe, normalize_option, output_error, refine_option, set_threads};
-use super::{AnimateArgs, MethodArg};
+use super::AnimateArgs;
+use super::{check_method_options, describe, output_error, refine_option, set_threads};
 
 /// Most bytes of morph-target positions one GLB animation may hold (frames × vertices × 12); beyond, the
 /// frames go to a folder.
@@ -59,8 +59,7 @@ pub(super) fn animate(args: AnimateArgs) -> Result<(), Error> {
     let (mesh, source) = nsdp::read_mesh(&args.mesh)?;
     let keys = Keyframes::read(&args.keys)?;
     check_method_options(shared, None)?;
-    let options =
-        Options { points: shared.points, normalize: normalize_option(shared, source.format)?, seed: shared.seed };
+    let options = shared.options(source.format)?;
     options.check()?;
     // Every frame's handles are resolved (and the keys checked) before any network runs.
     let frames = keys.frames(&mesh, &options.to_model(&mesh))?;
@@ -91,8 +90,8 @@ pub(super) fn animate(args: AnimateArgs) -> Result<(), Error> {
         Network { deformer: Deformer, canonical: nsdp::pipeline::Canonical, refine: nsdp::refine::Refine },
         Geometric { source: GeometricSource, baseline: Baseline },
     }
-    let engine = match shared.method {
-        MethodArg::Nsdp => {
+    let engine = match shared.baseline() {
+        None => {
             let deformer = Deformer::new(nsdp::load_model(shared.model.as_deref())?);
             let refine = refine_option(shared, &deformer)?;
             say(format!("refine {}", describe(refine)));
@@ -101,13 +100,7 @@ pub(super) fn animate(args: AnimateArgs) -> Result<(), Error> {
             drop(spinner);
             Engine::Network { deformer, canonical, refine }
         }
-        method => {
-            let baseline = match method {
-                MethodArg::Harmonic => Baseline::Harmonic,
-                _ => Baseline::Arap { iterations: shared.iterations.unwrap_or(ARAP_ITERATIONS) },
-            };
-            Engine::Geometric { source: GeometricSource::new(&mesh, &options)?, baseline }
-        }
+        Some(baseline) => Engine::Geometric { source: GeometricSource::new(&mesh, &options)?, baseline },
     };
     let mut sink = Sink::new(&output, &source, &mesh)?;
     let mut progress = Progress::new("frames", frames.len(), !shared.quiet);

@@ -16,13 +16,12 @@ use std::time::Instant;
 
 use clap::Parser;
 use nsdp::handles::HandleFile;
-use nsdp::pipeline::{Canonical, Deformer, GeometricSource, Options};
-use nsdp::refine::{Baseline, ARAP_ITERATIONS};
+use nsdp::pipeline::{Canonical, Deformer, GeometricSource};
 use nsdp::{Error, Mesh, MeshSource};
 use serde_json::{json, Value};
 
 use super::progress::Progress;
-use super::{check_method_options, normalize_option, output_error, refine_option, set_threads};
+use super::{check_method_options, output_error, refine_option, set_threads};
 use super::{BatchArgs, MethodArg, SharedArgs};
 
 /// One manifest line as the command line would have it.
@@ -226,13 +225,12 @@ fn run_job(job: &Job, deformer: Option<&Deformer>, loaded: &mut Option<Loaded>) 
         *loaded = Some(Loaded { mesh, source, canonical: None });
     }
     let l = loaded.as_mut().expect("loaded above");
-    let options =
-        Options { points: shared.points, normalize: normalize_option(shared, l.source.format)?, seed: shared.seed };
+    let options = shared.options(l.source.format)?;
     options.check()?;
     let handles = HandleFile::read(&args.handles)?;
     let resolved = handles.resolve(&l.mesh, &options.to_model(&l.mesh))?;
-    let deformation = match shared.method {
-        MethodArg::Nsdp => {
+    let deformation = match shared.baseline() {
+        None => {
             let deformer = deformer.expect("a model is loaded when a job uses the networks");
             let refine = refine_option(shared, deformer)?;
             if l.canonical.is_none() {
@@ -240,13 +238,7 @@ fn run_job(job: &Job, deformer: Option<&Deformer>, loaded: &mut Option<Loaded>) 
             }
             deformer.deform_resolved(l.canonical.as_ref().expect("canonicalised above"), &resolved, refine)?
         }
-        method => {
-            let baseline = match method {
-                MethodArg::Harmonic => Baseline::Harmonic,
-                _ => Baseline::Arap { iterations: shared.iterations.unwrap_or(ARAP_ITERATIONS) },
-            };
-            GeometricSource::new(&l.mesh, &options)?.deform(&resolved, baseline)?
-        }
+        Some(baseline) => GeometricSource::new(&l.mesh, &options)?.deform(&resolved, baseline)?,
     };
     l.source.write(&args.output, &l.mesh, &deformation.vertices).map_err(output_error)?;
     Ok(Some(deformation.after.max))

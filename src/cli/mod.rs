@@ -286,11 +286,7 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
     let start = Instant::now();
     let (mesh, source) = nsdp::read_mesh(&args.mesh)?;
     let handles = HandleFile::read(&args.handles)?;
-    let options = Options {
-        points: args.shared.points,
-        normalize: normalize_option(&args.shared, source.format)?,
-        seed: args.shared.seed,
-    };
+    let options = args.shared.options(source.format)?;
     check_method_options(&args.shared, args.prediction.as_deref())?;
     options.check()?;
     // Every input is checked before any solver or network runs: bad handles fail in milliseconds. The handles
@@ -298,8 +294,8 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
     let resolved = handles.resolve(&mesh, &options.to_model(&mesh))?;
     let (vertices_in, faces_in) = (mesh.vertices.len(), mesh.faces.len());
     let t = Instant::now();
-    match args.shared.method {
-        MethodArg::Nsdp => {
+    match args.shared.baseline() {
+        None => {
             let deformer = Deformer::new(nsdp::load_model(args.shared.model.as_deref())?);
             let refine = refine_option(&args.shared, &deformer)?;
             say(format!(
@@ -334,11 +330,7 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
             report_miss(&deformation, before, &say);
             write_output(&args, &source, canonical.source(), &deformation, start, &say)
         }
-        method => {
-            let baseline = match method {
-                MethodArg::Harmonic => Baseline::Harmonic,
-                _ => Baseline::Arap { iterations: args.shared.iterations.unwrap_or(ARAP_ITERATIONS) },
-            };
+        Some(baseline) => {
             let name = match baseline {
                 Baseline::Harmonic => "harmonic".to_string(),
                 Baseline::Arap { iterations } => format!("ARAP, {iterations} iterations"),
@@ -364,6 +356,23 @@ fn write_output(
     source.write(&args.output, rest, &deformation.vertices).map_err(output_error)?;
     say(format!("wrote {} ({:.2} s in all)", args.output.display(), start.elapsed().as_secs_f64()));
     Ok(())
+}
+
+impl SharedArgs {
+    /// The deformation options for an input of `format` (its up axis unless `--up` says), not yet checked
+    /// ([`Options::check`]).
+    fn options(&self, format: Format) -> Result<Options, Error> {
+        Ok(Options { points: self.points, normalize: normalize_option(self, format)?, seed: self.seed })
+    }
+
+    /// The geometric baseline `--method arap|harmonic` asks for; `None` for the networks.
+    fn baseline(&self) -> Option<Baseline> {
+        match self.method {
+            MethodArg::Nsdp => None,
+            MethodArg::Harmonic => Some(Baseline::Harmonic),
+            MethodArg::Arap => Some(Baseline::Arap { iterations: self.iterations.unwrap_or(ARAP_ITERATIONS) }),
+        }
+    }
 }
 
 /// `--refine`, `--lambda` and `--iterations` only where they mean something.
