@@ -4,8 +4,6 @@
 //! by a face and drops unreferenced ones, while nsdp must keep vertex order and face order exactly so that an
 //! output line `v` N is the input's vertex N (SPEC 1: T' = (V + D(V), F)).
 
-use std::fs;
-use std::io::{BufRead, BufReader};
 use std::path::Path;
 
 use crate::{GeomError, Point3};
@@ -174,20 +172,7 @@ impl Mesh {
     /// Read an OBJ file; see [`Mesh::parse_obj`] for what is accepted. Errors name the file and line. The file is
     /// parsed as it streams in, so memory holds the mesh, not its text.
     pub fn read_obj(path: &Path) -> Result<Mesh, GeomError> {
-        let io_err = |source| GeomError::Io { path: path.to_path_buf(), source };
-        let mut reader = BufReader::with_capacity(1 << 16, fs::File::open(path).map_err(io_err)?);
-        let mut parser = ObjParser::default();
-        let mut raw = Vec::new();
-        loop {
-            raw.clear();
-            if reader.read_until(b'\n', &mut raw).map_err(io_err)? == 0 {
-                break;
-            }
-            // Names and comments may be in any 8-bit encoding; numbers are ASCII either way.
-            let line = String::from_utf8_lossy(&raw);
-            parser.line(line.trim_end_matches(['\n', '\r'])).map_err(|e| e.with_path(path.to_path_buf()))?;
-        }
-        parser.finish().map_err(|e| e.with_path(path.to_path_buf()))
+        crate::formats::obj::read(path).map(|(mesh, _)| mesh)
     }
 
     /// Parse OBJ text. `v` lines give vertices (extra values such as `w` or colours are ignored), `f` lines give
@@ -283,6 +268,7 @@ pub fn write_obj(path: &Path, vertices: &[Point3], faces: &[[u32; 3]]) -> Result
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::fs;
 
     #[test]
     fn obj_round_trip_is_bit_exact() {

@@ -8,7 +8,7 @@
 
 mod gltf;
 mod normals;
-mod obj;
+pub(crate) mod obj;
 mod ply;
 
 use std::fs;

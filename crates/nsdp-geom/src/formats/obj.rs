@@ -32,24 +32,35 @@ enum Text {
 }
 
 pub(crate) fn read(path: &Path) -> Result<(Mesh, ObjSource), GeomError> {
-    let io_err = |source| GeomError::Io { path: path.to_path_buf(), source };
-    let mut reader = BufReader::with_capacity(1 << 16, fs::File::open(path).map_err(io_err)?);
     let mut parser = ObjParser::default();
     parser.track_normals = true;
+    let io_err = |source| GeomError::Io { path: path.to_path_buf(), source };
+    let (len, hash) =
+        stream_lines(path, io_err, |raw| parse_line(&mut parser, raw).map_err(|e| e.with_path(path.to_path_buf())))?;
+    let (mesh, (corner_normals, normals)) =
+        parser.finish_with_normals().map_err(|e| e.with_path(path.to_path_buf()))?;
+    let text = Text::File { path: path.to_path_buf(), len, hash };
+    Ok((mesh, ObjSource { text, corner_normals, normals }))
+}
+
+/// Streams the file at `path` into `each` a line at a time (each with its `\n`, so memory holds one line), and
+/// returns the file's length and FNV-1a hash; `io` turns a read error into the caller's error.
+fn stream_lines<E>(
+    path: &Path,
+    io: impl Fn(io::Error) -> E,
+    mut each: impl FnMut(&[u8]) -> Result<(), E>,
+) -> Result<(u64, u64), E> {
+    let mut reader = BufReader::with_capacity(1 << 16, fs::File::open(path).map_err(&io)?);
     let (mut raw, mut len, mut hash) = (Vec::new(), 0u64, Fnv::new());
     loop {
         raw.clear();
-        if reader.read_until(b'\n', &mut raw).map_err(io_err)? == 0 {
-            break;
+        if reader.read_until(b'\n', &mut raw).map_err(&io)? == 0 {
+            return Ok((len, hash.0));
         }
         len += raw.len() as u64;
         hash.update(&raw);
-        parse_line(&mut parser, &raw).map_err(|e| e.with_path(path.to_path_buf()))?;
+        each(&raw)?;
     }
-    let (mesh, (corner_normals, normals)) =
-        parser.finish_with_normals().map_err(|e| e.with_path(path.to_path_buf()))?;
-    let text = Text::File { path: path.to_path_buf(), len, hash: hash.0 };
-    Ok((mesh, ObjSource { text, corner_normals, normals }))
 }
 
 /// Parses OBJ bytes (as [`Mesh::parse_obj`] does) and keeps them for [`write_like`].
@@ -111,18 +122,8 @@ pub(crate) fn write_like(source: &ObjSource, rest: &Mesh, vertices: &[Point3], o
             }
         }
         Text::File { path, len, hash } => {
-            let mut reader = BufReader::with_capacity(1 << 16, fs::File::open(path)?);
-            let (mut raw, mut seen, mut fnv) = (Vec::new(), 0u64, Fnv::new());
-            loop {
-                raw.clear();
-                if reader.read_until(b'\n', &mut raw)? == 0 {
-                    break;
-                }
-                seen += raw.len() as u64;
-                fnv.update(&raw);
-                emit(&raw, out)?;
-            }
-            if seen != *len || fnv.0 != *hash {
+            let seen = stream_lines(path, |e| e, |raw| emit(raw, &mut *out))?;
+            if seen != (*len, *hash) {
                 return Err(io::Error::other(format!(
                     "the input {} changed while nsdp worked on it (write another format, or run again)",
                     path.display()
