@@ -85,33 +85,23 @@ pub struct MeshSource {
 /// documentation) and the rest of the file. Errors name the file and the problem.
 pub fn read_mesh(path: &Path) -> Result<(Mesh, MeshSource), GeomError> {
     let format = Format::of_path(path)?;
-    let io_err = |source| GeomError::Io { path: path.to_path_buf(), source };
-    let format_err = |message: String| GeomError::Format { path: path.to_path_buf(), message };
-    let (mesh, source) = match format {
-        Format::Obj => {
-            let (mesh, source) = obj::read(path)?;
-            (mesh, Source::Obj(source))
-        }
-        Format::Ply => {
-            let bytes = fs::read(path).map_err(io_err)?;
-            let (mesh, source) = ply::parse(&bytes).map_err(format_err)?;
-            (mesh, Source::Ply(source))
-        }
-        Format::Gltf | Format::Glb => {
-            let bytes = fs::read(path).map_err(io_err)?;
-            let (mesh, source) = gltf::parse(&bytes, path.parent()).map_err(format_err)?;
-            (mesh, Source::Gltf(source))
-        }
-    };
-    if mesh.faces.is_empty() {
-        return Err(GeomError::NoFaces { path: Some(path.to_path_buf()) });
+    if format == Format::Obj {
+        // Streamed: the text is not kept (the writer reads it again).
+        let (mesh, source) = obj::read(path)?;
+        return with_faces(mesh, Source::Obj(source), format, path);
     }
-    Ok((mesh, MeshSource { format, path: path.to_path_buf(), source }))
+    let bytes = fs::read(path).map_err(|source| GeomError::Io { path: path.to_path_buf(), source })?;
+    parse_from(&bytes, format, path, path.parent())
 }
 
 /// Parses a mesh file's bytes as `format` (no external buffers): what [`read_mesh`] does after reading.
 /// Errors carry `name` as their file name.
 pub fn parse_mesh(bytes: &[u8], format: Format, name: &Path) -> Result<(Mesh, MeshSource), GeomError> {
+    parse_from(bytes, format, name, None)
+}
+
+/// The parser of `format` on `bytes`; `base`: the folder a glTF's external buffers are relative to.
+fn parse_from(bytes: &[u8], format: Format, name: &Path, base: Option<&Path>) -> Result<(Mesh, MeshSource), GeomError> {
     let format_err = |message: String| GeomError::Format { path: name.to_path_buf(), message };
     let (mesh, source) = match format {
         Format::Obj => {
@@ -123,10 +113,15 @@ pub fn parse_mesh(bytes: &[u8], format: Format, name: &Path) -> Result<(Mesh, Me
             (mesh, Source::Ply(source))
         }
         Format::Gltf | Format::Glb => {
-            let (mesh, source) = gltf::parse(bytes, None).map_err(format_err)?;
+            let (mesh, source) = gltf::parse(bytes, base).map_err(format_err)?;
             (mesh, Source::Gltf(source))
         }
     };
+    with_faces(mesh, source, format, name)
+}
+
+/// The mesh and its source, or an error when it has no triangle.
+fn with_faces(mesh: Mesh, source: Source, format: Format, name: &Path) -> Result<(Mesh, MeshSource), GeomError> {
     if mesh.faces.is_empty() {
         return Err(GeomError::NoFaces { path: Some(name.to_path_buf()) });
     }
