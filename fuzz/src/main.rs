@@ -163,12 +163,8 @@ fn run_obj(text: &str) -> String {
 /// A mesh file of `format` through `parse_mesh` and back: written with its own positions it reads back as the
 /// same mesh (an OBJ as the same bytes), written with moved positions it reads back with those.
 fn run_mesh(bytes: &[u8], format: Format) -> String {
-    let name = Path::new(match format {
-        Format::Obj => "fuzz.obj",
-        Format::Ply => "fuzz.ply",
-        Format::Gltf => "fuzz.gltf",
-        Format::Glb => "fuzz.glb",
-    });
+    let name = PathBuf::from(format!("fuzz.{}", format.extension()));
+    let name = name.as_path();
     match parse_mesh(bytes, format, name) {
         Err(e) => class(&e.to_string()),
         Ok((mesh, source)) => {

@@ -7,7 +7,7 @@ use std::time::Instant;
 use nsdp::keyframes::Keyframes;
 use nsdp::pipeline::{Deformation, Deformer, GeometricSource};
 use nsdp::refine::Baseline;
-use nsdp::{Error, Format, Mesh, MeshSource};
+use nsdp::{Error, Mesh, MeshSource};
 
 use super::progress::Progress;
 use super::AnimateArgs;
@@ -144,13 +144,7 @@ struct Sink<'a> {
 
 impl<'a> Sink<'a> {
     fn new(output: &'a Output, source: &'a MeshSource, rest: &'a Mesh) -> Result<Sink<'a>, Error> {
-        let extension = match source.format {
-            Format::Obj => "obj",
-            Format::Ply => "ply",
-            Format::Gltf => "gltf",
-            Format::Glb => "glb",
-        }
-        .to_string();
+        let extension = source.format.extension().to_string();
         let folder = match output {
             Output::Glb(_) => None,
             Output::Folder { path, exists: true } => Some(path.clone()),

@@ -31,23 +31,31 @@ pub enum Format {
     Glb,
 }
 
+/// Each format's file extension (lower case), the one table [`Format::of_path`] and [`Format::extension`] read.
+const EXTENSIONS: [(&str, Format); 4] =
+    [("obj", Format::Obj), ("ply", Format::Ply), ("gltf", Format::Gltf), ("glb", Format::Glb)];
+
 impl Format {
     /// The format of `path` by its extension (case-insensitive); an unknown or missing one is an error naming it.
     pub fn of_path(path: &Path) -> Result<Format, GeomError> {
         let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase());
-        match ext.as_deref() {
-            Some("obj") => Ok(Format::Obj),
-            Some("ply") => Ok(Format::Ply),
-            Some("gltf") => Ok(Format::Gltf),
-            Some("glb") => Ok(Format::Glb),
-            other => Err(GeomError::Format {
-                path: path.to_path_buf(),
-                message: match other {
-                    Some(e) => format!("unknown mesh format `.{e}` (known: .obj, .ply, .gltf, .glb)"),
-                    None => "no file extension (known: .obj, .ply, .gltf, .glb)".to_string(),
-                },
-            }),
+        if let Some(&(_, format)) = EXTENSIONS.iter().find(|(e, _)| Some(*e) == ext.as_deref()) {
+            return Ok(format);
         }
+        let known: Vec<String> = EXTENSIONS.iter().map(|(e, _)| format!(".{e}")).collect();
+        let known = known.join(", ");
+        Err(GeomError::Format {
+            path: path.to_path_buf(),
+            message: match ext {
+                Some(e) => format!("unknown mesh format `.{e}` (known: {known})"),
+                None => format!("no file extension (known: {known})"),
+            },
+        })
+    }
+
+    /// The file extension of the format, without the dot.
+    pub fn extension(self) -> &'static str {
+        EXTENSIONS.iter().find(|(_, f)| *f == self).map_or("", |(e, _)| e)
     }
 
     /// The up axis the format's files use by convention: glTF is y-up, OBJ and PLY are taken as z-up (SPEC 9).
