@@ -88,48 +88,44 @@ impl<'a> Arap<'a> {
         }
         let y = data.map(|y| s.to_nodes(y));
         let mut x = y.clone().unwrap_or_else(|| (0..s.node_count()).map(|i| s.rest(i)).collect());
-        let fixed = self.node_targets(targets);
-        for (i, t) in fixed.iter().enumerate() {
+        for (i, t) in self.node_targets(targets).into_iter().enumerate() {
             if let Some(t) = t {
-                x[i] = *t;
+                x[i] = t;
             }
         }
         let shift = self.lambda * s.mean_diagonal();
         let unknowns = &self.system.unknowns;
+        // Buffers kept across iterations, allocated once.
         let mut rotations: Vec<Quat> = vec![[1.0, 0.0, 0.0, 0.0]; s.node_count()];
+        let mut rhs: Vec<Vec3> = vec![[0.0; 3]; unknowns.len()];
         for _ in 0..iterations {
-            rotations = rotations
-                .par_iter()
-                .enumerate()
-                .map(|(i, &q)| if s.in_face(i) { best_rotation(s, &x, i, q) } else { q })
-                .collect();
-            let matrices: Vec<Mat3> = rotations.par_iter().map(|&q| quaternion_matrix(q)).collect();
-            let mut rhs: Vec<Vec3> = unknowns
-                .par_iter()
-                .map(|&i| {
-                    let mut b = match &y {
-                        Some(y) => y[i].map(|c| shift * c),
-                        None => [0.0; 3],
-                    };
-                    for &(j, w) in s.neighbours(i) {
-                        let j = j as usize;
-                        let e = sub(s.rest(i), s.rest(j));
-                        let r = add(mul(&matrices[i], e), mul(&matrices[j], e));
+            rotations.par_iter_mut().enumerate().filter(|(i, _)| s.in_face(*i)).for_each(|(i, q)| {
+                *q = best_rotation(s, &x, i, *q);
+            });
+            rhs.par_iter_mut().zip(unknowns).for_each(|(b, &i)| {
+                *b = match &y {
+                    Some(y) => y[i].map(|c| shift * c),
+                    None => [0.0; 3],
+                };
+                let own = quaternion_matrix(rotations[i]);
+                for (j, w) in s.neighbours(i) {
+                    let j = j as usize;
+                    let e = sub(s.rest(i), s.rest(j));
+                    // R_j from its quaternion here rather than a stored matrix per node (72 MB at a million).
+                    let r = add(mul(&own, e), mul(&quaternion_matrix(rotations[j]), e));
+                    for c in 0..3 {
+                        b[c] += 0.5 * w * r[c];
+                    }
+                    if self.system.index[j] == usize::MAX {
                         for c in 0..3 {
-                            b[c] += 0.5 * w * r[c];
-                        }
-                        if self.system.index[j] == usize::MAX {
-                            for c in 0..3 {
-                                b[c] += w * x[j][c];
-                            }
+                            b[c] += w * x[j][c];
                         }
                     }
-                    b
-                })
-                .collect();
+                }
+            });
             self.system.solve(&mut rhs);
-            for (&i, v) in unknowns.iter().zip(rhs) {
-                x[i] = v;
+            for (&i, v) in unknowns.iter().zip(&rhs) {
+                x[i] = *v;
             }
         }
         Ok(s.to_vertices(&x))
@@ -168,7 +164,7 @@ pub fn harmonic_deform(surface: &Surface, targets: &[Option<Point3>]) -> Result<
         .iter()
         .map(|&i| {
             let mut b = [0.0; 3];
-            for &(j, w) in surface.neighbours(i) {
+            for (j, w) in surface.neighbours(i) {
                 if system.index[j as usize] == usize::MAX {
                     for c in 0..3 {
                         b[c] += w * displacement[j as usize][c];
@@ -190,7 +186,7 @@ pub fn harmonic_deform(surface: &Surface, targets: &[Option<Point3>]) -> Result<
 fn best_rotation(s: &Surface, x: &[Vec3], i: usize, q: Quat) -> Quat {
     let (pi, xi) = (s.rest(i), x[i]);
     let mut a = [[0.0f64; 3]; 3]; // Σ w b aᵀ, b = current edge, a = rest edge
-    for &(j, w) in s.neighbours(i) {
+    for (j, w) in s.neighbours(i) {
         let (e, b) = (sub(pi, s.rest(j as usize)), sub(xi, x[j as usize]));
         for r in 0..3 {
             for c in 0..3 {

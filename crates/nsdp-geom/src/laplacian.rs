@@ -10,7 +10,7 @@ use std::collections::HashMap;
 
 use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
-use faer::sparse::{SparseColMat, Triplet};
+use faer::sparse::{SparseColMat, SymbolicSparseColMat};
 use faer::{Mat, Side};
 
 use crate::mesh::{dot, norm, triangle_cross};
@@ -30,9 +30,11 @@ pub struct Surface {
     node_of: Vec<u32>,
     /// Rest position of every node (the position its vertices share), f64.
     rest: Vec<[f64; 3]>,
-    /// Neighbours of each node with their weights, CSR: `neighbours[start[i]..start[i + 1]]`, sorted by node.
+    /// Neighbours of each node and their weights, CSR: `neighbour[start[i]..start[i + 1]]` (sorted by node)
+    /// and `weight[..]` the same range.
     start: Vec<usize>,
-    neighbours: Vec<(u32, f64)>,
+    neighbour: Vec<u32>,
+    weight: Vec<f64>,
     /// Connected component of each node (through non-degenerate faces); isolated nodes have their own.
     component: Vec<u32>,
     /// Mean of the weighted Laplacian's diagonal over the nodes that lie in a face (SPEC 8's d̄).
@@ -44,63 +46,94 @@ pub struct Surface {
 
 impl Surface {
     /// Welds `mesh` and builds its clamped cotangent weights.
+    ///
+    /// Each node's row is assembled from the faces around it (in face order), so an edge's weight is summed in
+    /// the same order from both ends and the matrix is exactly symmetric; no per-edge map or per-node list is
+    /// held (a million-vertex mesh: ~50 MB of transient incidence instead of ~400 MB).
     pub fn new(mesh: &Mesh) -> Surface {
         let (node_of, rest) = weld(&mesh.vertices);
         let n = rest.len();
-        // ½ cot of every corner, accumulated per unordered edge (a < b).
-        let mut edges: HashMap<(u32, u32), f64> = HashMap::with_capacity(mesh.faces.len() * 2);
-        let mut edge_order: Vec<(u32, u32)> = Vec::with_capacity(mesh.faces.len() * 2);
-        let mut degenerate = 0;
-        for f in &mesh.faces {
-            let v = f.map(|i| node_of[i as usize]);
-            let x = v.map(|i| rest[i as usize]);
-            let double_area = norm(triangle_cross(p32(x[0]), p32(x[1]), p32(x[2])));
-            let scale = dot(sub(x[1], x[0]), sub(x[1], x[0])) + dot(sub(x[2], x[0]), sub(x[2], x[0]));
-            let repeated = v[0] == v[1] || v[1] == v[2] || v[0] == v[2];
-            if repeated || double_area.is_nan() || double_area <= DEGENERATE * scale {
-                degenerate += 1;
-                continue;
-            }
-            for k in 0..3 {
-                // The corner k faces the edge (k+1, k+2).
-                let (a, b) = (v[(k + 1) % 3], v[(k + 2) % 3]);
-                let cot = dot(sub(x[(k + 1) % 3], x[k]), sub(x[(k + 2) % 3], x[k])) / double_area;
-                let key = (a.min(b), a.max(b));
-                let w = edges.entry(key).or_insert_with(|| {
-                    edge_order.push(key);
-                    0.0
-                });
-                *w += 0.5 * cot;
+        let nodes = |f: &[u32; 3]| f.map(|i| node_of[i as usize]);
+        // The faces that carry energy, and the faces around each node (CSR, increasing face order).
+        let keep: Vec<bool> = mesh.faces.iter().map(|f| energy_triangle(&rest, nodes(f)).is_some()).collect();
+        let degenerate = keep.iter().filter(|&&k| !k).count();
+        let mut around_start = vec![0u32; n + 1];
+        for (f, _) in mesh.faces.iter().zip(&keep).filter(|(_, &k)| k) {
+            for v in nodes(f) {
+                around_start[v as usize + 1] += 1;
             }
         }
-        let mean = edge_order.iter().map(|e| edges[e].abs()).sum::<f64>() / edge_order.len().max(1) as f64;
-        let floor = WEIGHT_FLOOR * mean;
-        let mut clamped = 0;
-        let mut lists: Vec<Vec<(u32, f64)>> = vec![Vec::new(); n];
-        for e in &edge_order {
-            let mut w = edges[e];
-            if w.is_nan() || w < floor {
-                w = floor;
-                clamped += 1;
-            }
-            lists[e.0 as usize].push((e.1, w));
-            lists[e.1 as usize].push((e.0, w));
+        for i in 0..n {
+            around_start[i + 1] += around_start[i];
         }
+        let mut around = vec![0u32; around_start[n] as usize];
+        let mut fill = around_start.clone();
+        for (face, f) in mesh.faces.iter().enumerate().filter(|&(face, _)| keep[face]) {
+            for v in nodes(f) {
+                around[fill[v as usize] as usize] = face as u32;
+                fill[v as usize] += 1;
+            }
+        }
+        drop((fill, keep));
+        // Rows: ½ cot of the corner facing each edge (i, j), summed over the faces around i in face order.
         let mut start = Vec::with_capacity(n + 1);
-        let mut neighbours = Vec::with_capacity(edge_order.len() * 2);
+        let mut neighbour: Vec<u32> = Vec::with_capacity(around.len());
+        let mut weight: Vec<f64> = Vec::with_capacity(around.len());
+        let mut row: Vec<(u32, f64)> = Vec::new();
         start.push(0);
-        for list in &mut lists {
-            list.sort_by_key(|&(j, _)| j);
-            neighbours.extend_from_slice(list);
-            start.push(neighbours.len());
+        for i in 0..n as u32 {
+            row.clear();
+            for &face in &around[around_start[i as usize] as usize..around_start[i as usize + 1] as usize] {
+                let v = nodes(&mesh.faces[face as usize]);
+                let Some((x, double_area)) = energy_triangle(&rest, v) else { continue };
+                for k in 0..3 {
+                    // The corner k faces the edge (k+1, k+2).
+                    let (a, b) = (v[(k + 1) % 3], v[(k + 2) % 3]);
+                    let other = if a == i {
+                        b
+                    } else if b == i {
+                        a
+                    } else {
+                        continue;
+                    };
+                    let cot = dot(sub(x[(k + 1) % 3], x[k]), sub(x[(k + 2) % 3], x[k])) / double_area;
+                    match row.iter_mut().find(|(j, _)| *j == other) {
+                        Some((_, w)) => *w += 0.5 * cot,
+                        None => row.push((other, 0.0 + 0.5 * cot)),
+                    }
+                }
+            }
+            row.sort_unstable_by_key(|&(j, _)| j);
+            neighbour.extend(row.iter().map(|&(j, _)| j));
+            weight.extend(row.iter().map(|&(_, w)| w));
+            start.push(neighbour.len());
         }
-        let component = components(n, &start, &neighbours);
-        let diagonals: Vec<f64> = (0..n)
-            .map(|i| neighbours[start[i]..start[i + 1]].iter().map(|&(_, w)| w).sum::<f64>())
-            .filter(|&d| d > 0.0)
-            .collect();
+        drop((around, around_start));
+        // Clamp to the floor, relative to the mean |weight| over the edges (each counted once, from its lower end).
+        let (mut sum, mut edges) = (0.0f64, 0usize);
+        for i in 0..n {
+            for k in start[i]..start[i + 1] {
+                if neighbour[k] as usize > i {
+                    sum += weight[k].abs();
+                    edges += 1;
+                }
+            }
+        }
+        let floor = WEIGHT_FLOOR * (sum / edges.max(1) as f64);
+        let mut clamped = 0;
+        for i in 0..n {
+            for k in start[i]..start[i + 1] {
+                if weight[k].is_nan() || weight[k] < floor {
+                    weight[k] = floor;
+                    clamped += usize::from(neighbour[k] as usize > i);
+                }
+            }
+        }
+        let component = components(n, &start, &neighbour);
+        let diagonals: Vec<f64> =
+            (0..n).map(|i| weight[start[i]..start[i + 1]].iter().sum::<f64>()).filter(|&d| d > 0.0).collect();
         let mean_diagonal = diagonals.iter().sum::<f64>() / diagonals.len().max(1) as f64;
-        Surface { node_of, rest, start, neighbours, component, mean_diagonal, clamped, degenerate }
+        Surface { node_of, rest, start, neighbour, weight, component, mean_diagonal, clamped, degenerate }
     }
 
     /// Number of input vertices.
@@ -139,8 +172,9 @@ impl Surface {
     }
 
     /// Neighbours of node `i` and their weights, sorted by node.
-    pub(crate) fn neighbours(&self, i: usize) -> &[(u32, f64)] {
-        &self.neighbours[self.start[i]..self.start[i + 1]]
+    pub(crate) fn neighbours(&self, i: usize) -> impl Iterator<Item = (u32, f64)> + '_ {
+        let range = self.start[i]..self.start[i + 1];
+        self.neighbour[range.clone()].iter().copied().zip(self.weight[range].iter().copied())
     }
 
     /// Whether node `i` lies in a non-degenerate face.
@@ -198,7 +232,7 @@ pub(crate) struct FreeSystem {
     pub unknowns: Vec<usize>,
     /// Unknown index of each node (`usize::MAX` for known nodes).
     pub index: Vec<usize>,
-    llt: Option<Llt<usize, f64>>,
+    llt: Option<Llt<u32, f64>>,
 }
 
 impl FreeSystem {
@@ -213,21 +247,28 @@ impl FreeSystem {
         if unknowns.is_empty() {
             return Ok(FreeSystem { unknowns, index, llt: None });
         }
-        let mut triplets = Vec::with_capacity(unknowns.len() * 7);
+        // The lower triangle, column by column: the diagonal, then the unknown neighbours below it (rows sorted,
+        // as the neighbours are). 32-bit indices: half the index memory of the factor's structure.
+        let too_large = || format!("the Laplacian of {} free nodes is too large to factorise", unknowns.len());
+        let mut col_ptr: Vec<u32> = Vec::with_capacity(unknowns.len() + 1);
+        let mut row_idx: Vec<u32> = Vec::new();
+        let mut values: Vec<f64> = Vec::new();
+        col_ptr.push(0);
         for (k, &i) in unknowns.iter().enumerate() {
-            let mut diagonal = shift;
-            for &(j, w) in surface.neighbours(i) {
-                diagonal += w;
-                let col = index[j as usize];
-                if col != usize::MAX && col < k {
-                    triplets.push(Triplet::new(k, col, -w));
+            let diagonal = surface.neighbours(i).fold(shift, |d, (_, w)| d + w);
+            row_idx.push(u32::try_from(k).map_err(|_| too_large())?);
+            values.push(diagonal);
+            for (j, w) in surface.neighbours(i) {
+                let row = index[j as usize];
+                if row != usize::MAX && row > k {
+                    row_idx.push(row as u32);
+                    values.push(-w);
                 }
             }
-            triplets.push(Triplet::new(k, k, diagonal));
+            col_ptr.push(u32::try_from(row_idx.len()).map_err(|_| too_large())?);
         }
         let m = unknowns.len();
-        let matrix = SparseColMat::<usize, f64>::try_new_from_triplets(m, m, &triplets)
-            .map_err(|e| format!("building the Laplacian: {e:?}"))?;
+        let matrix = SparseColMat::new(SymbolicSparseColMat::new_checked(m, m, col_ptr, None, row_idx), values);
         let symbolic = SymbolicLlt::try_new(matrix.symbolic(), Side::Lower)
             .map_err(|e| format!("analysing the Laplacian: {e:?}"))?;
         let llt = Llt::try_new_with_symbolic(symbolic, matrix.as_ref(), Side::Lower)
@@ -244,6 +285,16 @@ impl FreeSystem {
             *row = [b[(r, 0)], b[(r, 1)], b[(r, 2)]];
         }
     }
+}
+
+/// The rest positions of a face's nodes and its doubled area, or `None` for a face that carries no energy
+/// (a repeated node, or an area below [`DEGENERATE`] of its edges' scale).
+fn energy_triangle(rest: &[[f64; 3]], v: [u32; 3]) -> Option<([[f64; 3]; 3], f64)> {
+    let x = v.map(|i| rest[i as usize]);
+    let double_area = norm(triangle_cross(p32(x[0]), p32(x[1]), p32(x[2])));
+    let scale = dot(sub(x[1], x[0]), sub(x[1], x[0])) + dot(sub(x[2], x[0]), sub(x[2], x[0]));
+    let repeated = v[0] == v[1] || v[1] == v[2] || v[0] == v[2];
+    (!(repeated || double_area.is_nan() || double_area <= DEGENERATE * scale)).then_some((x, double_area))
 }
 
 /// One node per distinct position (bitwise, with −0 = +0), numbered in order of first appearance.
@@ -264,7 +315,7 @@ pub(crate) fn weld(vertices: &[Point3]) -> (Vec<u32>, Vec<[f64; 3]>) {
 }
 
 /// Connected components of the node graph: the smallest node index of each component labels it.
-fn components(n: usize, start: &[usize], neighbours: &[(u32, f64)]) -> Vec<u32> {
+fn components(n: usize, start: &[usize], neighbour: &[u32]) -> Vec<u32> {
     let mut label = vec![u32::MAX; n];
     let mut stack = Vec::new();
     for seed in 0..n {
@@ -274,7 +325,7 @@ fn components(n: usize, start: &[usize], neighbours: &[(u32, f64)]) -> Vec<u32> 
         label[seed] = seed as u32;
         stack.push(seed);
         while let Some(i) = stack.pop() {
-            for &(j, _) in &neighbours[start[i]..start[i + 1]] {
+            for &j in &neighbour[start[i]..start[i + 1]] {
                 if label[j as usize] == u32::MAX {
                     label[j as usize] = seed as u32;
                     stack.push(j as usize);
@@ -311,7 +362,7 @@ mod tests {
         assert_eq!(s.node_of(3), s.node_of(2));
         // The diagonal is shared by both triangles; the right angles opposite it give it weight 0, raised to
         // the floor (the mean weight is (4 sides × ½ + 0) / 5 edges).
-        let diagonal = s.neighbours(0).iter().find(|&&(j, _)| j as usize == s.node_of(2)).unwrap().1;
+        let diagonal = s.neighbours(0).find(|&(j, _)| j as usize == s.node_of(2)).unwrap().1;
         assert!((diagonal - WEIGHT_FLOOR * 0.4).abs() < 1e-12, "{diagonal}");
         assert_eq!(s.clamped_weights(), 1);
         assert_eq!(s.component.iter().collect::<std::collections::HashSet<_>>().len(), 1);
@@ -323,7 +374,7 @@ mod tests {
         let v = vec![[0.0, 0.0, 0.0], [4.0, 0.0, 0.0], [2.0, 0.2, 0.0], [2.0, -0.2, 0.0]];
         let s = Surface::new(&Mesh { vertices: v, faces: vec![[0, 1, 2], [0, 3, 1]] });
         assert!(s.clamped_weights() >= 1);
-        assert!(s.neighbours.iter().all(|&(_, w)| w > 0.0));
+        assert!(s.weight.iter().all(|&w| w > 0.0));
     }
 
     #[test]
@@ -337,6 +388,6 @@ mod tests {
         assert_eq!(s.degenerate_faces(), 2);
         assert!(!s.in_face(s.node_of(6)));
         assert!(!s.in_face(s.node_of(7)));
-        assert!(s.neighbours.iter().all(|&(_, w)| w.is_finite()));
+        assert!(s.weight.iter().all(|w| w.is_finite()));
     }
 }
