@@ -6,18 +6,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use common::{golden_path, max_abs_error, Golden};
-
-fn nsdp(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_nsdp")).args(args).output().expect("run nsdp")
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("nsdp-cli-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
+use common::{golden_path, max_abs_error, nsdp, small_model, temp_dir, Golden};
 
 /// Writes the golden mesh case as an OBJ and a handle file; returns their paths.
 fn mesh_case(dir: &Path) -> (PathBuf, PathBuf, Golden) {
@@ -42,14 +31,10 @@ fn read_vertices(path: &Path) -> Vec<f32> {
 
 /// `nsdp deform` of `mesh` with `handles` into `out` with the small golden model, plus `extra` arguments.
 fn deform(mesh: &Path, handles: &Path, out: &Path, extra: &[&str]) -> Output {
-    let (m, h, o, model) = (mesh.to_str().unwrap(), handles.to_str().unwrap(), out.to_str().unwrap(), model());
+    let (m, h, o, model) = (mesh.to_str().unwrap(), handles.to_str().unwrap(), out.to_str().unwrap(), small_model());
     let mut args = vec!["deform", "--mesh", m, "--handles", h, "-o", o, "--model", &model];
     args.extend_from_slice(extra);
     nsdp(&args)
-}
-
-fn model() -> String {
-    golden_path("small.model.safetensors").display().to_string()
 }
 
 #[test]
@@ -70,7 +55,7 @@ fn deform_on_the_portable_kernels_matches_the_reference_too() {
     let dir = temp_dir("portable");
     let (mesh, handles, golden) = mesh_case(&dir);
     let out = dir.join("out.obj");
-    let (m, h, o, model) = (mesh.to_str().unwrap(), handles.to_str().unwrap(), out.to_str().unwrap(), model());
+    let (m, h, o, model) = (mesh.to_str().unwrap(), handles.to_str().unwrap(), out.to_str().unwrap(), small_model());
     let args = ["deform", "--mesh", m, "--handles", h, "-o", o, "--model", &model, "--points", "vertices"];
     let extra = ["--normalize", "none", "--refine", "none"];
     let run = Command::new(env!("CARGO_BIN_EXE_nsdp"))
@@ -93,7 +78,8 @@ fn deform_is_byte_identical_across_runs_and_thread_counts() {
         let mut outputs = Vec::new();
         for (i, threads) in ["1", "2", "2"].iter().enumerate() {
             let out = dir.join(format!("out{i}.obj"));
-            let (m, h, o, model) = (mesh.to_str().unwrap(), handles.to_str().unwrap(), out.to_str().unwrap(), model());
+            let (m, h, o, model) =
+                (mesh.to_str().unwrap(), handles.to_str().unwrap(), out.to_str().unwrap(), small_model());
             let run = Command::new(env!("CARGO_BIN_EXE_nsdp"))
                 .args(["deform", "--mesh", m, "--handles", h, "-o", o, "--model", &model])
                 .args(["--points", "600", "--seed", "3", "--threads", threads, "-q"])
@@ -223,7 +209,7 @@ fn bad_inputs_exit_2_with_one_line_and_no_output() {
     let (mesh, handles, _) = mesh_case(&dir);
     let out = dir.join("out.obj");
     let (m, h, o) = (mesh.to_str().unwrap(), handles.to_str().unwrap(), out.to_str().unwrap());
-    let model = model();
+    let model = small_model();
     let write = |name: &str, text: &[u8]| {
         let p = dir.join(name);
         std::fs::write(&p, text).unwrap();
@@ -321,7 +307,7 @@ fn with_metadata(bytes: &[u8], key: &str, value: &str) -> Vec<u8> {
 
 /// The small golden model with `nsdp.refine` set to `value`.
 fn with_refine(value: &str) -> Vec<u8> {
-    with_metadata(&std::fs::read(model()).unwrap(), "nsdp.refine", value)
+    with_metadata(&std::fs::read(small_model()).unwrap(), "nsdp.refine", value)
 }
 
 #[test]
@@ -352,7 +338,7 @@ fn the_models_refinement_is_used_and_a_bad_one_refused() {
 
 #[test]
 fn info_shows_config_and_metadata() {
-    let run = nsdp(&["info", "--model", &model()]);
+    let run = nsdp(&["info", "--model", &small_model()]);
     assert!(run.status.success());
     let text = String::from_utf8_lossy(&run.stdout);
     assert!(text.contains("npoints [512, 128, 32]"), "{text}");

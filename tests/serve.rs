@@ -11,7 +11,7 @@ use std::path::PathBuf;
 use std::process::Command;
 use std::sync::OnceLock;
 
-use common::{golden_path, Golden};
+use common::{golden_path, temp_dir, Golden};
 use nsdp::pipeline::Deformer;
 use nsdp::serve::{Config, DeformReply, Limits, Server};
 use nsdp::Mesh;
@@ -100,8 +100,7 @@ fn open_session(addr: SocketAddr) -> (String, Value) {
 
 /// `nsdp deform` of the golden mesh and handles with `extra` arguments: the output file's bytes.
 fn cli_output(name: &str, extra: &[&str]) -> Vec<u8> {
-    let dir = std::env::temp_dir().join(format!("nsdp-serve-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = temp_dir(&format!("serve-{name}"));
     let (mesh, handles, out) = (dir.join("mesh.obj"), dir.join("handles.json"), dir.join("out.obj"));
     std::fs::write(&mesh, golden_obj()).unwrap();
     std::fs::write(&handles, golden_handles().to_string()).unwrap();
@@ -245,8 +244,7 @@ fn oversize_bodies_and_meshes_are_refused_and_old_sessions_closed() {
 
 #[test]
 fn nsdp_serve_prints_its_url_and_refuses_bad_options() {
-    let dir = std::env::temp_dir().join(format!("nsdp-serve-{}-cli", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = temp_dir("serve-cli");
     let (mesh, bad) = (dir.join("mesh.obj"), dir.join("bad.obj"));
     std::fs::write(&mesh, golden_obj()).unwrap();
     std::fs::write(&bad, "v 0 0 0\nf 1 2 3\n").unwrap();

@@ -4,24 +4,9 @@
 mod common;
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Output;
 
-use common::golden_path;
-
-fn nsdp(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_nsdp")).args(args).output().expect("run nsdp")
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("nsdp-workflows-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
-
-fn model() -> String {
-    golden_path("small.model.safetensors").display().to_string()
-}
+use common::{nsdp, small_model, temp_dir};
 
 fn fox() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/fox_pose.obj")
@@ -48,7 +33,7 @@ fn head_handles(dy: f64, dz: f64) -> serde_json::Value {
 }
 
 fn deform(mesh: &Path, handles: &Path, out: &Path, extra: &[&str]) -> Output {
-    let model = model();
+    let model = small_model();
     let mut args = vec!["deform", "--mesh", s(mesh), "--handles", s(handles), "-o", s(out), "--model", &model, "-q"];
     args.extend_from_slice(extra);
     nsdp(&args)
@@ -64,7 +49,7 @@ fn animate_frames_at_the_keys_are_the_keys_deformations() {
         { "time": 1.0, "handles": head_handles(0.0, 0.08) } ] });
     std::fs::write(&keys, doc.to_string()).unwrap();
     let frames = dir.join("frames");
-    let model = model();
+    let model = small_model();
     ok(&nsdp(&["animate", "--mesh", s(&fox()), "--keys", s(&keys), "-o", s(&frames), "--model", &model, "-q"]));
     let mut names: Vec<String> =
         std::fs::read_dir(&frames).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
@@ -106,7 +91,7 @@ fn animate_refuses_bad_keys_and_outputs_and_leaves_nothing() {
     let doc = serde_json::json!({ "keys": [
         { "time": 0.0, "handles": head_handles(0.0, 0.0) }, { "time": 1.0, "handles": other } ] });
     std::fs::write(&keys, doc.to_string()).unwrap();
-    let model = model();
+    let model = small_model();
     let frames = dir.join("frames");
     let run = nsdp(&["animate", "--mesh", s(&fox()), "--keys", s(&keys), "-o", s(&frames), "--model", &model]);
     bad(&run, "keys[1] selects other vertices than keys[0]");
@@ -136,7 +121,7 @@ fn batch_runs_like_deform_resumes_and_shards() {
         r#"{"mesh": "fox.obj", "handles": "missing.json", "output": "out/m.obj"}"#,
     ];
     std::fs::write(&manifest, lines.join("\n")).unwrap();
-    let model = model();
+    let model = small_model();
     let run = nsdp(&["batch", "--manifest", s(&manifest), "--model", &model, "-q"]);
     assert_eq!(run.status.code(), Some(2), "a failed job makes the batch fail");
     let results: Vec<serde_json::Value> =

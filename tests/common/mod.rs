@@ -1,10 +1,29 @@
-//! Shared helpers of the integration tests: golden-file access and error measures.
+//! Shared helpers of the integration tests: the binary, scratch folders, golden-file access and error measures.
 #![allow(dead_code)]
 
 use std::collections::HashMap;
 use std::path::PathBuf;
+use std::process::{Command, Output};
 
 use safetensors::{Dtype, SafeTensors};
+
+/// Runs the `nsdp` binary with `args`.
+pub fn nsdp(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_nsdp")).args(args).output().expect("run nsdp")
+}
+
+/// An empty scratch folder of this test process named `name`.
+pub fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("nsdp-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The small golden model's path (tests/golden/small.model.safetensors), as an argument.
+pub fn small_model() -> String {
+    golden_path("small.model.safetensors").display().to_string()
+}
 
 /// Path of a file under `tests/golden/`.
 pub fn golden_path(name: &str) -> PathBuf {
