@@ -24,8 +24,8 @@ use std::path::Path;
 
 pub use error::Error;
 pub use nsdp_geom::{
-    metrics, read_mesh, write_atomic, write_mesh, write_morph_animation, Format, GeomError, Mesh, MeshSource, Metrics,
-    UpAxis,
+    encode_plain, metrics, parse_mesh, read_mesh, write_atomic, write_mesh, write_morph_animation, Format, GeomError,
+    Mesh, MeshSource, Metrics, UpAxis,
 };
 pub use nsdp_nn::Model;
 

@@ -14,7 +14,7 @@ use std::sync::OnceLock;
 use common::{golden_path, temp_dir, Golden};
 use nsdp::pipeline::Deformer;
 use nsdp::serve::{Config, DeformReply, Limits, Server};
-use nsdp::Mesh;
+use nsdp::{Format, Mesh};
 use serde_json::{json, Value};
 
 fn model_path() -> PathBuf {
@@ -28,7 +28,7 @@ fn start(limits: Limits) -> SocketAddr {
     let mut config = Config::new(refine);
     config.port = 0;
     config.limits = limits;
-    config.mesh = Some(("golden.obj".into(), golden_obj()));
+    config.mesh = Some(("golden.obj".into(), golden_obj().into_bytes()));
     let server = Server::bind(deformer, config).expect("bind");
     let addr = server.addr();
     assert!(addr.ip().is_loopback() && addr.port() != 0);
@@ -127,7 +127,7 @@ fn the_page_and_its_files_are_served_from_the_binary() {
     let info: Value = serde_json::from_slice(&body).unwrap();
     assert_eq!(info["mesh"], "golden.obj");
     assert_eq!(info["methods"], json!(["nsdp", "raw", "arap", "harmonic"]));
-    let (status, body) = http(addr, "GET", "/api/initial.obj", &host(addr), b"");
+    let (status, body) = http(addr, "GET", "/api/initial", &host(addr), b"");
     assert_eq!((status, String::from_utf8(body).unwrap()), (200, golden_obj()));
 }
 
@@ -162,6 +162,48 @@ fn deformations_over_http_are_the_bytes_nsdp_deform_writes() {
         assert_eq!(status, 200);
         assert!(exported == expected, "{method}: export.obj differs from nsdp deform's output");
     }
+}
+
+#[test]
+fn every_format_opens_and_exports_the_bytes_nsdp_deform_writes() {
+    let addr = server();
+    let dir = temp_dir("serve-formats");
+    let mesh = Mesh::parse_obj(&golden_obj()).unwrap();
+    let handles = json!({"handles": [{"vertices": [0, 1, 2], "offset": [0.0, 0.02, 0.05]}, {"vertices": [100, 101]}]});
+    let handles_path = dir.join("handles.json");
+    std::fs::write(&handles_path, handles.to_string()).unwrap();
+    let model = model_path().display().to_string();
+    for format in [Format::Obj, Format::Ply, Format::Gltf, Format::Glb] {
+        let ext = format.extension();
+        let file = dir.join(format!("mesh.{ext}"));
+        let bytes = nsdp::encode_plain(format, &mesh);
+        std::fs::write(&file, &bytes).unwrap();
+        let (status, body) = post(addr, "/api/mesh", &bytes);
+        assert_eq!(status, 200, "{ext}: {}", String::from_utf8_lossy(&body));
+        let opened: Value = serde_json::from_slice(&body).unwrap();
+        assert_eq!(opened["format"], ext);
+        let request = json!({"session": opened["session"], "method": "nsdp", "handles": handles}).to_string();
+        for (path, out_ext) in [("/api/export", ext), ("/api/export.obj", "obj")] {
+            let (status, exported) = post(addr, path, request.as_bytes());
+            assert_eq!(status, 200, "{ext} {path}: {}", String::from_utf8_lossy(&exported));
+            let out = dir.join(format!("out-{ext}.{out_ext}"));
+            let run = nsdp_cli(&["deform", "--mesh", s(&file), "--handles", s(&handles_path), "-o", s(&out)], &model);
+            assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+            assert!(exported == std::fs::read(&out).unwrap(), "{ext} {path}: differs from nsdp deform's {out_ext}");
+        }
+    }
+    let (status, body) = post(addr, "/api/mesh", b"ply\nformat ascii 1.0\nelement vertex 2\n");
+    assert_eq!(status, 400);
+    assert!(error_of(&body).contains("not valid PLY"), "{}", error_of(&body));
+}
+
+fn s(p: &std::path::Path) -> &str {
+    p.to_str().unwrap()
+}
+
+/// The `nsdp` binary with `args` and the small golden model, quietly.
+fn nsdp_cli(args: &[&str], model: &str) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_nsdp")).args(args).args(["--model", model, "-q"]).output().unwrap()
 }
 
 #[test]

@@ -219,8 +219,20 @@ EXPORT = """(async () => {
 })()"""
 
 
+# In the page: what Export mesh downloads (the opened file's format), base64.
+EXPORT_NATIVE = """(async () => {
+  const s = nsdpEditor.state;
+  const body = JSON.stringify({ session: s.mesh.session, method: s.method, handles: nsdpEditor.handleFile() });
+  const bytes = new Uint8Array(await (await fetch('/api/export', { method: 'POST', body })).arrayBuffer());
+  let text = '';
+  for (let i = 0; i < bytes.length; i += 32768) text += String.fromCharCode(...bytes.subarray(i, i + 32768));
+  return btoa(text);
+})()"""
+
+
 def check_replay(page, args, scratch):
-    """The page's handle file (what Export handles saves) replayed by `nsdp deform` gives the page's OBJ."""
+    """The page's handle file (what Export handles saves) replayed by `nsdp deform` gives the page's OBJ, and
+    the page's Export mesh is the file `nsdp deform` writes in the opened file's own format."""
     handles = Path(scratch) / "handles.json"
     handles.write_text(json.dumps(page.js("nsdpEditor.handleFile()")))
     out = Path(scratch) / "replayed.obj"
@@ -233,6 +245,14 @@ def check_replay(page, args, scratch):
         raise RuntimeError(f"nsdp deform refused the exported handles: {run.stderr.strip()}")
     if out.read_text() != page.js(EXPORT):
         raise RuntimeError("nsdp deform with the exported handles differs from the page's Export OBJ")
+    native = Path(scratch) / ("replayed" + Path(args.mesh).suffix.lower())
+    run = subprocess.run(
+        [args.nsdp, "deform", "--mesh", args.mesh, "--handles", str(handles), "-o", str(native), "-q"],
+        capture_output=True,
+        text=True,
+    )
+    if run.returncode != 0 or native.read_bytes() != base64.b64decode(page.js(EXPORT_NATIVE)):
+        raise RuntimeError(f"the page's Export mesh differs from nsdp deform's {native.suffix} {run.stderr.strip()}")
 
 
 def check_method_and_undo(page, deadline):

@@ -55,12 +55,17 @@ function multiply(a, b) {
 // ---------- camera: orbit around a target, z up (SPEC 4's convention: the animal faces −y) ----------
 const camera = { target: [0, 0, 0], yaw: 0.6, pitch: 0.25, dist: 3, fovy: 0.7 };
 
+// The camera orbits in model-space axes (z up); a y-up file (glTF) shows them as (x, z, −y), the inverse of
+// SPEC 4's `(x, y, z) ↦ (x, −z, y)`, so every mesh stands upright facing the same way.
+function meshAxes(v) { return state.mesh && state.mesh.up === 'y' ? [v[0], v[2], -v[1]] : v; }
+function worldUp() { return meshAxes([0, 0, 1]); }
+
 function cameraFrame() {
   const c = Math.cos(camera.pitch), s = Math.sin(camera.pitch);
-  const dir = [c * Math.cos(camera.yaw), c * Math.sin(camera.yaw), s];
+  const dir = meshAxes([c * Math.cos(camera.yaw), c * Math.sin(camera.yaw), s]);
   const eye = V.add(camera.target, V.scale(dir, camera.dist));
   const forward = V.scale(dir, -1);
-  const right = V.unit(V.cross(forward, [0, 0, 1]));
+  const right = V.unit(V.cross(forward, worldUp()));
   const up = V.cross(right, forward);
   return { eye, forward, right, up };
 }
@@ -177,7 +182,7 @@ function draw() {
   if (!state.mesh) return;
   const f = cameraFrame(), d = state.mesh.diag;
   const mvp = multiply(perspective(camera.fovy, w / h, camera.dist * 0.01 + d * 0.001, camera.dist + d * 4),
-    lookAt(f.eye, camera.target, [0, 0, 1]));
+    lookAt(f.eye, camera.target, worldUp()));
   gl.useProgram(render.program);
   gl.uniformMatrix4fv(render.mvp, false, mvp);
   gl.uniform3fv(render.eye, f.eye);
@@ -273,7 +278,8 @@ function handlesChanged() {
 
 // ---------- server ----------
 async function api(path, body) {
-  const init = body === undefined ? {} : { method: 'POST', body, headers: { 'Content-Type': typeof body === 'string' && path === '/api/mesh' ? 'text/plain' : 'application/json' } };
+  const type = body instanceof ArrayBuffer ? 'application/octet-stream' : 'application/json';
+  const init = body === undefined ? {} : { method: 'POST', body, headers: { 'Content-Type': type } };
   const r = await fetch(path, init);
   if (!r.ok) {
     let message = `${r.status} ${r.statusText}`;
@@ -288,14 +294,15 @@ function busy(text) {
   $('busytext').textContent = text || '';
 }
 
-async function openMesh(text, name) {
+// `bytes`: the file as it is (OBJ, PLY, glTF with embedded buffers, GLB); the server tells them apart.
+async function openMesh(bytes, name) {
   busy(`Opening ${name}: the backward network canonicalises it once…`);
   try {
-    const r = await (await api('/api/mesh', text)).json();
+    const r = await (await api('/api/mesh', bytes)).json();
     const source = new Float32Array(r.vertices), n = source.length / 3;
     const lo = [Infinity, Infinity, Infinity], hi = [-Infinity, -Infinity, -Infinity];
     for (let i = 0; i < n; i++) for (let k = 0; k < 3; k++) { lo[k] = Math.min(lo[k], source[3 * i + k]); hi[k] = Math.max(hi[k], source[3 * i + k]); }
-    state.mesh = { name, source, faces: new Uint32Array(r.faces), regions: r.regions, session: r.session,
+    state.mesh = { name, format: r.format, up: r.up, source, faces: new Uint32Array(r.faces), regions: r.regions, session: r.session,
       diag: V.norm(V.sub(hi, lo)) || 1, center: V.scale(V.add(lo, hi), 0.5) };
     state.current = source.slice();
     state.owner = new Int32Array(n).fill(-1);
@@ -379,7 +386,8 @@ function setStatus(text, error) {
 function updateReplay() {
   const name = state.mesh ? state.mesh.name : 'MESH.obj';
   const extra = { nsdp: '', raw: ' --refine none', arap: ' --method arap', harmonic: ' --method harmonic' }[state.method];
-  $('replay').textContent = `replay: nsdp deform --mesh ${name} --handles handles.json -o out.obj${extra}`;
+  const ext = state.mesh ? state.mesh.format : 'obj';
+  $('replay').textContent = `replay: nsdp deform --mesh ${name} --handles handles.json -o out.${ext}${extra}`;
 }
 
 function download(blob, filename) {
@@ -509,19 +517,25 @@ function addRegion(moving) {
   handlesChanged();
 }
 
-async function exportObj() {
+// The file name without its mesh extension.
+function stem(name) { return name.replace(/\.(obj|ply|gltf|glb)$/i, ''); }
+
+// The deformed mesh in the opened file's own format (`/api/export`), or as OBJ (`/api/export.obj`).
+async function exportMesh(asObj) {
   if (!state.mesh) return;
   try {
     const body = JSON.stringify({ session: state.mesh.session, method: state.method, handles: handleFile() });
-    const text = await (await api('/api/export.obj', body)).text();
-    download(new Blob([text], { type: 'text/plain' }), state.mesh.name.replace(/\.obj$/i, '') + '_deformed.obj');
+    const r = await api(asObj ? '/api/export.obj' : '/api/export', body);
+    const ext = asObj ? 'obj' : state.mesh.format;
+    download(new Blob([await r.arrayBuffer()], { type: r.headers.get('Content-Type') || 'application/octet-stream' }),
+      `${stem(state.mesh.name)}_deformed.${ext}`);
   } catch (e) { setStatus(e.message, true); }
 }
 
 function readFile(file) {
   const reader = new FileReader();
   reader.onload = () => openMesh(reader.result, file.name);
-  reader.readAsText(file);
+  reader.readAsArrayBuffer(file);
 }
 
 function wire() {
@@ -549,7 +563,8 @@ function wire() {
   $('clear').addEventListener('click', () => { if (state.mesh && state.groups.length) { pushUndo(); state.groups = []; rebuildOwner(); handlesChanged(); } });
   $('reset').addEventListener('click', resetView);
   $('method').addEventListener('change', (e) => { state.method = e.target.value; state.seq++; updateReplay(); if (state.mesh && state.groups.length) requestDeform(); });
-  $('exportobj').addEventListener('click', exportObj);
+  $('exportmesh').addEventListener('click', () => exportMesh(false));
+  $('exportobj').addEventListener('click', () => exportMesh(true));
   $('exporthandles').addEventListener('click', () => download(new Blob([JSON.stringify(handleFile(), null, 1)], { type: 'application/json' }), 'handles.json'));
 }
 
@@ -558,8 +573,8 @@ async function main() {
   try {
     const info = await (await api('/api/info')).json();
     state.regionNames = info.regions;   // SPEC 5 order
-    if (info.mesh) await openMesh(await (await api('/api/initial.obj')).text(), info.mesh);
-    else setStatus('Open or drop an OBJ mesh to start.');
+    if (info.mesh) await openMesh(await (await api('/api/initial')).arrayBuffer(), info.mesh);
+    else setStatus('Open or drop a mesh (OBJ, PLY, glTF, GLB) to start.');
   } catch (e) { setStatus(e.message, true); }
   document.body.dataset.ready = 'true';
 }

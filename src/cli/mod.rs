@@ -164,8 +164,7 @@ struct InfoArgs {
 
 #[derive(Parser, Debug)]
 struct ServeArgs {
-    /// Mesh the page opens first (.obj, .ply, .gltf, .glb; the page gets its geometry as OBJ); others can be
-    /// opened or dropped on the page (OBJ).
+    /// Mesh the page opens first (.obj, .ply, .gltf, .glb); others can be opened or dropped on the page.
     #[arg(long)]
     mesh: Option<PathBuf>,
     /// Model file (safetensors); default: the embedded model.
@@ -249,18 +248,17 @@ fn serve(args: ServeArgs) -> Result<(), Error> {
     set_threads(args.threads)?;
     let mesh = match &args.mesh {
         Some(path) => {
-            // Refuse a bad --mesh now rather than in the page; the page speaks OBJ, so other formats go as
-            // their plain geometry.
+            // Refuse a bad --mesh now rather than in the page. The page uploads the file's bytes as they are;
+            // a glTF whose buffers are other files cannot travel alone, so the page gets its geometry as GLB.
             let (mesh, source) = nsdp::read_mesh(path)?;
-            let text = match source.format {
-                Format::Obj => {
-                    let bytes = std::fs::read(path).map_err(|e| Error::Input(format!("{}: {e}", path.display())))?;
-                    String::from_utf8_lossy(&bytes).into_owned()
-                }
-                _ => mesh.to_obj_string(),
-            };
-            let stem = path.file_stem().map_or("mesh".into(), |n| n.to_string_lossy().into_owned());
-            Some((format!("{stem}.obj"), text))
+            let bytes = std::fs::read(path).map_err(|e| Error::Input(format!("{}: {e}", path.display())))?;
+            let name = path.file_name().map_or("mesh".into(), |n| n.to_string_lossy().into_owned());
+            if source.format == Format::Gltf && nsdp::parse_mesh(&bytes, Format::Gltf, path).is_err() {
+                let stem = path.file_stem().map_or("mesh".into(), |n| n.to_string_lossy().into_owned());
+                Some((format!("{stem}.glb"), nsdp::encode_plain(Format::Glb, &mesh)))
+            } else {
+                Some((name, bytes))
+            }
         }
         None => None,
     };

@@ -2,9 +2,11 @@
 //! deformations (the forward network and the refinement, once per request).
 //!
 //! - `GET /api/info`: the model's refinement, the methods, the limits, the name of the `--mesh` if any.
-//! - `GET /api/initial.obj`: the `--mesh` as OBJ text (404 without one).
-//! - `POST /api/mesh`, OBJ text → `{session, vertices, faces, regions, cloud, ms}` (flat arrays; `regions`:
-//!   the vertex indices of each SPEC 5 region preset).
+//! - `GET /api/initial`: the `--mesh` file's bytes (404 without one).
+//! - `POST /api/mesh`, a mesh file's bytes (OBJ, PLY, glTF with embedded buffers, GLB: told apart by their
+//!   content, [`Format::sniff`]) → `{session, format, up, vertices, faces, regions, cloud, ms}` (flat arrays;
+//!   `regions`: the vertex indices of each SPEC 5 region preset). The model-space up axis is the format's
+//!   convention, as for `nsdp deform` without `--up`, so an exported handle file replays on the same file.
 //! - `POST /api/deform`, `{session, method, handles}` (`method`: `nsdp` = network + the model's refinement,
 //!   `raw` = the network's field, `arap` / `harmonic` = the baselines; `handles`: a SPEC 5 handle file) →
 //!   a [`DeformReply`].
@@ -12,7 +14,8 @@
 //!   not run: its latest prediction on the session is refined toward the new handle positions (the
 //!   refinement alone, its factorisation kept while the handle set stays the same: tens of ms); the reply's
 //!   `preview` says whether that happened.
-//! - `POST /api/export.obj`, the same request → the deformed mesh as OBJ text, the bytes `nsdp deform` writes.
+//! - `POST /api/export`, the same request → the deformed mesh in the uploaded file's format, the bytes
+//!   `nsdp deform --mesh FILE -o OUT.<same extension>` writes; `POST /api/export.obj` → as OBJ.
 
 use std::collections::VecDeque;
 use std::path::Path;
@@ -20,14 +23,14 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
-use nsdp_geom::{parse_mesh, splitmix64, Format, MeshSource, Point3};
+use nsdp_geom::{parse_mesh, splitmix64, Format, MeshSource, Point3, UpAxis};
 use serde_json::{json, Value};
 
 use super::preview::Previewer;
 use super::{Config, Limits, Reply};
 use crate::error::Error;
 use crate::handles::{region_names, HandleFile, HandleMiss};
-use crate::pipeline::{deform_geometric, Canonical, Deformation, Deformer, Options};
+use crate::pipeline::{deform_geometric, Canonical, Deformation, Deformer, Normalize, Options};
 use crate::refine::{Baseline, Refine, ARAP_ITERATIONS};
 
 /// One uploaded mesh after the backward network.
@@ -36,8 +39,10 @@ pub(crate) struct Session {
     id: String,
     /// The canonicalised source.
     canonical: Arc<Canonical>,
-    /// The uploaded OBJ, so that an export keeps its other lines as `nsdp deform` does.
+    /// The uploaded file, so that an export keeps the rest of it as `nsdp deform` does.
     file: MeshSource,
+    /// The options of this upload (the up axis of its format).
+    options: Options,
     /// The network's latest prediction on this source (model space), refined by `preview` requests.
     prediction: Mutex<Option<Vec<Point3>>>,
     /// The solver of `preview` requests, factorised once per handle set.
@@ -50,7 +55,7 @@ pub(crate) struct App {
     options: Options,
     refine: Refine,
     limits: Limits,
-    mesh: Option<(String, String)>,
+    mesh: Option<(String, Vec<u8>)>,
     sessions: Mutex<VecDeque<Arc<Session>>>,
     counter: AtomicU64,
 }
@@ -154,17 +159,22 @@ impl App {
 
     pub(crate) fn initial_mesh(&self) -> Reply {
         match &self.mesh {
-            Some((_, text)) => Reply::bytes("text/plain; charset=utf-8", text.as_bytes().to_vec()),
+            Some((_, bytes)) => Reply::bytes("application/octet-stream", bytes.clone()),
             None => Reply::error(404, "the server was started without --mesh"),
         }
     }
 
     /// `POST /api/mesh`: parse, check the limits, canonicalise, keep the session.
     pub(crate) fn open_mesh(&self, body: &[u8]) -> Reply {
-        let (mesh, file) = match parse_mesh(body, Format::Obj, Path::new("mesh.obj")) {
+        let format = Format::sniff(body);
+        let (mesh, file) = match parse_mesh(body, format, Path::new(&format!("mesh.{}", format.extension()))) {
             Ok(parsed) => parsed,
-            Err(e) => return Reply::error(400, format!("the mesh is not valid OBJ: {e}")),
+            Err(e) => return Reply::error(400, format!("the mesh is not valid {}: {e}", format.name())),
         };
+        let mut options = self.options.clone();
+        if let Normalize::Auto(_) = options.normalize {
+            options.normalize = Normalize::Auto(format.default_up());
+        }
         let (v, f, limits) = (mesh.vertices.len(), mesh.faces.len(), &self.limits);
         if v > limits.max_vertices || f > limits.max_faces {
             return Reply::error(
@@ -176,7 +186,7 @@ impl App {
             );
         }
         let start = Instant::now();
-        let canonical = match self.deformer.canonicalize(mesh, &self.options) {
+        let canonical = match self.deformer.canonicalize(mesh, &options) {
             Ok(c) => c,
             Err(e) => return error_reply(&e),
         };
@@ -186,14 +196,20 @@ impl App {
         let source = canonical.source();
         let regions: serde_json::Map<String, Value> =
             region_names().map(|name| (name.to_string(), json!(region_vertices(&canonical, name)))).collect();
+        let up = match options.normalize {
+            Normalize::Auto(UpAxis::Y) | Normalize::FixedScale(UpAxis::Y, _) => "y",
+            _ => "z",
+        };
         let mut reply = json!({
+            "format": format.extension(),
+            "up": up,
             "vertices": source.vertices.iter().flatten().collect::<Vec<_>>(),
             "faces": source.faces.iter().flatten().collect::<Vec<_>>(),
             "regions": regions,
             "cloud": canonical.cloud_len(),
             "ms": ms,
         });
-        reply["session"] = json!(self.keep(canonical, file));
+        reply["session"] = json!(self.keep(canonical, file, options));
         Reply::json(&reply)
     }
 
@@ -216,14 +232,21 @@ impl App {
         }
     }
 
-    /// `POST /api/export.obj`.
-    pub(crate) fn export_obj(&self, body: &[u8]) -> Reply {
+    /// `POST /api/export` (`as_obj`: false, the upload's format) and `POST /api/export.obj` (true).
+    pub(crate) fn export(&self, body: &[u8], as_obj: bool) -> Reply {
         match self.deformation(body) {
             Ok((deformation, session, _, _, _)) => {
-                let name = Path::new("deformed.obj");
-                match session.file.encode(name, session.canonical.source(), &deformation.vertices) {
-                    Ok(bytes) => Reply::bytes("text/plain; charset=utf-8", bytes)
-                        .with_header("Content-Disposition", "attachment; filename=\"deformed.obj\"".into()),
+                let format = if as_obj { Format::Obj } else { session.file.format };
+                let name = format!("deformed.{}", format.extension());
+                let content_type = match format {
+                    Format::Obj => "text/plain; charset=utf-8",
+                    Format::Ply => "application/octet-stream",
+                    Format::Gltf => "model/gltf+json",
+                    Format::Glb => "model/gltf-binary",
+                };
+                match session.file.encode(Path::new(&name), session.canonical.source(), &deformation.vertices) {
+                    Ok(bytes) => Reply::bytes(content_type, bytes)
+                        .with_header("Content-Disposition", format!("attachment; filename=\"{name}\"")),
                     Err(e) => Reply::error(500, e.to_string()),
                 }
             }
@@ -291,10 +314,12 @@ impl App {
             (Method::Arap, _) => deform_geometric(
                 canonical.source(),
                 &handles,
-                &self.options,
+                &session.options,
                 Baseline::Arap { iterations: ARAP_ITERATIONS },
             ),
-            (Method::Harmonic, _) => deform_geometric(canonical.source(), &handles, &self.options, Baseline::Harmonic),
+            (Method::Harmonic, _) => {
+                deform_geometric(canonical.source(), &handles, &session.options, Baseline::Harmonic)
+            }
         }
         .map_err(|e| error_reply(&e))?;
         let ms = start.elapsed().as_secs_f64() * 1e3;
@@ -302,13 +327,13 @@ impl App {
     }
 
     /// Keeps `canonical` as a new session, closing the least recently used beyond the limit; its id.
-    fn keep(&self, canonical: Canonical, file: MeshSource) -> String {
+    fn keep(&self, canonical: Canonical, file: MeshSource, options: Options) -> String {
         let n = self.counter.fetch_add(1, Ordering::Relaxed);
         let nanos = SystemTime::now().duration_since(UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
         let id = format!("{:016x}", splitmix64(nanos ^ splitmix64(n)));
         let canonical = Arc::new(canonical);
         let previewer = Previewer::new(canonical.clone(), self.refine);
-        let session = Session { id: id.clone(), canonical, file, prediction: Mutex::new(None), previewer };
+        let session = Session { id: id.clone(), canonical, file, options, prediction: Mutex::new(None), previewer };
         let mut sessions = self.sessions.lock().unwrap_or_else(|p| p.into_inner());
         sessions.push_back(Arc::new(session));
         while sessions.len() > self.limits.max_sessions.max(1) {

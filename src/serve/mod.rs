@@ -49,10 +49,10 @@ pub struct Config {
     pub host: String,
     /// Port; 0 picks a free one ([`Server::addr`] tells which).
     pub port: u16,
-    /// The mesh the page opens first: a display name and its OBJ text.
-    pub mesh: Option<(String, String)>,
+    /// The mesh the page opens first: its file name and bytes (OBJ, PLY, GLB, or glTF with embedded buffers).
+    pub mesh: Option<(String, Vec<u8>)>,
     /// How meshes are brought to model space and sampled (as `nsdp deform`'s defaults, so that an exported
-    /// handle file replays exactly).
+    /// handle file replays exactly); with `Normalize::Auto`, the up axis is each upload's format convention.
     pub options: Options,
     /// The refinement of `method: "nsdp"`.
     pub refine: Refine,
@@ -325,10 +325,11 @@ fn route(app: &api::App, method: &Method, path: &str, body: &[u8]) -> Reply {
     };
     match path {
         "/api/info" => get(&|| app.info()),
-        "/api/initial.obj" => get(&|| app.initial_mesh()),
+        "/api/initial" => get(&|| app.initial_mesh()),
         "/api/mesh" => post(&|| app.open_mesh(body)),
         "/api/deform" => post(&|| app.deform(body)),
-        "/api/export.obj" => post(&|| app.export_obj(body)),
+        "/api/export" => post(&|| app.export(body, false)),
+        "/api/export.obj" => post(&|| app.export(body, true)),
         _ => Reply::error(404, format!("no such page or API: {path}")),
     }
 }

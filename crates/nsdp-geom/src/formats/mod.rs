@@ -53,6 +53,31 @@ impl Format {
         })
     }
 
+    /// The format of a file's bytes, for uploads that come without a name: GLB by its magic, PLY by its first
+    /// line, glTF JSON by its opening brace (after any byte-order mark); anything else is read as OBJ.
+    pub fn sniff(bytes: &[u8]) -> Format {
+        let text = bytes.strip_prefix(b"\xEF\xBB\xBF").unwrap_or(bytes);
+        if bytes.starts_with(b"glTF") {
+            Format::Glb
+        } else if text.starts_with(b"ply\n") || text.starts_with(b"ply\r\n") {
+            Format::Ply
+        } else if text.iter().find(|b| !b.is_ascii_whitespace()) == Some(&b'{') {
+            Format::Gltf
+        } else {
+            Format::Obj
+        }
+    }
+
+    /// The format's name as people write it (OBJ, PLY, glTF, GLB).
+    pub fn name(self) -> &'static str {
+        match self {
+            Format::Obj => "OBJ",
+            Format::Ply => "PLY",
+            Format::Gltf => "glTF",
+            Format::Glb => "GLB",
+        }
+    }
+
     /// The file extension of the format, without the dot.
     pub fn extension(self) -> &'static str {
         EXTENSIONS.iter().find(|(_, f)| *f == self).map_or("", |(e, _)| e)
