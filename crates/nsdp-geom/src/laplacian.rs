@@ -377,6 +377,50 @@ mod tests {
         assert!(s.weight.iter().all(|&w| w > 0.0));
     }
 
+    /// A bumpy, irregular grid: every edge's weight is the same bits from both of its ends, and equals the sum
+    /// of the half-cotangents of the corners facing it, faces taken in order.
+    #[test]
+    fn weights_are_exactly_symmetric_sums_of_half_cotangents() {
+        let (w, h) = (7u32, 5u32);
+        let mut vertices = Vec::new();
+        for y in 0..h {
+            for x in 0..w {
+                let (fx, fy) = (x as f32 + 0.3 * ((x * 7 + y * 3) % 5) as f32 / 5.0, y as f32 * 0.8);
+                vertices.push([fx, fy, 0.2 * ((x * y) % 3) as f32]);
+            }
+        }
+        let mut faces = Vec::new();
+        for y in 0..h - 1 {
+            for x in 0..w - 1 {
+                let (a, b, c, d) = (y * w + x, y * w + x + 1, (y + 1) * w + x, (y + 1) * w + x + 1);
+                faces.push(if (x + y) % 2 == 0 { [a, b, d] } else { [a, b, c] });
+                faces.push(if (x + y) % 2 == 0 { [a, d, c] } else { [b, d, c] });
+            }
+        }
+        let mesh = Mesh { vertices, faces };
+        let s = Surface::new(&mesh);
+        let mut expected: HashMap<(u32, u32), f64> = HashMap::new();
+        for f in &mesh.faces {
+            let (x, double_area) = energy_triangle(&s.rest, *f).unwrap();
+            for k in 0..3 {
+                let (a, b) = (f[(k + 1) % 3], f[(k + 2) % 3]);
+                let cot = dot(sub(x[(k + 1) % 3], x[k]), sub(x[(k + 2) % 3], x[k])) / double_area;
+                *expected.entry((a.min(b), a.max(b))).or_insert(0.0) += 0.5 * cot;
+            }
+        }
+        let floor = WEIGHT_FLOOR * expected.values().map(|w| w.abs()).sum::<f64>() / expected.len() as f64;
+        for i in 0..s.node_count() {
+            for (j, w) in s.neighbours(i) {
+                let back = s.neighbours(j as usize).find(|&(k, _)| k as usize == i).unwrap().1;
+                assert_eq!(w.to_bits(), back.to_bits(), "edge {i}-{j}");
+                let sum = expected[&((i as u32).min(j), (i as u32).max(j))];
+                let want = if sum < floor { floor } else { sum };
+                assert!((w - want).abs() <= 1e-12 * want.abs().max(1.0), "edge {i}-{j}: {w} vs {want}");
+            }
+        }
+        assert_eq!(s.neighbours(0).count(), 2 + usize::from(expected.contains_key(&(0, w + 1))));
+    }
+
     #[test]
     fn degenerate_faces_add_nothing_and_isolated_vertices_have_no_neighbours() {
         let mut m = seamed_square();
