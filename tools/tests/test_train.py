@@ -579,8 +579,11 @@ def test_the_default_recipe_ends_in_the_default_runs_config_at_the_documented_st
     run = json.loads((TOOLS.parent / "runs" / "small-a256" / "config.json").read_text())
     last = stages[-1]["cfg"]
     assert last["model"] == run["model"]
-    new_keys = {"frame_scale", "knn", "val_split", "resume_precision"}  # added since; their defaults
-    assert {k: v for k, v in last["train"].items() if k not in new_keys} == run["train"]
+    # Added since the run began: a resume writes them into its config.json (with the values the recipe has).
+    new_keys = {"frame_scale", "knn", "val_split", "resume_precision"}
+    assert {k: v for k, v in last["train"].items() if k not in new_keys} == \
+        {k: v for k, v in run["train"].items() if k not in new_keys}
+    assert all(run["train"][k] == last["train"][k] for k in new_keys & run["train"].keys())
     assert last["train"]["frame_scale"] == "source" and last["train"]["knn"] == "product"
     a192 = json.loads((TOOLS.parent / "runs" / "small-a192" / "config.json").read_text())
     assert stages[stage_index(stages, 27603)]["cfg"]["model"] == a192["model"]
