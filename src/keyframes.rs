@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use nsdp_geom::{Point3, Similarity};
 use serde_json::Value;
 
-use crate::handles::{check_keys, kind, parse_handles, parse_space, HandleError, HandleFile, VertexHandles};
+use crate::handles::{check_keys, kind, parse_handles, parse_space, read_json, HandleError, HandleFile, VertexHandles};
 
 /// Most frames one animation may have.
 pub const MAX_FRAMES: usize = 10_000;
@@ -42,10 +42,7 @@ impl Keyframes {
 
     /// Reads and parses a keyframe file; errors name it.
     pub fn read(path: &Path) -> Result<Keyframes, HandleError> {
-        let text =
-            std::fs::read_to_string(path).map_err(|source| HandleError::Io { path: path.to_path_buf(), source })?;
-        let mut keys =
-            parse(&text).map_err(|message| HandleError::Invalid { path: Some(path.to_path_buf()), message })?;
+        let mut keys = read_json(path, parse)?;
         keys.path = Some(path.to_path_buf());
         Ok(keys)
     }

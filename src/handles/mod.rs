@@ -179,6 +179,12 @@ pub struct HandleMiss {
     pub max: f32,
 }
 
+/// Reads the JSON file at `path` and parses it with `parse`; errors (reading or parsing) name the file.
+pub(crate) fn read_json<T>(path: &Path, parse: impl FnOnce(&str) -> Result<T, String>) -> Result<T, HandleError> {
+    let text = std::fs::read_to_string(path).map_err(|source| HandleError::Io { path: path.to_path_buf(), source })?;
+    parse(&text).map_err(|message| HandleError::Invalid { path: Some(path.to_path_buf()), message })
+}
+
 impl HandleFile {
     /// Parse and validate handle-file JSON (no mesh needed for these checks).
     pub fn parse(json: &str) -> Result<Self, HandleError> {
@@ -187,10 +193,7 @@ impl HandleFile {
 
     /// Read and parse a handle file; errors name the file.
     pub fn read(path: &Path) -> Result<Self, HandleError> {
-        let text =
-            std::fs::read_to_string(path).map_err(|source| HandleError::Io { path: path.to_path_buf(), source })?;
-        let mut file =
-            parse_file(&text).map_err(|message| HandleError::Invalid { path: Some(path.to_path_buf()), message })?;
+        let mut file = read_json(path, parse_file)?;
         file.path = Some(path.to_path_buf());
         Ok(file)
     }
