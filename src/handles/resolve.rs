@@ -1,6 +1,6 @@
 //! Resolving a handle file on a mesh: every entry's selection and motion to per-vertex model-space targets.
 
-use nsdp_geom::{Mesh, Point3, Similarity, Welding};
+use nsdp_geom::{bounding_box, Mesh, Point3, Similarity, Welding};
 
 use super::{HandleFile, Motion, Selection, Space, VertexHandles};
 
@@ -97,16 +97,4 @@ impl HandleFile {
         }
         Ok(VertexHandles { targets })
     }
-}
-
-fn bounding_box(points: &[Point3]) -> (Point3, Point3) {
-    let mut min = [f32::INFINITY; 3];
-    let mut max = [f32::NEG_INFINITY; 3];
-    for p in points {
-        for k in 0..3 {
-            min[k] = min[k].min(p[k]);
-            max[k] = max[k].max(p[k]);
-        }
-    }
-    (min, max)
 }

@@ -237,6 +237,19 @@ impl Mesh {
 }
 
 /// (b − a) × (c − a), evaluated in f64.
+/// The axis-aligned bounding box (min, max) of `points`; (+∞, −∞) for none.
+pub fn bounding_box(points: &[Point3]) -> (Point3, Point3) {
+    let mut min = [f32::INFINITY; 3];
+    let mut max = [f32::NEG_INFINITY; 3];
+    for p in points {
+        for k in 0..3 {
+            min[k] = min[k].min(p[k]);
+            max[k] = max[k].max(p[k]);
+        }
+    }
+    (min, max)
+}
+
 pub(crate) fn triangle_cross(a: Point3, b: Point3, c: Point3) -> [f64; 3] {
     let u = [b[0] as f64 - a[0] as f64, b[1] as f64 - a[1] as f64, b[2] as f64 - a[2] as f64];
     let v = [c[0] as f64 - a[0] as f64, c[1] as f64 - a[1] as f64, c[2] as f64 - a[2] as f64];

@@ -855,14 +855,7 @@ impl Builder {
         let view = self.view(data.iter().flatten().flat_map(|x| x.to_le_bytes()), target);
         let mut accessor = json!({ "bufferView": view, "componentType": FLOAT, "count": data.len(), "type": "VEC3" });
         if bounds {
-            let mut min = [f32::INFINITY; 3];
-            let mut max = [f32::NEG_INFINITY; 3];
-            for p in data {
-                for k in 0..3 {
-                    min[k] = min[k].min(p[k]);
-                    max[k] = max[k].max(p[k]);
-                }
-            }
+            let (min, max) = crate::mesh::bounding_box(data);
             accessor["min"] = json!(min.map(f64::from));
             accessor["max"] = json!(max.map(f64::from));
         }
