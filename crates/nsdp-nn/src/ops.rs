@@ -124,11 +124,24 @@ fn softmax_weighted_sum_scalar(
     }
 }
 
+/// exp's argument reduction in the SIMD kernels, r = x − n·ln 2: ln 2 as a high part (exact times any n in
+/// range) and the rest.
+#[cfg(target_arch = "x86_64")]
+const LN2_HI: f64 = 0.693_147_180_369_123_8;
+#[cfg(target_arch = "x86_64")]
+const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+/// e^r's Taylor coefficients from 1/9! down to 1, in Horner's order.
+#[cfg(target_arch = "x86_64")]
+const EXP_TAYLOR: [f64; 10] =
+    [1.0 / 362_880.0, 1.0 / 40_320.0, 1.0 / 5_040.0, 1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0];
+
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
     use std::arch::x86_64::*;
 
     use ndarray::{ArrayView2, ArrayViewMut2};
+
+    use super::{EXP_TAYLOR, LN2_HI, LN2_LO};
 
     /// `e^x` for `x <= 0` (softmax arguments after the max is subtracted), correctly rounded to float32 in all
     /// but rare halfway cases: evaluated in float64 (reduction `x = n ln2 + r`, degree-9 Taylor polynomial of
@@ -151,10 +164,10 @@ mod avx512 {
             x,
             _mm512_set1_pd(std::f64::consts::LOG2_E),
         ));
-        let r = _mm512_fnmadd_pd(n, _mm512_set1_pd(0.693_147_180_369_123_8), x);
-        let r = _mm512_fnmadd_pd(n, _mm512_set1_pd(1.908_214_929_270_587_7e-10), r);
-        let mut p = _mm512_set1_pd(1.0 / 362_880.0);
-        for c in [1.0 / 40_320.0, 1.0 / 5_040.0, 1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        let r = _mm512_fnmadd_pd(n, _mm512_set1_pd(LN2_HI), x);
+        let r = _mm512_fnmadd_pd(n, _mm512_set1_pd(LN2_LO), r);
+        let mut p = _mm512_set1_pd(EXP_TAYLOR[0]);
+        for &c in &EXP_TAYLOR[1..] {
             p = _mm512_fmadd_pd(p, r, _mm512_set1_pd(c));
         }
         _mm512_scalef_pd(p, n)
@@ -215,6 +228,8 @@ mod avx2 {
 
     use ndarray::{ArrayView2, ArrayViewMut2};
 
+    use super::{EXP_TAYLOR, LN2_HI, LN2_LO};
+
     /// `e^x` for `x <= 0`, as [`super::avx512::exp`]: float64 reduction and polynomial, rounded once.
     #[target_feature(enable = "avx2,fma")]
     #[inline]
@@ -232,10 +247,10 @@ mod avx2 {
             x,
             _mm256_set1_pd(std::f64::consts::LOG2_E),
         ));
-        let r = _mm256_fnmadd_pd(n, _mm256_set1_pd(0.693_147_180_369_123_8), x);
-        let r = _mm256_fnmadd_pd(n, _mm256_set1_pd(1.908_214_929_270_587_7e-10), r);
-        let mut p = _mm256_set1_pd(1.0 / 362_880.0);
-        for c in [1.0 / 40_320.0, 1.0 / 5_040.0, 1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        let r = _mm256_fnmadd_pd(n, _mm256_set1_pd(LN2_HI), x);
+        let r = _mm256_fnmadd_pd(n, _mm256_set1_pd(LN2_LO), r);
+        let mut p = _mm256_set1_pd(EXP_TAYLOR[0]);
+        for &c in &EXP_TAYLOR[1..] {
             p = _mm256_fmadd_pd(p, r, _mm256_set1_pd(c));
         }
         // p · 2ⁿ, exact: n is an integer in [-151, 0] (x >= -104), so 2ⁿ is a normal float64 built from its
@@ -384,10 +399,10 @@ mod tests {
     fn exp_as_the_simd_kernels(x: f32) -> f32 {
         let x = x.max(-104.0) as f64;
         let n = (x * std::f64::consts::LOG2_E).round_ties_even();
-        let r = (-n).mul_add(0.693_147_180_369_123_8, x);
-        let r = (-n).mul_add(1.908_214_929_270_587_7e-10, r);
-        let mut p: f64 = 1.0 / 362_880.0;
-        for c in [1.0 / 40_320.0, 1.0 / 5_040.0, 1.0 / 720.0, 1.0 / 120.0, 1.0 / 24.0, 1.0 / 6.0, 0.5, 1.0, 1.0] {
+        let r = (-n).mul_add(LN2_HI, x);
+        let r = (-n).mul_add(LN2_LO, r);
+        let mut p = EXP_TAYLOR[0];
+        for &c in &EXP_TAYLOR[1..] {
             p = p.mul_add(r, c);
         }
         (p * 2f64.powi(n as i32)) as f32
