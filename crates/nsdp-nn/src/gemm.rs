@@ -94,13 +94,29 @@ impl PackedLinear {
     }
 }
 
+/// One microkernel call's operands: `k` products of rows of `a` (`lda` apart) with the packed weights at `b`
+/// (`NR` floats per `k`; the AVX2 kernel reads half a panel, 16 weights per `k`), plus `bias`, into `cols`
+/// columns of `c` (`ldc` apart), ReLU'd when `relu`.
+#[cfg(target_arch = "x86_64")]
+struct Tile {
+    k: usize,
+    a: *const f32,
+    lda: usize,
+    b: *const f32,
+    bias: *const f32,
+    c: *mut f32,
+    ldc: usize,
+    cols: usize,
+    relu: bool,
+}
+
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
     use std::arch::x86_64::*;
 
     use ndarray::{ArrayView2, ArrayViewMut2};
 
-    use super::{PackedLinear, MR, NR};
+    use super::{PackedLinear, Tile, MR, NR};
 
     /// # Safety
     /// AVX-512F must be available; `a` is `[m, k]` and `out` `[m, n]` for `pl`'s `[n, k]` weights, both with
@@ -145,18 +161,6 @@ mod avx512 {
             }
             row += rows;
         }
-    }
-
-    struct Tile {
-        k: usize,
-        a: *const f32,
-        lda: usize,
-        b: *const f32,
-        bias: *const f32,
-        c: *mut f32,
-        ldc: usize,
-        cols: usize,
-        relu: bool,
     }
 
     /// `R` rows × 32 columns: accumulators start at the bias, one FMA per row and vector per `k`.
@@ -207,7 +211,7 @@ mod avx2 {
 
     use ndarray::{ArrayView2, ArrayViewMut2};
 
-    use super::{PackedLinear, NR};
+    use super::{PackedLinear, Tile, NR};
 
     /// Rows per step: 6 rows × 2 vectors = 12 accumulators, plus 2 weight vectors and a broadcast, fill 15 of
     /// the 16 registers.
@@ -252,19 +256,6 @@ mod avx2 {
             }
             row += rows;
         }
-    }
-
-    struct Tile {
-        k: usize,
-        a: *const f32,
-        lda: usize,
-        /// Half a panel: 16 weights per `k`, `NR` floats apart.
-        b: *const f32,
-        bias: *const f32,
-        c: *mut f32,
-        ldc: usize,
-        cols: usize,
-        relu: bool,
     }
 
     /// `R` rows × 16 columns: accumulators start at the bias, one FMA per row and vector per `k`.
