@@ -3,8 +3,8 @@
 protocol with the standard library only: start the server on a free port with the example fox, load the page,
 pin three feet with the region presets, click the front-left foot (a moving handle), drag it up with mouse
 input events (the page sees real pointer events), check that the handle and the mesh moved, that the drag
-showed previews and the page settled on a full update, save a screenshot, replay the page's handle file with `nsdp deform` (the page's OBJ export must be
-the same bytes), switch the method, undo, pin the head by a click and remove it by Alt-click, open the mesh again with Open OBJ…, orbit, pan and zoom.
+showed previews and the page settled on a full update, save a screenshot, replay the page's handle file with `nsdp deform` (the page's OBJ and native-format exports must be
+the same bytes), switch the method, undo, pin the head by a click and remove it by Alt-click, open the mesh again with Open mesh…, orbit, pan and zoom.
 
     python3 tools/web_smoke.py [--nsdp target/release/nsdp] [--mesh examples/fox_pose.obj] [--out F.png]
 
@@ -30,7 +30,7 @@ ROOT = Path(__file__).resolve().parent.parent
 def parse_args():
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--nsdp", default=str(ROOT / "target/release/nsdp"), help="the nsdp binary")
-    p.add_argument("--mesh", default=str(ROOT / "examples/fox_pose.obj"), help="mesh the page opens")
+    p.add_argument("--mesh", default=str(ROOT / "examples/fox_pose.obj"), help="mesh the page opens (one that parses by itself: a .gltf with external buffers cannot be uploaded)")
     p.add_argument("--out", default=str(ROOT / "target/web_smoke.png"), help="screenshot (PNG)")
     p.add_argument("--size", default="1200,760", help="window size W,H")
     p.add_argument("--timeout", type=float, default=120.0, help="seconds for the whole test")
@@ -272,7 +272,7 @@ def check_method_and_undo(page, deadline):
 
 
 def check_open(page, args, deadline):
-    """Open OBJ… with a file opens a new session (the backward network runs again)."""
+    """Open mesh… with a file opens a new session (the backward network runs again)."""
     before = page.js("nsdpEditor.state.mesh.session")
     root = page.call("DOM.getDocument")["root"]["nodeId"]
     node = page.call("DOM.querySelector", nodeId=root, selector="#file")["nodeId"]

@@ -248,16 +248,20 @@ fn serve(args: ServeArgs) -> Result<(), Error> {
     set_threads(args.threads)?;
     let mesh = match &args.mesh {
         Some(path) => {
-            // Refuse a bad --mesh now rather than in the page. The page uploads the file's bytes as they are;
-            // a glTF whose buffers are other files cannot travel alone, so the page gets its geometry as GLB.
-            let (mesh, source) = nsdp::read_mesh(path)?;
-            let bytes = std::fs::read(path).map_err(|e| Error::Input(format!("{}: {e}", path.display())))?;
-            let name = path.file_name().map_or("mesh".into(), |n| n.to_string_lossy().into_owned());
-            if source.format == Format::Gltf && nsdp::parse_mesh(&bytes, Format::Gltf, path).is_err() {
-                let stem = path.file_stem().map_or("mesh".into(), |n| n.to_string_lossy().into_owned());
-                Some((format!("{stem}.glb"), nsdp::encode_plain(Format::Glb, &mesh)))
-            } else {
-                Some((name, bytes))
+            // Refuse a bad --mesh now rather than in the page. The page uploads the file's bytes as they are,
+            // so they must parse by themselves; one that does not (a glTF whose buffers are other files) is
+            // read with its folder, which also gives the error for a bad file, and goes to the page as GLB.
+            let bytes = std::fs::read(path).ok();
+            let alone = bytes.as_deref().zip(Format::of_path(path).ok());
+            match (alone.is_some_and(|(b, format)| nsdp::parse_mesh(b, format, path).is_ok()), bytes) {
+                (true, Some(bytes)) => {
+                    Some((path.file_name().map_or("mesh".into(), |n| n.to_string_lossy().into_owned()), bytes))
+                }
+                _ => {
+                    let (mesh, _) = nsdp::read_mesh(path)?;
+                    let stem = path.file_stem().map_or("mesh".into(), |n| n.to_string_lossy().into_owned());
+                    Some((format!("{stem}.glb"), nsdp::encode_plain(Format::Glb, &mesh)))
+                }
             }
         }
         None => None,
