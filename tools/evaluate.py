@@ -55,11 +55,11 @@ import numpy as np
 TOOLS = Path(__file__).resolve().parent
 REPO = TOOLS.parent
 
-SPLITS = ("val", "s1", "s2")
+SPLITS = ("val", "val-real", "s1", "s2")
 DEFAULT_SPLITS = ("s1", "s2")
 # The pair-rng stream of each split: s1 and s2 keep the streams they had before val existed (so their pairs
 # and cached results stay valid), val has its own, so none of its pairs coincides with an S1 / S2 pair's draw.
-SPLIT_STREAMS = {"s1": 0, "s2": 1, "val": 2}
+SPLIT_STREAMS = {"s1": 0, "s2": 1, "val": 2, "val-real": 3}
 HANDLE_SETS = ("release", "free")
 METHODS = ("model", "refine", "arap", "arap-igl", "harmonic", "none")
 NETWORK_METHODS = ("model", "refine")  # run nsdp deform with the model
@@ -76,7 +76,11 @@ DOC_END = "<!-- tools/evaluate.py: end -->"
 # pairs and handles
 
 def open_split(split, root, data_seed):
-    """The synthquad split; an identity the generator refuses to build is left out, as tools/train.py does."""
+    """The synthquad split (an identity the generator refuses to build is left out, as tools/train.py does),
+    or val-real: the real animals held out of training (tools/realanimals, no augmentation)."""
+    if split == "val-real":
+        from realanimals import RealAnimals
+        return RealAnimals("val-real", augment=False)
     from synthquad import Dataset
     ds = Dataset(split=split, root=str(root), seed=data_seed, lazy=True, progress=False)
     ds.drop_unbuildable(log=lambda message: print(message, file=sys.stderr))
@@ -135,7 +139,8 @@ def prepare_split(split, args, cache):
                  "free": free_mask(pair, pair_rng(args.seed, split, i, 1), args.patches, args.patch_radius)}
         folder = cache / split / f"{i:04d}"
         folder.mkdir(parents=True, exist_ok=True)
-        note = f"synthquad {split} pair {i} (seed {args.seed}): {pair.identity} {pair.motion} t={pair.times}"
+        origin = "real animals" if split == "val-real" else "synthquad"
+        note = f"{origin} {split} pair {i} (seed {args.seed}): {pair.identity} {pair.motion} t={pair.times}"
         write_if_absent(folder / "source.obj", lambda p: write_obj(p, pair.source, pair.faces, note + " source"))
         write_if_absent(folder / "target.obj", lambda p: write_obj(p, pair.target, pair.faces, note + " target"))
         for hset, mask in masks.items():
@@ -519,6 +524,9 @@ def split_description(context):
     if "val" in ids and parts:
         texts.append(f"val (for choosing refinement parameters, no test split) half the pairs {parts[0]} seen "
                      f"identities × training motions, half {parts[1]} new identities (`{{type}}_06`) × all motions")
+    if "val-real" in ids:
+        texts.append(f"val-real {len(ids['val-real'])} real animals held out of training (tools/realanimals) × "
+                     f"their clips")
     return "; ".join(texts)
 
 

@@ -23,6 +23,7 @@ def collate_arrays(examples, rng):
         out[k] = np.stack([e[k] for e in examples])
     out["n_surface"] = examples[0]["n_surface"]
     out["n_handle"] = examples[0].get("n_handle", 0)
+    out["n_edge"] = examples[0].get("n_edge", 0)
     return out
 
 

@@ -56,7 +56,7 @@ def main(argv=None):
 
     from .checkpoint import checkpoint_config, load_checkpoint
     from .config import load_config
-    from .data import build_cache, open_dataset
+    from .data import build_cache, open_dataset, training_splits
     from .export import bench, export, summary
     from .loop import Trainer
     from .recipe import RecipeRun, load_recipe
@@ -105,7 +105,7 @@ def main(argv=None):
         raise SystemExit("need --run-dir")
     if args.widen and not args.init_from:
         raise SystemExit("--widen needs --init-from")
-    datasets = {s: open_dataset(s, cfg["train"]) for s in ["train", cfg["train"]["val_split"]]}
+    datasets = {s: open_dataset(s, cfg["train"]) for s in training_splits(cfg["train"])}
     trainer = Trainer(cfg, args.run_dir, datasets, forced_stage=forced, log=lambda m: print(m, flush=True),
                       init_from=args.init_from, widen=args.widen, device=args.device)
     (Path(args.run_dir) / "config.json").write_text(json.dumps(cfg, indent=1))

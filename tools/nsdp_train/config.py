@@ -54,6 +54,16 @@ DEFAULT_TRAIN = {
     "val_split": "val",          # the split validation and checkpoint selection read; never s1/s2 (issue 19)
     "val_pairs": 8,              # per handle set
     "val_seed": 1234,
+    # real rigged animals (tools/realanimals; issue 25): the share of training pairs drawn from them (the rest
+    # synthquad), their folder (relative to the repository), and whether validation adds the val-real split
+    "real_share": 0.0,
+    "real_root": "../shared/animals",
+    "real_augment": None,        # None: realanimals.AUGMENT; a dict overrides some of its keys
+    "val_real": False,           # validate (and select) on synthquad val and val-real together
+    "val_real_pairs": 8,         # per handle set, like val_pairs
+    "cap_handle_vertices": False,  # SPEC 5: at most npoints_per_layer[0] appended handle vertices (FPS order)
+    "n_edge_faces": 0,           # faces per pair whose three vertices are queried for the edge term
+    "w_edge": 0.0,               # weight of the edge term: mean |(x_b - x_a) - (t_b - t_a)|^2 over their edges
 }
 
 
@@ -105,6 +115,8 @@ def complete_config(raw, name="config"):
     train.update(raw.get("train") or {})
     if not 0.5 <= train["release_handle_prob"] <= 1.0:
         raise ValueError("release_handle_prob must be in [0.5, 1] (issue 4: at least half use the release set)")
+    if train["real_share"] and not 0.0 < train["real_share"] < 1.0:
+        raise ValueError("real_share must lie in [0, 1): the share of training pairs from real animals")
     if train["val_split"] in ("s1", "s2"):
         raise ValueError("val_split: validation and checkpoint selection read the val split, not S1/S2 (issue 19)")
     return {"name": raw.get("name", name), "model": model, "train": train}

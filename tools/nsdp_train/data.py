@@ -1,21 +1,51 @@
-"""synthquad splits as training reads them (tools/synthquad; docs/MODEL.md "Data")."""
+"""The training data as training reads it: synthquad splits (tools/synthquad; docs/MODEL.md "Data"), and the
+real rigged animals of tools/realanimals mixed in (issue 25)."""
 
 import multiprocessing
 import time
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
+VAL_REAL = "val-real"
+
+
+def training_splits(tcfg):
+    """The splits a run reads: train, the val split, and val-real where the run validates on it."""
+    return ["train", tcfg["val_split"]] + ([VAL_REAL] if tcfg.get("val_real") else [])
 
 
 def open_dataset(split, tcfg, log=print):
-    """The synthquad split, built/cached on first use; an identity the generator refuses to build is left
-    out with a warning (and named in the log) rather than stopping the run."""
+    """The split training reads: synthquad's (built/cached on first use; an identity the generator refuses
+    to build is left out with a warning), for `train` mixed with the real animals when `real_share` > 0;
+    `val-real` is the held-out real animals."""
+    if split == VAL_REAL:
+        return open_real(VAL_REAL, tcfg)
     from synthquad import Dataset
     augment = tcfg["articulate"] if split == "train" else False
     ds = Dataset(split=split, root=str(REPO / tcfg["data_root"]), seed=tcfg["data_seed"], lazy=True,
                  augment=augment, frame_scale=tcfg["frame_scale"])
     ds.drop_unbuildable(log=log)
+    if split == "train" and tcfg.get("real_share"):
+        return Mixed(ds, open_real("train", tcfg), tcfg["real_share"])
     return ds
+
+
+def open_real(split, tcfg):
+    from realanimals import RealAnimals
+    return RealAnimals(split, root=(REPO / tcfg["real_root"]).resolve(), settings=tcfg.get("real_augment"))
+
+
+class Mixed:
+    """Training pairs from two sources: the real animals with probability `share`, synthquad otherwise
+    (one uniform draw per pair, before the pair's own draws)."""
+
+    def __init__(self, synthetic, real, share):
+        self.synthetic, self.real, self.share = synthetic, real, float(share)
+        self.split = "train"
+        self.identities = list(synthetic.identities) + list(real.identities)
+
+    def sample_pair(self, rng):
+        return (self.real if rng.random() < self.share else self.synthetic).sample_pair(rng)
 
 
 def _build(args):

@@ -72,6 +72,36 @@ def cloud_handle_mask(faces, fidx, vertex_mask):
     return vertex_mask[faces[fidx]].all(axis=1)
 
 
+def farthest_point_order(points, k):
+    """The first k indices of a farthest-point ordering of `points` starting at index 0 (SPEC 5's cap on
+    the appended handle vertices: lowest index on ties, as np.argmax picks)."""
+    chosen = np.zeros(k, dtype=np.int64)
+    dist = np.full(len(points), np.inf)
+    for i in range(1, k):
+        dist = np.minimum(dist, ((points - points[chosen[i - 1]]) ** 2).sum(axis=1))
+        chosen[i] = int(np.argmax(dist))
+    return chosen
+
+
+def appended_handles(handle_mask, source, n_cloud, cap):
+    """The handle vertices appended to the cloud: all of them, or with `cap` (SPEC 5) the first n_cloud of
+    a farthest-point ordering of them on the source (start: the lowest index) when there are more."""
+    idx = np.flatnonzero(handle_mask)
+    if cap and len(idx) > n_cloud:
+        idx = idx[farthest_point_order(source[idx], n_cloud)]
+    return idx
+
+
+def edge_queries(poses, faces, n_faces, rng):
+    """The three vertices of `n_faces` area-weighted random faces of the source, per pose [3 n_faces, 3]
+    (rows 3i..3i+2 one triangle): the edge term compares their edges between prediction and truth."""
+    from nsdp_mesh.sampling import face_areas
+    area = face_areas(poses[0], faces)
+    fidx = rng.choice(len(faces), size=n_faces, p=area / area.sum())
+    corners = faces[fidx].reshape(-1)
+    return [p[corners] for p in poses]
+
+
 def make_example(pair, rng, tcfg, n_cloud, handle_mask=None):
     """Arrays for one pair: encoder clouds (source / canonical / target), handle mask, and query triplets."""
     faces = np.asarray(pair.faces, dtype=np.int64)
@@ -82,10 +112,13 @@ def make_example(pair, rng, tcfg, n_cloud, handle_mask=None):
     clouds = [on_triangles(v, faces, fidx, bary) for v in poses]
     mask = cloud_handle_mask(faces, fidx, handle_mask)
     if tcfg["append_handle_vertices"]:
-        idx = np.flatnonzero(handle_mask)
+        idx = appended_handles(handle_mask, poses[0], n_cloud, tcfg.get("cap_handle_vertices"))
         clouds = [np.concatenate([c, v[idx]]) for c, v in zip(clouds, poses)]
         mask = np.concatenate([mask, np.ones(len(idx), dtype=bool)])
     queries = sample_queries(poses, faces, tcfg["n_surface"], tcfg["n_space"], tcfg["space_sigmas"], rng)
+    n_edge_faces = tcfg.get("n_edge_faces", 0)
+    if n_edge_faces:  # rows after the space samples, before the handle vertices (model.squared_error)
+        queries = [np.concatenate([q, e]) for q, e in zip(queries, edge_queries(poses, faces, n_edge_faces, rng))]
     n_handle = tcfg["n_handle_queries"]
     if n_handle:
         idx = rng.choice(np.flatnonzero(handle_mask), size=n_handle)
@@ -95,5 +128,5 @@ def make_example(pair, rng, tcfg, n_cloud, handle_mask=None):
         "cloud_source": f32(clouds[0]), "cloud_canonical": f32(clouds[1]), "cloud_target": f32(clouds[2]),
         "cloud_mask": mask,
         "query_source": f32(queries[0]), "query_canonical": f32(queries[1]), "query_target": f32(queries[2]),
-        "n_surface": tcfg["n_surface"], "n_handle": n_handle,
+        "n_surface": tcfg["n_surface"], "n_handle": n_handle, "n_edge": 3 * n_edge_faces,
     }

@@ -12,10 +12,11 @@ from .batching import batch_arrays, to_device, to_tensors
 from .batchnorm import calibrate_batchnorm, calibration_batch, set_train_mode
 from .checkpoint import load_checkpoint, save_checkpoint, save_selected
 from .config import widths
+from .data import VAL_REAL
 from .ema import parameter_copy, swapped_in, update_ema
 from .model import build_model, losses
 from .schedule import learning_rate, make_optimizer, regrouped_optimizer_state, set_lr, stage_for
-from .validation import evaluate, selection_score, validation_sets
+from .validation import evaluate, selection_label, selection_score, validation_sets
 from .workers import Prefetcher
 
 
@@ -75,6 +76,9 @@ class Trainer:
             self.ema = parameter_copy(self.model)
         split = self.tcfg["val_split"]
         self.val_sets = validation_sets(self.tcfg, self.n_cloud, datasets[split]) if split in datasets else {}
+        if self.tcfg.get("val_real") and VAL_REAL in datasets:
+            self.val_sets.update(validation_sets(self.tcfg, self.n_cloud, datasets[VAL_REAL], VAL_REAL,
+                                                 self.tcfg["val_real_pairs"]))
         self.val_sets = {name: to_device(b, self.device) for name, b in self.val_sets.items()}
         self.calib = None
         self.stop = False
@@ -112,6 +116,8 @@ class Trainer:
         if not path.is_file():
             raise SystemExit(f"--init-from {path}: no such checkpoint")
         saved = self._resume(path, same_model=False, widen=widen)
+        if (self.state.get("best") or {}).get("split") != selection_label(self.tcfg):
+            self.state.pop("best", None)  # scored on other validation splits: not comparable
         kept = [r for r in read_log(path.parent / "log.jsonl") if r["step"] <= self.state["step"]]
         (self.run_dir / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in kept))
         self.write_log({"kind": "init", "step": self.state["step"], "from": str(path), "widened": widen,
@@ -180,7 +186,7 @@ class Trainer:
             score = selection_score(metrics, split)
             best = self.state.get("best") or {}
             if math.isfinite(score) and score < best.get("score", math.inf):
-                self.state["best"] = {"step": self.state["step"], "score": score, "split": split}
+                self.state["best"] = {"step": self.state["step"], "score": score, "split": selection_label(self.tcfg)}
                 save_selected(self.best, self.model, self.state, self.cfg, weights, self.state["best"])
         record = {"kind": "val", "step": self.state["step"], "stage": self.state["stage"], "weights": weights,
                   "elapsed_s": round(self.state["elapsed_s"], 1), **metrics, "score": score}

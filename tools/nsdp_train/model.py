@@ -72,13 +72,26 @@ def end_to_end(model, batch):
     return query_c, model.model_deform.decode(enc_f, query_c)
 
 
-def squared_error(pred, target, n_surface, n_handle=0):
+def squared_error(pred, target, n_surface, n_handle=0, n_edge=0):
     """(surface, space, handle) mean squared distances: the L2 of the recipe. Rows are the n_surface
-    surface samples, then the space samples, then the last n_handle rows (handle vertices)."""
+    surface samples, then the space samples, then n_edge rows of triangle corners (edge_error; not counted
+    here), then the last n_handle rows (handle vertices)."""
     d = ((pred - target) ** 2).sum(-1)
     mean = lambda part: part.mean() if part.shape[1] else d.new_zeros(())
     end = d.shape[1] - n_handle
-    return mean(d[:, :n_surface]), mean(d[:, n_surface:end]), mean(d[:, end:])
+    return mean(d[:, :n_surface]), mean(d[:, n_surface:end - n_edge]), mean(d[:, end:])
+
+
+def edge_error(pred, target, n_edge, n_handle=0):
+    """Mean over the edges of the queried triangles of |(x_b - x_a) - (t_b - t_a)|^2: a smoothness term on
+    the predicted surface (issue 25, item 3), zero for any rigid translation of a triangle's error."""
+    if not n_edge:
+        return pred.new_zeros(())
+    end = pred.shape[1] - n_handle
+    p = pred[:, end - n_edge:end].reshape(pred.shape[0], -1, 3, 3)
+    t = target[:, end - n_edge:end].reshape(pred.shape[0], -1, 3, 3)
+    dp, dt = p - p.roll(1, dims=2), t - t.roll(1, dims=2)
+    return ((dp - dt) ** 2).sum(-1).mean()
 
 
 def weighted(tcfg, surface, space, handle=0.0):
@@ -93,27 +106,39 @@ def stage1_losses(model, batch, tcfg):
     cloud_f = forward_input(batch["cloud_canonical"], batch["cloud_target"], batch["cloud_mask"])
     enc_f = model.model_deform.encode(cloud_f)
     deformed = model.model_deform.decode(enc_f, batch["query_canonical"])
-    b_surf, b_space, _ = squared_error(canon, batch["query_canonical"], ns, nh)
-    f_surf, f_space, f_handle = squared_error(deformed, batch["query_target"], ns, nh)
+    ne = batch.get("n_edge", 0)
+    b_surf, b_space, _ = squared_error(canon, batch["query_canonical"], ns, nh, ne)
+    f_surf, f_space, f_handle = squared_error(deformed, batch["query_target"], ns, nh, ne)
     loss = weighted(tcfg, b_surf, b_space) + weighted(tcfg, f_surf, f_space, f_handle)
+    if ne:
+        f_edge = edge_error(deformed, batch["query_target"], ne, nh)
+        loss = loss + tcfg["w_edge"] * f_edge
     terms = {"backward_surface": b_surf, "backward_space": b_space,
              "forward_surface": f_surf, "forward_space": f_space}
     if nh:
         terms["forward_handle"] = f_handle
+    if ne:
+        terms["forward_edge"] = f_edge
     return loss, terms
 
 
 def stage2_losses(model, batch, tcfg):
     """End-to-end fine-tuning, with the canonical pose kept as an auxiliary target."""
     ns, nh = batch["n_surface"], batch["n_handle"]
+    ne = batch.get("n_edge", 0)
     query_c, query_t = end_to_end(model, batch)
-    e_surf, e_space, e_handle = squared_error(query_t, batch["query_target"], ns, nh)
-    c_surf, c_space, _ = squared_error(query_c, batch["query_canonical"], ns, nh)
+    e_surf, e_space, e_handle = squared_error(query_t, batch["query_target"], ns, nh, ne)
+    c_surf, c_space, _ = squared_error(query_c, batch["query_canonical"], ns, nh, ne)
     loss = weighted(tcfg, e_surf, e_space, e_handle) + tcfg["w_canonical_stage2"] * weighted(tcfg, c_surf, c_space)
+    if ne:
+        e_edge = edge_error(query_t, batch["query_target"], ne, nh)
+        loss = loss + tcfg["w_edge"] * e_edge
     terms = {"e2e_surface": e_surf, "e2e_space": e_space,
              "canonical_surface": c_surf, "canonical_space": c_space}
     if nh:
         terms["e2e_handle"] = e_handle
+    if ne:
+        terms["e2e_edge"] = e_edge
     return loss, terms
 
 

@@ -73,10 +73,10 @@ class RecipeRun:
         self.trainer = None
         self.stopped = False
         if open_datasets is None:
-            from .data import open_dataset
+            from .data import open_dataset, training_splits
 
             def open_datasets(tcfg):
-                return {s: open_dataset(s, tcfg) for s in ("train", tcfg["val_split"])}
+                return {s: open_dataset(s, tcfg) for s in training_splits(tcfg)}
         self.open_datasets = open_datasets
 
     def stop(self):

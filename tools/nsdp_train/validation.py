@@ -11,13 +11,14 @@ from .examples import make_example, random_handles, release_handles
 from .model import end_to_end, squared_error
 
 
-def validation_sets(tcfg, n_cloud, dataset):
-    """Fixed batches of `val_pairs` pairs of `dataset` (the `val_split`), seeded apart from training: the
-    release's handles ("val") and the same pairs with random patches only ("val_free"). No handle queries."""
-    tcfg = dict(tcfg, n_handle_queries=0)
-    name = tcfg["val_split"]
+def validation_sets(tcfg, n_cloud, dataset, name=None, n_pairs=None):
+    """Fixed batches of `val_pairs` pairs of `dataset` (the `val_split`, or the split `name`), seeded apart
+    from training: the release's handles (NAME) and the same pairs with random patches only (NAME_free).
+    No handle or edge queries."""
+    tcfg = dict(tcfg, n_handle_queries=0, n_edge_faces=0)
+    name = name or tcfg["val_split"]
     rng = np.random.default_rng([tcfg["val_seed"], 3])
-    pairs = [dataset.sample_pair(rng) for _ in range(tcfg["val_pairs"])]
+    pairs = [dataset.sample_pair(rng) for _ in range(n_pairs or tcfg["val_pairs"])]
     free = dict(tcfg, max_random_regions=0)
     return {
         name: collate([make_example(p, rng, tcfg, n_cloud, release_handles(p.regions)) for p in pairs], rng),
@@ -25,9 +26,16 @@ def validation_sets(tcfg, n_cloud, dataset):
     }
 
 
+def selection_label(tcfg):
+    """The splits selection scores on, as best.pt records them: "val", or "val+val-real"."""
+    return tcfg["val_split"] + ("+val-real" if tcfg.get("val_real") else "")
+
+
 def selection_score(metrics, split="val"):
-    """What selection minimises: the end-to-end l2 with release handles plus that with free handles."""
-    return metrics[f"{split}_l2"] + metrics[f"{split}_free_l2"]
+    """What selection minimises: the end-to-end l2 with release handles plus that with free handles, summed
+    over the validation splits that were evaluated (`split`, and val-real where the run validates on it)."""
+    splits = [split] + (["val-real"] if "val-real_l2" in metrics else [])
+    return sum(metrics[f"{s}_l2"] + metrics[f"{s}_free_l2"] for s in splits)
 
 
 @torch.no_grad()

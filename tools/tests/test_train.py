@@ -700,3 +700,68 @@ def test_the_training_knn_is_the_models_own_not_the_references():
     assert plain.model_canonicalize.encoder.knn is geometry.knn and plain.model_deform.decoder.knn is geometry.knn
     import nsdp_ref.model
     assert not hasattr(nsdp_ref.model, "knn")  # no module-level name left for anyone to replace
+
+
+# ---------------------------------------------------------------- issue 25: real animals, cap, edge term
+
+def test_appended_handle_vertices_are_capped_at_the_cloud_size_in_farthest_point_order():
+    rng = np.random.default_rng(8)
+    pts = rng.normal(size=(50, 3))
+    mask = np.ones(50, bool)
+    idx = examples.appended_handles(mask, pts, 10, cap=True)
+    assert len(idx) == 10 and idx[0] == 0 and len(set(idx.tolist())) == 10
+    # each pick is the point farthest from those before it
+    for i in range(1, 10):
+        d = np.min(((pts[:, None] - pts[idx[:i]][None]) ** 2).sum(-1), axis=1)
+        assert d[idx[i]] == pytest.approx(d.max())
+    assert len(examples.appended_handles(mask, pts, 10, cap=False)) == 50
+    assert len(examples.appended_handles(mask, pts, 64, cap=True)) == 50
+
+
+def test_edge_queries_are_triangle_corners_and_the_edge_term_ignores_a_translation():
+    cfg = tiny_config(n_edge_faces=6, w_edge=2.0, n_handle_queries=4)["train"]
+    rng = np.random.default_rng(9)
+    pair = FakePair(rng)
+    ex = examples.make_example(pair, rng, cfg, 64, examples.release_handles(pair.regions))
+    assert ex["query_source"].shape == (64 + 18 + 4, 3) and ex["n_edge"] == 18
+    corners = ex["query_target"][64:82].reshape(6, 3, 3)
+    for tri in corners:  # three vertices of one face of the target pose
+        hit = [np.flatnonzero(np.linalg.norm(pair.target - p, axis=1) < 1e-6) for p in tri]
+        assert all(len(h) for h in hit)
+        assert any(set(f) == {h[0] for h in hit} for f in pair.faces.tolist())
+    batch = batching.collate([ex], rng)
+    target = batch["query_target"]
+    pred = target.clone()
+    pred[:, 64:82] += torch.tensor([0.3, -0.2, 0.1])  # every corner moved alike: no edge changes
+    assert model.edge_error(pred, target, 18, 4).item() == pytest.approx(0.0, abs=1e-10)
+    surface, space, handle = model.squared_error(pred, target, 32, 4, 18)
+    assert surface == 0 and space == 0 and handle == 0  # the corner rows count in no other term
+    pred[:, 64] += torch.tensor([0.1, 0.0, 0.0])  # one corner off: two of its triangle's edges change by 0.1
+    assert model.edge_error(pred, target, 18, 4).item() == pytest.approx(2 * 0.01 / 18, rel=1e-5)
+    _, terms = model.stage2_losses(FakeNSDP(), batch, cfg)
+    assert "e2e_edge" in terms
+
+
+def test_the_mixed_training_data_draws_real_pairs_at_their_share():
+    from nsdp_train.data import Mixed
+
+    class Tagged:
+        def __init__(self, tag):
+            self.tag, self.identities = tag, [tag]
+
+        def sample_pair(self, rng):
+            return self.tag
+    mixed = Mixed(Tagged("synthetic"), Tagged("real"), 0.3)
+    rng = np.random.default_rng(0)
+    draws = [mixed.sample_pair(rng) for _ in range(4000)]
+    assert abs(draws.count("real") / 4000 - 0.3) < 0.03
+    assert mixed.identities == ["synthetic", "real"]
+
+
+def test_selection_adds_val_real_when_the_run_validates_on_it_and_an_init_from_forgets_other_bests():
+    from nsdp_train.validation import selection_label, selection_score
+    metrics = {"val_l2": 1.0, "val_free_l2": 2.0}
+    assert selection_score(metrics) == 3.0
+    assert selection_score({**metrics, "val-real_l2": 4.0, "val-real_free_l2": 8.0}) == 15.0
+    assert selection_label(tiny_config()["train"]) == "val"
+    assert selection_label(tiny_config(val_real=True)["train"]) == "val+val-real"
