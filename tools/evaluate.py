@@ -172,8 +172,17 @@ def nsdp_eval(nsdp, pred, gt):
 
 def arap_deform(verts, faces, idx, targets, iterations):
     """libigl ARAP with the handle vertices as hard constraints, started from the source with the handles
-    moved onto their targets."""
+    moved onto their targets. A connected component that no handle touches (a real animal's eye or horn)
+    would make libigl's system singular: its lowest vertex is pinned where it is, so it stays put, as nsdp's
+    baseline leaves it (SPEC 8)."""
     import igl
+    from scipy.sparse.csgraph import connected_components
+    from synthquad.skin import vertex_adjacency
+    _, label = connected_components(vertex_adjacency(faces, len(verts)), directed=False)
+    free = sorted(set(label.tolist()) - set(label[idx].tolist()))
+    if free:
+        pins = np.array([np.flatnonzero(label == c)[0] for c in free], dtype=idx.dtype)
+        idx, targets = np.concatenate([idx, pins]), np.concatenate([targets, verts[pins]])
     data = igl.ARAPData()
     data.max_iter = iterations
     igl.arap_precomputation(verts, faces, 3, idx, data)

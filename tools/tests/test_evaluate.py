@@ -25,15 +25,19 @@ from nsdp_mesh.obj import read_obj  # noqa: E402
 from synthquad.space import model_scale  # noqa: E402
 
 PAIRS = 2
+SYNTHQUAD = ("val", "s1", "s2")
+# val-real (tools/realanimals) joins the run where ../shared/animals is present
+from realanimals.dataset import DEFAULT_ROOT as REAL_ROOT  # noqa: E402
+RUN_SPLITS = ("val", "val-real", "s1", "s2") if REAL_ROOT.is_dir() else SYNTHQUAD
 DOC = "# Model\n\nwritten by someone else\n\n## Metrics\n\nintro\n\n## Commands\n\nmore\n"
 
 
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
-    """One evaluation of 2 pairs per split (val, S1, S2), both handle sets, every method."""
+    """One evaluation of 2 pairs per split (val, val-real where present, S1, S2), both handle sets, every method."""
     if not NSDP.is_file():
         pytest.skip(f"{NSDP} not built (cargo build --release)")
-    names = {n for split in evaluate.SPLITS for n in split_identities(split)}
+    names = {n for split in SYNTHQUAD for n in split_identities(split)}
     cached = {p.stem for p in (DATA / f"seed0-v{GENERATOR_VERSION}").glob("*.npz")}
     if not names <= cached:
         pytest.skip(f"synthquad cache {DATA} incomplete (python -m synthquad build --splits train s2 val)")
@@ -51,7 +55,7 @@ def run(tmp_path_factory):
     doc.write_text(DOC)
     out = tmp / "eval"
     code = evaluate.main(["--pairs", str(PAIRS), "--model", str(model), "--out", str(out), "--update-doc", str(doc),
-                          "--splits", "val,s1,s2", "--note", "a closing note"])
+                          "--splits", ",".join(RUN_SPLITS), "--note", "a closing note"])
     table = json.loads((out / "table.json").read_text())
     return {"code": code, "out": out, "rows": table["rows"], "doc": doc, "model": model,
             "cache": next(out.glob("pairs-*"))}
@@ -63,7 +67,7 @@ def test_evaluate_runs_without_failures(run):
 
 def test_table_has_every_split_handle_set_and_method(run):
     keys = {(r["split"], r["handles"], r["method"]) for r in run["rows"]}
-    assert keys == {(s, h, m) for s in evaluate.SPLITS for h in evaluate.HANDLE_SETS for m in evaluate.METHODS}
+    assert keys == {(s, h, m) for s in RUN_SPLITS for h in evaluate.HANDLE_SETS for m in evaluate.METHODS}
     assert all(r["pairs"] == PAIRS and r["failed"] == 0 for r in run["rows"])
     text = (run["out"] / "table.md").read_text()
     n_rows = len(evaluate.METHODS) * len(evaluate.HANDLE_SETS)
@@ -114,7 +118,7 @@ def test_model_rows_are_finite_and_cached(run):
     model_rows = [r for r in run["rows"] if r["method"] == "model"]
     assert all(np.isfinite([r["l2"], r["cd"], r["fnc"], r["handle_l2"]]).all() for r in model_rows)
     cached = sorted(run["cache"].glob("*/0*/result_model-*.json"))
-    per_method = len(evaluate.SPLITS) * PAIRS * len(evaluate.HANDLE_SETS)
+    per_method = len(RUN_SPLITS) * PAIRS * len(evaluate.HANDLE_SETS)
     assert len(cached) == per_method * len(evaluate.NETWORK_METHODS)
     assert len([p for p in cached if "_refine-arap_" in p.name]) == per_method
     assert len([p for p in cached if "_refine-none_" in p.name]) == per_method
@@ -122,7 +126,7 @@ def test_model_rows_are_finite_and_cached(run):
 
 def test_refined_rows_put_the_handles_on_their_targets(run):
     rows = [r for r in run["rows"] if r["method"] == "refine"]
-    assert len(rows) == len(evaluate.SPLITS) * len(evaluate.HANDLE_SETS)
+    assert len(rows) == len(RUN_SPLITS) * len(evaluate.HANDLE_SETS)
     assert all(r["handle_l2"] < 1e-10 for r in rows)  # OBJ keeps 6 decimals
     model = {(r["split"], r["handles"]): r for r in run["rows"] if r["method"] == "model"}
     assert all(r["l2"] != model[(r["split"], r["handles"])]["l2"] for r in rows)
