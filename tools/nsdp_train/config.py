@@ -54,6 +54,14 @@ DEFAULT_TRAIN = {
     "val_split": "val",          # the split validation and checkpoint selection read; never s1/s2 (issue 19)
     "val_pairs": 8,              # per handle set
     "val_seed": 1234,
+    # The data source: "synthquad" (data_root) or "dt4d", DeformingThings4D with the release's splits
+    # (nsdp_train.dt4d; docs/MODEL.md "The paper's data path"); the dt4d_* keys are read only by "dt4d".
+    "data": "synthquad",
+    "dt4d_root": "data/DeformingThings4D/animals",  # its sequence folders, SEQ/SEQ.anime
+    "dt4d_splits": "data/NSDP/data/splits/deform4d",  # the release's split lists (identity_seen.lst, ...)
+    "dt4d_interval": 3,          # the release keeps every 3rd frame
+    "dt4d_pairs": "arbitrary",   # training pairs: two frames of a sequence, or "canonical" (the release's stage 1)
+    "dt4d_val_sequences": 40,    # train sequences held out as the val split (the release validated on S1)
 }
 
 
@@ -105,6 +113,8 @@ def complete_config(raw, name="config"):
     train.update(raw.get("train") or {})
     if not 0.5 <= train["release_handle_prob"] <= 1.0:
         raise ValueError("release_handle_prob must be in [0.5, 1] (issue 4: at least half use the release set)")
+    if train["data"] not in ("synthquad", "dt4d"):
+        raise ValueError(f"train.data must be synthquad or dt4d, got {train['data']!r}")
     if train["val_split"] in ("s1", "s2"):
         raise ValueError("val_split: validation and checkpoint selection read the val split, not S1/S2 (issue 19)")
     return {"name": raw.get("name", name), "model": model, "train": train}

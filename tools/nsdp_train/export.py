@@ -28,7 +28,11 @@ def articulation_share(t):
 
 def trained_on(cfg, state, weights="raw", selection=None):
     t = cfg["train"]
-    return (f"synthquad train split (tools/synthquad, data seed {t['data_seed']}); recipe tools/train.py, "
+    dt4d = t.get("data") == "dt4d"
+    data = ("DeformingThings4D animals, the release's train_seen sequences less {dt4d_val_sequences} held out for "
+            "val (frames every {dt4d_interval}, {dt4d_pairs} pairs; tools/nsdp_train/dt4d.py)" if dt4d
+            else "synthquad train split (tools/synthquad, data seed {data_seed})").format(**t)
+    return (f"{data}; recipe tools/train.py, "
             f"config {cfg['name']}: stage 1 (separate backward/forward) {min(state['step'], t['stage1_steps'])} "
             f"steps, stage 2 (end to end) {max(0, state['step'] - t['stage1_steps'])} steps, batch "
             f"{t['batch_size']}, {t['n_surface']}+{t['n_space']} queries/pair"
@@ -43,8 +47,8 @@ def trained_on(cfg, state, weights="raw", selection=None):
                else " on 2 CPU cores; ")
             + f"BatchNorm statistics recalibrated on {t['calib_pairs']} training pairs"
             + (f"; weights: moving average (decay {t['ema_decay']:g})" if weights == "ema" else "")
-            + (f"; chosen on synthquad {selection['split']} (lowest val l2 + val free-handle l2, "
-               f"{selection['score']:.5f}, of the validations so far)" if selection else ""))
+            + (f"; chosen on {'DeformingThings4D' if dt4d else 'synthquad'} {selection['split']} (lowest val l2 + "
+               f"val free-handle l2, {selection['score']:.5f}, of the validations so far)" if selection else ""))
 
 
 def export_source(run_dir, which="best"):
