@@ -581,6 +581,7 @@ def test_the_default_recipe_ends_in_the_default_runs_config_at_the_documented_st
     assert last["model"] == run["model"]
     # Added since the run began: a resume writes them into its config.json (with the values the recipe has).
     new_keys = {"frame_scale", "knn", "val_split", "resume_precision"}
+    new_keys |= {"data", "dt4d_root", "dt4d_splits", "dt4d_interval", "dt4d_pairs", "dt4d_val_sequences"}
     assert {k: v for k, v in last["train"].items() if k not in new_keys} == \
         {k: v for k, v in run["train"].items() if k not in new_keys}
     assert all(run["train"][k] == last["train"][k] for k in new_keys & run["train"].keys())
