@@ -18,6 +18,8 @@ Runs resume from RUN_DIR/last.pt automatically. Examples:
   python3 tools/train.py --config tools/train_config/small.yaml --bench 5        # steps/s, parameter count
   python3 tools/train.py --run-dir runs/small-a256 --export models/default.safetensors
   python3 tools/train.py --config tools/train_config/small.yaml --build-cache     # synthquad, every core
+  torchrun --standalone --nproc_per_node 4 tools/train.py --recipe tools/train_config/dt4d-release-recipe.yaml \
+      --run-dir runs/dt4d --device cuda   # the release's configuration on DeformingThings4D, 4 GPUs (DDP)
 """
 
 
@@ -36,7 +38,8 @@ def parse_args(argv=None):
     p.add_argument("--widen", action="store_true",
                    help="with --init-from: the config has more channels; start from the checkpoint's function "
                         "(tools/widen.py)")
-    p.add_argument("--device", default="cpu", help="torch device to train on (cpu, cuda); default cpu")
+    p.add_argument("--device", default="cpu", help="torch device to train on (cpu, cuda); default cpu. Under "
+                                                   "torchrun each process takes cuda:LOCAL_RANK (DDP; gloo on cpu)")
     p.add_argument("--bench", type=int, metavar="STEPS", help="time STEPS steps of --config and exit")
     p.add_argument("--export", metavar="OUT", help="export --run-dir's selected checkpoint to an nsdp model file")
     p.add_argument("--export-from", choices=["best", "last"], default="best",
@@ -57,6 +60,7 @@ def main(argv=None):
     from .checkpoint import checkpoint_config, load_checkpoint
     from .config import load_config
     from .data import build_cache, open_dataset
+    from .distributed import Distributed
     from .export import bench, export, summary
     from .loop import Trainer
     from .recipe import RecipeRun, load_recipe
@@ -80,10 +84,14 @@ def main(argv=None):
             print(f"synthquad cache: {n} identities in {seconds:.0f} s", flush=True)
             return
         torch.set_num_threads(stages[0]["cfg"]["train"]["threads"])
-        run = RecipeRun(stages, args.run_dir, log=lambda m: print(m, flush=True), device=args.device)
+        dist = Distributed.init(args.device)
+        log = _log_for(dist)
+        run = RecipeRun(stages, args.run_dir, log=log, device=dist.device if dist else args.device, dist=dist)
         _stop_on_signals(run.stop)
         step = run.run(max_minutes=args.max_minutes, max_steps=args.max_steps)
-        print(f"recipe {args.recipe}: step {step} in {args.run_dir}", flush=True)
+        log(f"recipe {args.recipe}: step {step} in {args.run_dir}")
+        if dist is not None:
+            dist.close()
         return
     ckpt = Path(args.run_dir) / "last.pt" if args.run_dir else None
     if args.config:
@@ -105,15 +113,27 @@ def main(argv=None):
         raise SystemExit("need --run-dir")
     if args.widen and not args.init_from:
         raise SystemExit("--widen needs --init-from")
-    datasets = {s: open_dataset(s, cfg["train"]) for s in ["train", cfg["train"]["val_split"]]}
-    trainer = Trainer(cfg, args.run_dir, datasets, forced_stage=forced, log=lambda m: print(m, flush=True),
-                      init_from=args.init_from, widen=args.widen, device=args.device)
-    (Path(args.run_dir) / "config.json").write_text(json.dumps(cfg, indent=1))
+    dist = Distributed.init(args.device)
+    log = _log_for(dist)
+    datasets = {s: open_dataset(s, cfg["train"], log=log) for s in ["train", cfg["train"]["val_split"]]}
+    trainer = Trainer(cfg, args.run_dir, datasets, forced_stage=forced, log=log, init_from=args.init_from,
+                      widen=args.widen, device=dist.device if dist else args.device, dist=dist)
+    if trainer.main:
+        (Path(args.run_dir) / "config.json").write_text(json.dumps(cfg, indent=1))
 
     def stop():
         trainer.stop = True
     _stop_on_signals(stop)
     trainer.run(max_minutes=args.max_minutes, max_steps=args.max_steps)
+    if dist is not None:
+        dist.close()
+
+
+def _log_for(dist):
+    """print for a single process and for rank 0 of a torchrun job; nothing for the other ranks."""
+    if dist is None or dist.is_main:
+        return lambda m: print(m, flush=True)
+    return lambda m: None
 
 
 def _stop_on_signals(stop):

@@ -39,15 +39,24 @@ def keep_log_until(path, step):
         path.write_text("".join(line + "\n" for line in kept))
 
 
+def _silent(_message):
+    """The log of ranks other than 0 (rank 0 speaks for the job)."""
+
+
 class Trainer:
     """One run: model, optimiser, data and the loop; resumable from `run_dir/last.pt`.
 
     `datasets`: {"train": ..., and the val split to validate and select on}. `model_change`: resuming a
     last.pt saved under another model config is allowed (a recipe stage that changes no tensor shape, e.g.
-    more anchors); otherwise it is refused."""
+    more anchors); otherwise it is refused. `dist`: this process's place in a torchrun job
+    (nsdp_train.distributed), None for a single process; only its rank 0 writes files and validates."""
 
     def __init__(self, cfg, run_dir, datasets, model_factory=build_model, forced_stage=None, log=print,
-                 init_from=None, widen=False, device="cpu", model_change=False):
+                 init_from=None, widen=False, device="cpu", model_change=False, dist=None):
+        self.dist = dist
+        self.main = dist is None or dist.is_main
+        if not self.main:
+            log = _silent
         self.cfg, self.tcfg = cfg, cfg["train"]
         self.run_dir = Path(run_dir)
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -66,15 +75,27 @@ class Trainer:
         self.ckpt = self.run_dir / "last.pt"
         self.best = self.run_dir / "best.pt"
         self.ema = None
-        if self.ckpt.exists():
+        if dist is not None:
+            dist.barrier()  # rank 0 has written what it was writing (a recipe stage's last.pt) before anyone reads
+        resume = self.ckpt.exists()
+        if resume:
             self._resume(self.ckpt, same_model=not model_change)
-            keep_log_until(self.run_dir / "log.jsonl", self.state["step"])
+        if dist is not None:
+            dist.barrier()  # every rank has read last.pt before rank 0 writes anything
+        if resume:
+            if self.main:
+                keep_log_until(self.run_dir / "log.jsonl", self.state["step"])
         elif init_from:
             self._init_from(Path(init_from), widen)
+        self.ddp = None
+        if dist is not None:  # rank 0's weights on every rank from here on
+            from .distributed import wrap
+            self.ddp = wrap(self.model, dist)
         if self.tcfg["ema_decay"] and self.ema is None:  # starts at the current weights
             self.ema = parameter_copy(self.model)
         split = self.tcfg["val_split"]
-        self.val_sets = validation_sets(self.tcfg, self.n_cloud, datasets[split]) if split in datasets else {}
+        validates = split in datasets and self.main
+        self.val_sets = validation_sets(self.tcfg, self.n_cloud, datasets[split]) if validates else {}
         self.val_sets = {name: to_device(b, self.device) for name, b in self.val_sets.items()}
         self.calib = None
         self.stop = False
@@ -113,7 +134,8 @@ class Trainer:
             raise SystemExit(f"--init-from {path}: no such checkpoint")
         saved = self._resume(path, same_model=False, widen=widen)
         kept = [r for r in read_log(path.parent / "log.jsonl") if r["step"] <= self.state["step"]]
-        (self.run_dir / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in kept))
+        if self.main:
+            (self.run_dir / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in kept))
         self.write_log({"kind": "init", "step": self.state["step"], "from": str(path), "widened": widen,
                         "from_model": saved["model"], "model": self.cfg["model"]})
         if widen:
@@ -122,21 +144,40 @@ class Trainer:
         self.save()
 
     def save(self, precision=None):
-        """last.pt in `train.resume_precision` (or `precision`: "float32" for an exact hand-over)."""
+        """last.pt in `train.resume_precision` (or `precision`: "float32" for an exact hand-over);
+        rank 0 only."""
+        if not self.main:
+            return
         save_checkpoint(self.ckpt, self.model, self.optimizer, self.state, self.rng, self.cfg, self.ema,
                         precision or self.tcfg["resume_precision"])
 
     def write_log(self, record):
+        if not self.main:
+            return
         with open(self.run_dir / "log.jsonl", "a") as f:
             f.write(json.dumps(record) + "\n")
 
     def next_batch(self):
+        if self.dist is not None:
+            return self._next_shard()
         if self.tcfg["data_workers"]:
             if self.prefetch is None:
                 self.prefetch = Prefetcher(self.datasets["train"], self.tcfg, self.n_cloud,
                                            self.tcfg["data_workers"], self.state["step"])
             return self.prefetch.get()
         return to_tensors(batch_arrays(self.datasets["train"], self.rng, self.tcfg, self.n_cloud))
+
+    def _next_shard(self):
+        """This rank's share of the step's global batch (nsdp_train.distributed), made ahead by workers or now."""
+        from .distributed import shard_arrays_for_step
+        first, count = self.dist.share(self.tcfg["batch_size"])
+        if self.tcfg["data_workers"]:
+            if self.prefetch is None:
+                self.prefetch = Prefetcher(self.datasets["train"], self.tcfg, self.n_cloud,
+                                           self.tcfg["data_workers"], self.state["step"], shard=(first, count))
+            return self.prefetch.get()
+        return to_tensors(shard_arrays_for_step(self.datasets["train"], self.tcfg, self.n_cloud, self.state["step"],
+                                                first, count))
 
     def step(self):
         """One optimiser step; returns the loss terms as floats."""
@@ -152,7 +193,10 @@ class Trainer:
             self.state["bn_frozen"] = True
         set_train_mode(self.model, freeze)
         batch = to_device(self.next_batch(), self.device)
-        loss, terms = losses(stage)(self.model, batch, self.tcfg)
+        if self.ddp is not None:
+            loss, terms = self.ddp(losses(stage), batch, self.tcfg)
+        else:
+            loss, terms = losses(stage)(self.model, batch, self.tcfg)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.tcfg["grad_clip"]:
@@ -163,11 +207,12 @@ class Trainer:
         self.state["step"] += 1
         out = {"loss": loss.item()}
         out.update({k: v.item() for k, v in terms.items()})
-        return out
+        return out if self.dist is None else self.dist.mean(out)
 
     def validate(self):
         """Metrics on the fixed val batches (BatchNorm calibrated, moving average swapped in); the lowest
-        selection score so far is saved as best.pt, what export writes."""
+        selection score so far is saved as best.pt, what export writes. Rank 0 only (its BatchNorm statistics
+        reach the other ranks with the next step's buffers)."""
         if not self.val_sets:
             return
         if self.calib is None:
@@ -196,6 +241,11 @@ class Trainer:
         if self.state["step"] == 0:
             self.validate()
         while not self.stop:
+            if self.dist is not None:  # every rank stops at the same step
+                timed_out = max_minutes is not None and time.time() - start >= 60.0 * max_minutes
+                if self.dist.agree(self.stop or timed_out):
+                    self.stop = True
+                    break
             if max_steps is not None and self.state["step"] >= max_steps:
                 break
             if max_minutes is not None and time.time() - start >= 60.0 * max_minutes:
@@ -227,3 +277,18 @@ class Trainer:
             self.prefetch.close()
             self.prefetch = None
         self.log(f"saved {self.ckpt} at step {self.state['step']}")
+        if self.dist is not None:
+            self.check_ranks_agree()
+
+    def check_ranks_agree(self):
+        """Every rank's weights (and moving average) hashed and compared; rank 0 logs them. Stops the job when
+        they differ: the ranks would no longer be training one model."""
+        tensors = dict(self.model.named_parameters())
+        if self.ema is not None:
+            tensors.update({f"ema.{k}": v for k, v in self.ema.items()})
+        digests = self.dist.digests(tensors)
+        self.write_log({"kind": "ranks", "step": self.state["step"], "world_size": self.dist.world,
+                        "weights_sha256": digests})
+        if len(set(digests)) != 1:
+            raise SystemExit(f"step {self.state['step']}: the {self.dist.world} ranks hold different weights")
+        self.log(f"step {self.state['step']}: the {self.dist.world} ranks hold the same weights")

@@ -68,21 +68,26 @@ class RecipeRun:
     """Runs a recipe's stages in one run folder, resuming from its last.pt; `stop()` (a signal handler) ends
     the current stage at the next step, saving."""
 
-    def __init__(self, stages, run_dir, log=print, device="cpu", open_datasets=None):
+    def __init__(self, stages, run_dir, log=print, device="cpu", open_datasets=None, dist=None):
         self.stages, self.run_dir, self.log, self.device = stages, Path(run_dir), log, device
+        self.dist = dist  # a torchrun job's rank (nsdp_train.distributed): every rank runs the same stages
         self.trainer = None
         self.stopped = False
         if open_datasets is None:
             from .data import open_dataset
 
             def open_datasets(tcfg):
-                return {s: open_dataset(s, tcfg) for s in ("train", tcfg["val_split"])}
+                return {s: open_dataset(s, tcfg, log=log) for s in ("train", tcfg["val_split"])}
         self.open_datasets = open_datasets
 
     def stop(self):
         self.stopped = True
         if self.trainer is not None:
             self.trainer.stop = True
+
+    def _agree(self, flag):
+        """`flag`, the same on every rank of a torchrun job (True if any rank's is)."""
+        return flag if self.dist is None else self.dist.agree(flag)
 
     def current_step(self):
         from .checkpoint import load_checkpoint
@@ -103,24 +108,25 @@ class RecipeRun:
                 break
             stage = self.stages[k]
             left = None if max_minutes is None else max_minutes - (time.time() - start) / 60.0
-            if left is not None and left <= 0:
+            if self._agree(left is not None and left <= 0):
                 break
             until = stage["until"] if max_steps is None else min(x for x in (stage["until"], max_steps) if x is not None)
             cfg = stage["cfg"]
             self.trainer = Trainer(cfg, self.run_dir, self.open_datasets(cfg["train"]), log=self.log,
-                                   device=self.device, model_change=True)
+                                   device=self.device, model_change=True, dist=self.dist)
             if self.trainer.state.get("recipe_stage") != stage["name"]:
                 self.trainer.state["recipe_stage"] = stage["name"]
                 self.trainer.write_log({"kind": "stage", "step": step, "name": stage["name"],
                                         "changes": stage["changes"]})
                 self.trainer.save(precision="float32")  # so a resume does not write the record twice
                 self.log(f"step {step}: recipe stage {stage['name']}")
-            (self.run_dir / "config.json").write_text(__import__("json").dumps(cfg, indent=1))
+            if self.trainer.main:
+                (self.run_dir / "config.json").write_text(__import__("json").dumps(cfg, indent=1))
             self.trainer.stop = self.stopped
             self.trainer.run(max_minutes=left, max_steps=until)
             step = self.trainer.state["step"]
             if stage["until"] is not None and step >= stage["until"]:
                 self.trainer.save(precision="float32")  # the next stage continues this state exactly
-            if self.trainer.stop or (left is not None and time.time() - start >= 60.0 * max_minutes):
+            if self._agree(self.trainer.stop or (left is not None and time.time() - start >= 60.0 * max_minutes)):
                 break
         return step

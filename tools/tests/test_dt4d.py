@@ -1,8 +1,12 @@
-"""The DeformingThings4D data path (tools/nsdp_train/dt4d.py) on small generated `.anime` files and split lists."""
+"""The DeformingThings4D data path (tools/nsdp_train/dt4d.py) on small generated `.anime` files and split lists,
+and a 2-process DDP run of tools/train.py on them (gloo on CPU; needs torch, skipped without it)."""
 
 import json
 import os
+import shutil
 import struct
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -260,3 +264,87 @@ def test_an_exported_model_says_it_was_trained_on_dt4d():
     said = export.trained_on(cfg, {"step": 10, "elapsed_s": 0.0}, "raw", {"split": "val", "score": 0.5})
     assert said.startswith("DeformingThings4D animals, the release's train_seen sequences less 40 held out")
     assert "chosen on DeformingThings4D val" in said and "synthquad" not in said
+
+
+def test_ranks_share_out_one_global_batch(dt4d_dir):
+    pytest.importorskip("torch")
+    from nsdp_train import config, distributed
+    tcfg = config.complete_config({"model": TINY_MODEL, "train": {"n_surface": 8, "n_space": 8}})["train"]
+    train = dataset(dt4d_dir, "train")
+    whole = distributed.shard_arrays_for_step(train, tcfg, 16, 5, 0, 4)
+    halves = [distributed.shard_arrays_for_step(train, tcfg, 16, 5, first, 2) for first in (0, 2)]
+    glued = np.concatenate([h["query_target"] for h in halves])
+    np.testing.assert_array_equal(whole["query_target"], glued)  # the same examples, however many ranks
+    assert not np.array_equal(halves[0]["query_target"], halves[1]["query_target"])
+    assert not np.array_equal(whole["query_target"],
+                              distributed.shard_arrays_for_step(train, tcfg, 16, 6, 0, 4)["query_target"])
+    with pytest.raises(SystemExit, match="split evenly"):
+        distributed.Distributed(0, 0, 3, "cpu").share(4)
+    assert distributed.Distributed(1, 1, 2, "cpu").share(8) == (4, 4)
+
+
+# ---------------------------------------------------------------- several processes (torchrun, gloo)
+
+def torchrun(args, cwd):
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+           str(TOOLS / "train.py"), *args]
+    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(TOOLS))
+    done = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+    return done.stdout
+
+
+def tiny_train(dirs, **over):
+    return {"data": "dt4d", "dt4d_root": str(dirs[0]), "dt4d_splits": str(dirs[1]), "dt4d_val_sequences": 2,
+            "batch_size": 4, "n_surface": 32, "n_space": 32, "val_pairs": 2, "calib_pairs": 4, "log_every": 1,
+            "val_every": 2, "stage1_steps": 3, "threads": 1, **over}
+
+
+def read_log(run_dir):
+    return [json.loads(line) for line in (run_dir / "log.jsonl").read_text().splitlines()]
+
+
+def test_two_processes_run_the_release_recipe_and_resume_exactly(dt4d_dir, tmp_path):
+    """torchrun, 2 processes, gloo: the release recipe's two stages (canonical pairs, batch 4; then pairs of two
+    frames, batch 2) on a tiny model, 2 steps and a resume to 5 across the stage boundary, against 5 in one go."""
+    torch = pytest.importorskip("torch")
+    if not torch.distributed.is_available():
+        pytest.skip("this torch has no torch.distributed")
+    stages = [{"name": "canonical pairs", "until": 3, "model": TINY_MODEL,
+               "train": tiny_train(dt4d_dir, dt4d_pairs="canonical", ema_decay=0.9, resume_precision="float32")},
+              {"name": "two frames", "train": {"dt4d_pairs": "arbitrary", "batch_size": 2}}]
+    recipe_path = tmp_path / "tiny-dt4d-recipe.yaml"
+    recipe_path.write_text(json.dumps({"name": "tiny-dt4d", "stages": stages}))
+    run = lambda name, steps: torchrun(["--recipe", str(recipe_path), "--run-dir", str(tmp_path / name),  # noqa: E731
+                                        "--max-steps", str(steps)], tmp_path)
+    out = run("a", 2)
+    assert out.count("saved") == 1  # rank 0 speaks for the job
+    out = run("a", 5)
+    assert "resumed" in out and "at step 2" in out and "recipe stage two frames" in out
+    run("b", 5)
+    logs = {name: read_log(tmp_path / name) for name in "ab"}
+    ranks = [rec for rec in logs["a"] if rec["kind"] == "ranks"]
+    assert [rec["step"] for rec in ranks] == [2, 3, 5]  # each stage's end, each rank's weights hashed
+    assert all(rec["world_size"] == 2 and len(set(rec["weights_sha256"])) == 1 for rec in ranks)
+    assert [rec["step"] for rec in logs["a"] if rec["kind"] == "train"] == [1, 2, 3, 4, 5]
+    assert any(rec["kind"] == "val" for rec in logs["a"]) and (tmp_path / "a" / "best.pt").exists()
+    a = torch.load(tmp_path / "a" / "last.pt", weights_only=True)
+    b = torch.load(tmp_path / "b" / "last.pt", weights_only=True)
+    assert a["state"]["step"] == b["state"]["step"] == 5
+    assert all(torch.equal(a["model_state_dict"][k], b["model_state_dict"][k]) for k in a["model_state_dict"])
+    assert ranks[-1]["weights_sha256"] == [rec for rec in logs["b"] if rec["kind"] == "ranks"][-1]["weights_sha256"]
+    losses = {name: [rec["loss"] for rec in log if rec["kind"] == "train"] for name, log in logs.items()}
+    assert losses["a"] == losses["b"]  # the resume redrew exactly the batches of the straight run
+
+
+def test_two_processes_train_a_config(dt4d_dir, tmp_path):
+    """torchrun with --config (not a recipe): both ranks end with the same weights, rank 0 alone writes."""
+    pytest.importorskip("torch")
+    config_path = tmp_path / "tiny-dt4d.yaml"
+    config_path.write_text(json.dumps({"name": "tiny-dt4d", "model": TINY_MODEL, "train": tiny_train(dt4d_dir)}))
+    out = torchrun(["--config", str(config_path), "--run-dir", str(tmp_path / "c"), "--max-steps", "2"], tmp_path)
+    assert "the 2 ranks hold the same weights" in out
+    log = read_log(tmp_path / "c")
+    assert [rec["step"] for rec in log if rec["kind"] == "train"] == [1, 2]
+    assert json.loads((tmp_path / "c" / "config.json").read_text())["train"]["data"] == "dt4d"
+    shutil.rmtree(tmp_path / "c")
