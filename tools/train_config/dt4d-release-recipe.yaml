@@ -25,8 +25,12 @@ stages:
       dt4d_pairs: canonical
       dt4d_interval: 3
       batch_size: 16
-      n_surface: 5000
+      # The release's loss is the l2 of its 5,000 near-surface space samples alone, in both stages (its
+      # train_on_batch_with_cano / _with_arbitrary); the surface queries are kept for validation to read.
+      n_surface: 1024
       n_space: 5000
+      w_surface: 0.0
+      w_canonical_stage2: 0.0
       release_handle_prob: 1.0   # the release trains on its handle set (head, tail, feet) only
       stage1_steps: 600000
       lr: 5.0e-4
