@@ -278,6 +278,13 @@ def test_ranks_share_out_one_global_batch(dt4d_dir):
     assert not np.array_equal(halves[0]["query_target"], halves[1]["query_target"])
     assert not np.array_equal(whole["query_target"],
                               distributed.shard_arrays_for_step(train, tcfg, 16, 6, 0, 4)["query_target"])
+    # data workers make the same share ahead (a forked worker per rank, as GPU runs use them)
+    from nsdp_train.workers import Prefetcher
+    ahead = Prefetcher(train, tcfg, 16, 1, 5, shard=(2, 2))
+    try:
+        np.testing.assert_array_equal(ahead.get()["query_target"].numpy(), halves[1]["query_target"])
+    finally:
+        ahead.close()
     with pytest.raises(SystemExit, match="split evenly"):
         distributed.Distributed(0, 0, 3, "cpu").share(4)
     assert distributed.Distributed(1, 1, 2, "cpu").share(8) == (4, 4)
