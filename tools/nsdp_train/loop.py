@@ -240,8 +240,8 @@ class Trainer:
         window = []
         if self.state["step"] == 0:
             self.validate()
-        while not self.stop:
-            if self.dist is not None:  # every rank stops at the same step
+        while self.dist is not None or not self.stop:  # a torchrun rank stops when all agree, below
+            if self.dist is not None:  # every rank stops at the same step, whichever saw the signal
                 timed_out = max_minutes is not None and time.time() - start >= 60.0 * max_minutes
                 if self.dist.agree(self.stop or timed_out):
                     self.stop = True

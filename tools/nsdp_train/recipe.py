@@ -102,7 +102,9 @@ class RecipeRun:
         from .loop import Trainer
         start = time.time()
         step = self.current_step()
-        while not self.stopped:
+        while self.dist is not None or not self.stopped:  # torchrun ranks stop when all agree
+            if self._agree(self.stopped):
+                break
             k = stage_index(self.stages, step)
             if k is None or (max_steps is not None and step >= max_steps):
                 break

@@ -4,9 +4,11 @@ and a 2-process DDP run of tools/train.py on them (gloo on CPU; needs torch, ski
 import json
 import os
 import shutil
+import signal
 import struct
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -292,11 +294,17 @@ def test_ranks_share_out_one_global_batch(dt4d_dir):
 
 # ---------------------------------------------------------------- several processes (torchrun, gloo)
 
+def torchrun_command(args):
+    return [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
+            str(TOOLS / "train.py"), *args]
+
+
+TORCHRUN_ENV = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(TOOLS))
+
+
 def torchrun(args, cwd):
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node", "2",
-           str(TOOLS / "train.py"), *args]
-    env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(TOOLS))
-    done = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=600)
+    done = subprocess.run(torchrun_command(args), cwd=cwd, env=TORCHRUN_ENV, capture_output=True, text=True,
+                          timeout=600)
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     return done.stdout
 
@@ -355,3 +363,43 @@ def test_two_processes_train_a_config(dt4d_dir, tmp_path):
     assert [rec["step"] for rec in log if rec["kind"] == "train"] == [1, 2]
     assert json.loads((tmp_path / "c" / "config.json").read_text())["train"]["data"] == "dt4d"
     shutil.rmtree(tmp_path / "c")
+
+
+def rank_pid(agent_pid, rank):
+    """The pid of torchrun's worker with RANK=rank (a child of the agent)."""
+    children = Path(f"/proc/{agent_pid}/task/{agent_pid}/children").read_text().split()
+    for pid in children:
+        env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+        if f"RANK={rank}".encode() in env:
+            return int(pid)
+    raise AssertionError(f"no rank {rank} among {children}")
+
+
+def test_a_signal_to_one_rank_stops_every_rank_at_the_same_step(dt4d_dir, tmp_path):
+    """SIGTERM to rank 1 alone: the ranks agree to stop, rank 0 saves, nobody waits forever."""
+    pytest.importorskip("torch")
+    if not Path("/proc/self/task").is_dir():
+        pytest.skip("needs /proc to find torchrun's workers")
+    config_path = tmp_path / "tiny-dt4d.yaml"
+    config_path.write_text(json.dumps({"name": "tiny-dt4d", "model": TINY_MODEL, "train": tiny_train(dt4d_dir)}))
+    run_dir = tmp_path / "s"
+    job = subprocess.Popen(torchrun_command(["--config", str(config_path), "--run-dir", str(run_dir),
+                                             "--max-steps", "100000"]), cwd=tmp_path, env=TORCHRUN_ENV,
+                           stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.time() + 300
+        while not any(r["kind"] == "train" and r["step"] >= 2 for r in
+                      (read_log(run_dir) if (run_dir / "log.jsonl").exists() else [])):
+            assert time.time() < deadline and job.poll() is None, "the job did not get to step 2"
+            time.sleep(0.5)
+        os.kill(rank_pid(job.pid, 1), signal.SIGTERM)
+        out, _ = job.communicate(timeout=300)
+    finally:
+        if job.poll() is None:
+            job.kill()
+    assert job.returncode == 0, out[-3000:]
+    log = read_log(run_dir)
+    ranks = [r for r in log if r["kind"] == "ranks"]
+    assert len(ranks) == 1 and len(set(ranks[0]["weights_sha256"])) == 1
+    torch = pytest.importorskip("torch")
+    assert torch.load(run_dir / "last.pt", weights_only=True)["state"]["step"] == ranks[0]["step"] < 100000
