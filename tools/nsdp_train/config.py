@@ -64,6 +64,14 @@ DEFAULT_TRAIN = {
     "cap_handle_vertices": False,  # SPEC 5: at most npoints_per_layer[0] appended handle vertices (FPS order)
     "n_edge_faces": 0,           # faces per pair whose three vertices are queried for the edge term
     "w_edge": 0.0,               # weight of the edge term: mean |(x_b - x_a) - (t_b - t_a)|^2 over their edges
+    # The data source: "synthquad" (data_root) or "dt4d", DeformingThings4D with the release's splits
+    # (nsdp_train.dt4d; docs/MODEL.md "The paper's data path"); the dt4d_* keys are read only by "dt4d".
+    "data": "synthquad",
+    "dt4d_root": "data/DeformingThings4D/animals",  # its sequence folders, SEQ/SEQ.anime
+    "dt4d_splits": "data/NSDP/data/splits/deform4d",  # the release's split lists (identity_seen.lst, ...)
+    "dt4d_interval": 3,          # the release keeps every 3rd frame
+    "dt4d_pairs": "arbitrary",   # training pairs: two frames of a sequence, or "canonical" (the release's stage 1)
+    "dt4d_val_sequences": 40,    # train sequences held out as the val split (the release validated on S1)
 }
 
 
@@ -117,6 +125,8 @@ def complete_config(raw, name="config"):
         raise ValueError("release_handle_prob must be in [0.5, 1] (issue 4: at least half use the release set)")
     if train["real_share"] and not 0.0 < train["real_share"] < 1.0:
         raise ValueError("real_share must lie in [0, 1): the share of training pairs from real animals")
+    if train["data"] not in ("synthquad", "dt4d"):
+        raise ValueError(f"train.data must be synthquad or dt4d, got {train['data']!r}")
     if train["val_split"] in ("s1", "s2"):
         raise ValueError("val_split: validation and checkpoint selection read the val split, not S1/S2 (issue 19)")
     return {"name": raw.get("name", name), "model": model, "train": train}

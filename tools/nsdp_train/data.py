@@ -1,5 +1,5 @@
-"""The training data as training reads it: synthquad splits (tools/synthquad; docs/MODEL.md "Data"), and the
-real rigged animals of tools/realanimals mixed in (issue 25)."""
+"""The training data as training reads it: synthquad splits (tools/synthquad; docs/MODEL.md "Data") with the
+real rigged animals of tools/realanimals mixed in (issue 25), or DeformingThings4D's (nsdp_train.dt4d)."""
 
 import multiprocessing
 import time
@@ -17,9 +17,13 @@ def training_splits(tcfg):
 def open_dataset(split, tcfg, log=print):
     """The split training reads: synthquad's (built/cached on first use; an identity the generator refuses
     to build is left out with a warning), for `train` mixed with the real animals when `real_share` > 0;
-    `val-real` is the held-out real animals."""
+    `val-real` is the held-out real animals. `train.data` "dt4d" reads DeformingThings4D instead
+    (nsdp_train.dt4d)."""
     if split == VAL_REAL:
         return open_real(VAL_REAL, tcfg)
+    if tcfg["data"] == "dt4d":
+        from .dt4d import open_dataset as open_dt4d
+        return open_dt4d(split, tcfg, REPO, log=log)
     from synthquad import Dataset
     augment = tcfg["articulate"] if split == "train" else False
     ds = Dataset(split=split, root=str(REPO / tcfg["data_root"]), seed=tcfg["data_seed"], lazy=True,
@@ -57,6 +61,8 @@ def _build(args):
 def build_cache(tcfg, splits=("train", "val"), jobs=None):
     """Builds the cache of every identity of `splits` on `jobs` processes (all cores by default); returns
     how many identities and seconds it took."""
+    if tcfg["data"] == "dt4d":
+        raise SystemExit("--build-cache: DeformingThings4D's .anime files are read as they are; nothing to build")
     from synthquad import split_identities
     root = str(REPO / tcfg["data_root"])
     work = sorted({(root, tcfg["data_seed"], split, name) for split in splits for name in split_identities(split)},
