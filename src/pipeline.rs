@@ -13,7 +13,7 @@ use nsdp_nn::{Model, TdNet};
 use crate::cloud::{CloudPoints, EncoderCloud};
 use crate::error::Error;
 use crate::handles::{HandleFile, HandleMiss, VertexHandles};
-use crate::refine::{self, Baseline, Refine};
+use crate::refine::{self, Baseline, Refine, FALLBACK_ITERATIONS, FALLBACK_LAMBDA};
 
 /// What the encoders see of the source mesh.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -297,6 +297,32 @@ impl Deformer {
         let encoded = forward.encode(x.view(), None);
         forward.decode(&encoded, queries)
     }
+}
+
+/// The refinement a deformation with the networks runs (`--refine`, `--lambda`, `--iterations`; SPEC 8): the
+/// model's `nsdp.refine` with `lambda` and `iterations` overriding its values. `arap`: `Some(false)` asks for the
+/// network's field (`--refine none`), `Some(true)` for a refinement even where the model says `none`, `None`
+/// for the model's choice. The CLI and the Python package both use it, so their outputs are the same.
+pub fn refinement(
+    model: &Model,
+    arap: Option<bool>,
+    lambda: Option<f64>,
+    iterations: Option<usize>,
+) -> Result<Refine, Error> {
+    if arap == Some(false) {
+        return Ok(Refine::None);
+    }
+    let overridden = lambda.is_some() || iterations.is_some();
+    let (model_lambda, model_iterations) = match Refine::of_model(model)? {
+        Refine::Arap { lambda, iterations } => (lambda, iterations),
+        // A model that says `none` keeps its field unless a refinement is asked for.
+        Refine::None if arap.is_none() && !overridden => return Ok(Refine::None),
+        Refine::None => (FALLBACK_LAMBDA, FALLBACK_ITERATIONS),
+    };
+    let refine =
+        Refine::Arap { lambda: lambda.unwrap_or(model_lambda), iterations: iterations.unwrap_or(model_iterations) };
+    refine.check().map_err(|why| Error::Input(format!("--lambda / --iterations: {why}")))?;
+    Ok(refine)
 }
 
 /// A geometric baseline of SPEC 8 (no network): `mesh` deformed by `handles`, solved in model space.

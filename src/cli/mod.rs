@@ -10,7 +10,7 @@ use std::time::Instant;
 use clap::{Parser, Subcommand, ValueEnum};
 use nsdp::handles::HandleFile;
 use nsdp::pipeline::{refine_prediction, CloudSource, Deformation, Deformer, GeometricSource, Normalize, Options};
-use nsdp::refine::{Baseline, Refine, ARAP_ITERATIONS, FALLBACK_ITERATIONS, FALLBACK_LAMBDA};
+use nsdp::refine::{Baseline, Refine, ARAP_ITERATIONS};
 use nsdp::{Error, Format, Mesh, MeshSource};
 use nsdp::{GeomError, UpAxis};
 
@@ -406,20 +406,8 @@ fn check_method_options(shared: &SharedArgs, prediction: Option<&Path>) -> Resul
 
 /// The refinement: the model's (`nsdp.refine`), with the command line's overrides.
 fn refine_option(shared: &SharedArgs, deformer: &Deformer) -> Result<Refine, Error> {
-    if shared.refine == Some(RefineArg::None) {
-        return Ok(Refine::None);
-    }
-    let overridden = shared.lambda.is_some() || shared.iterations.is_some();
-    let (lambda, iterations) = match Refine::of_model(deformer.model())? {
-        Refine::Arap { lambda, iterations } => (lambda, iterations),
-        // A model that says `none` keeps its field unless the command line asks for a refinement.
-        Refine::None if shared.refine.is_none() && !overridden => return Ok(Refine::None),
-        Refine::None => (FALLBACK_LAMBDA, FALLBACK_ITERATIONS),
-    };
-    let refine =
-        Refine::Arap { lambda: shared.lambda.unwrap_or(lambda), iterations: shared.iterations.unwrap_or(iterations) };
-    refine.check().map_err(|why| Error::Input(format!("--lambda / --iterations: {why}")))?;
-    Ok(refine)
+    let arap = shared.refine.map(|r| r == RefineArg::Arap);
+    nsdp::pipeline::refinement(deformer.model(), arap, shared.lambda, shared.iterations)
 }
 
 fn describe(refine: Refine) -> String {
