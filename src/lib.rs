@@ -57,3 +57,20 @@ pub fn load_model(path: Option<&Path>) -> Result<Model, Error> {
         }
     }
 }
+
+/// Refuses an output path before anything runs (`nsdp deform -o`, the Python package's `deform_file`): its
+/// folder must exist, it must not be a folder, and its extension must name a mesh format.
+pub fn check_output_path(output: &Path) -> Result<(), Error> {
+    let dir = match output.parent() {
+        Some(d) if !d.as_os_str().is_empty() => d,
+        _ => Path::new("."),
+    };
+    if !dir.is_dir() {
+        return Err(Error::Input(format!("{}: the output folder {} does not exist", output.display(), dir.display())));
+    }
+    if output.is_dir() {
+        return Err(Error::Input(format!("{}: is a folder, not an output file", output.display())));
+    }
+    Format::of_path(output)?;
+    Ok(())
+}

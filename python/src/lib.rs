@@ -392,7 +392,7 @@ fn deform_file(
     points: Option<&Bound<'_, PyAny>>,
     seed: u64,
 ) -> PyResult<Deformation> {
-    check_output(&output)?;
+    nsdp_lib::check_output_path(&output).map_err(py_error)?;
     let (source_mesh, source) = py.detach(|| nsdp_lib::read_mesh(&mesh)).map_err(|e| py_error(e.into()))?;
     let handles = HandleFile::read(&handles).map_err(|e| py_error(e.into()))?;
     let up = up.unwrap_or(match source.format.default_up() {
@@ -455,22 +455,6 @@ fn run_method(
         Method::Network(refine) => engine.deformer.deform_resolved(canonical, handles, refine),
         Method::Baseline(baseline) => GeometricSource::new(canonical.source(), options)?.deform(handles, baseline),
     }
-}
-
-/// The CLI's output checks, before anything runs: an existing folder, not a folder itself, a known extension.
-fn check_output(output: &std::path::Path) -> PyResult<()> {
-    let dir = match output.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => std::path::Path::new("."),
-    };
-    if !dir.is_dir() {
-        return Err(bad(format!("{}: the output folder {} does not exist", output.display(), dir.display())));
-    }
-    if output.is_dir() {
-        return Err(bad(format!("{}: is a folder, not an output file", output.display())));
-    }
-    nsdp_lib::Format::of_path(output).map_err(|e| py_error(e.into()))?;
-    Ok(())
 }
 
 /// The options of `canonicalize`: the CLI's `--normalize`, `--up`, `--scale`, `--points` and `--seed`.

@@ -217,7 +217,7 @@ fn run_job(job: &Job, deformer: Option<&Deformer>, loaded: &mut Option<Loaded>) 
     if args.output.is_file() {
         return Ok(None);
     }
-    super::check_output_dir(&args.output)?;
+    nsdp::check_output_path(&args.output)?;
     let shared = &args.shared;
     check_method_options(shared, None)?;
     if loaded.is_none() {

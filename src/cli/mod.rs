@@ -279,7 +279,7 @@ fn serve(args: ServeArgs) -> Result<(), Error> {
 
 fn deform(args: DeformArgs) -> Result<(), Error> {
     set_threads(args.shared.threads)?;
-    check_output_dir(&args.output)?;
+    nsdp::check_output_path(&args.output)?;
     let say = |msg: String| {
         if !args.shared.quiet {
             eprintln!("nsdp: {msg}");
@@ -449,21 +449,6 @@ fn normalize_option(shared: &SharedArgs, input: Format) -> Result<Normalize, Err
         (NormalizeArg::Auto, Some(s)) if s.is_finite() && s > 0.0 => Ok(Normalize::FixedScale(up, s)),
         (NormalizeArg::Auto, Some(s)) => Err(Error::Input(format!("--scale {s}: must be a positive number"))),
     }
-}
-
-fn check_output_dir(output: &Path) -> Result<(), Error> {
-    let dir = match output.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    if !dir.is_dir() {
-        return Err(Error::Input(format!("{}: the output folder {} does not exist", output.display(), dir.display())));
-    }
-    if output.is_dir() {
-        return Err(Error::Input(format!("{}: is a folder, not an output file", output.display())));
-    }
-    Format::of_path(output)?;
-    Ok(())
 }
 
 fn eval(args: EvalArgs) -> Result<(), Error> {
