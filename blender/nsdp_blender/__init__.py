@@ -157,9 +157,10 @@ def deform_object(context, obj):
         "backend": result.backend,
     }
     s = obj.nsdp
+    # Two lines in the panel: the backend and time; the handles' RMS miss before and after the refinement.
     s.last_report = (
-        f"{result.backend}: {time.perf_counter() - started:.2f} s; handles miss {result.miss_before[0]:.4f} RMS "
-        f"before, {result.miss_after[0]:.4f} after"
+        f"{result.backend}, {time.perf_counter() - started:.2f} s; "
+        f"miss {result.miss_before[0]:.4f} → {result.miss_after[0]:.4f}"
     )
     obj.data.update()
     return result
@@ -202,9 +203,9 @@ class NSDP_Settings(bpy.types.PropertyGroup):
     refine: bpy.props.EnumProperty(
         name="Refine",
         items=[
-            ("MODEL", "Model's", "The model's refinement (nsdp deform's default)"),
-            ("ARAP", "ARAP", "ARAP refinement of the prediction"),
-            ("NONE", "None", "The network's field as it is"),
+            ("MODEL", "Model's refinement", "The model's refinement (nsdp deform's default)"),
+            ("ARAP", "ARAP refinement", "ARAP refinement of the prediction"),
+            ("NONE", "No refinement", "The network's field as it is"),
         ],
     )
     use_lambda: bpy.props.BoolProperty(name="λ", description="Override the refinement's data-term weight")
@@ -265,17 +266,21 @@ class NSDP_OT_add_handle(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class NSDP_OT_remove_handle(bpy.types.Operator):
-    """Remove the selected handle"""
-
-    bl_idname = "nsdp.remove_handle"
-    bl_label = "Remove handle"
-    bl_options = {"REGISTER", "UNDO"}
+class OnSelectedHandle:
+    """Operators on the selected handle: available when the active mesh has one."""
 
     @classmethod
     def poll(cls, context):
         obj = mesh_object(context)
         return obj is not None and 0 <= obj.nsdp.active < len(obj.nsdp.handles)
+
+
+class NSDP_OT_remove_handle(OnSelectedHandle, bpy.types.Operator):
+    """Remove the selected handle"""
+
+    bl_idname = "nsdp.remove_handle"
+    bl_label = "Remove handle"
+    bl_options = {"REGISTER", "UNDO"}
 
     def execute(self, context):
         s = context.object.nsdp
@@ -284,17 +289,12 @@ class NSDP_OT_remove_handle(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class NSDP_OT_add_hook(bpy.types.Operator):
+class NSDP_OT_add_hook(OnSelectedHandle, bpy.types.Operator):
     """Add an empty at the selected handle's group; moving it moves the group's target"""
 
     bl_idname = "nsdp.add_hook"
     bl_label = "Add hook empty"
     bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context):
-        obj = mesh_object(context)
-        return obj is not None and 0 <= obj.nsdp.active < len(obj.nsdp.handles)
 
     def execute(self, context):
         obj = context.object
@@ -412,11 +412,10 @@ def live_handler(scene, depsgraph=None):
 
 class NSDP_UL_handles(bpy.types.UIList):
     def draw_item(self, context, layout, data, item, icon, active_data, active_propname):
-        row = layout.row(align=True)
-        row.label(text=item.group, icon="GROUP_VERTEX")
-        row.prop(item, "mode", text="")
-        if item.mode == "MOVE":
-            row.label(text=item.hook.name if item.hook else "Edit Mode", icon="EMPTY_AXIS" if item.hook else "EDITMODE_HLT")
+        moving = item.mode == "MOVE"
+        layout.label(text=item.group, icon="ORIENTATION_VIEW" if moving else "PINNED")
+        if moving:
+            layout.label(text="", icon="EMPTY_AXIS" if item.hook else "EDITMODE_HLT")
 
 
 class NSDP_PT_panel(bpy.types.Panel):
@@ -436,7 +435,8 @@ class NSDP_PT_panel(bpy.types.Panel):
         prefs = preferences(context)
         try:
             used = backend.choose(prefs.backend if prefs else "auto", prefs.binary if prefs else "")
-            layout.label(text=f"{obj.name}: {len(obj.data.vertices)} vertices ({used})", icon="MESH_DATA")
+            layout.label(text=f"{obj.name}, {len(obj.data.vertices)} vertices", icon="MESH_DATA")
+            layout.label(text="Python package" if used == "package" else "nsdp binary", icon="SETTINGS")
         except backend.DeformError as e:
             layout.label(text=str(e), icon="ERROR")
         row = layout.row()
@@ -445,15 +445,17 @@ class NSDP_PT_panel(bpy.types.Panel):
         col.operator("nsdp.add_handle", icon="ADD", text="").mode = "MOVE"
         col.operator("nsdp.add_handle", icon="PINNED", text="").mode = "PIN"
         col.operator("nsdp.remove_handle", icon="REMOVE", text="")
-        if 0 <= s.active < len(s.handles) and s.handles[s.active].mode == "MOVE":
+        if 0 <= s.active < len(s.handles):
             h = s.handles[s.active]
-            row = layout.row(align=True)
-            row.prop(h, "hook")
-            row.operator("nsdp.add_hook", text="", icon="EMPTY_AXIS")
+            layout.prop(h, "mode", expand=True)
+            if h.mode == "MOVE":
+                row = layout.row(align=True)
+                row.prop(h, "hook", text="")
+                row.operator("nsdp.add_hook", text="", icon="EMPTY_AXIS")
         layout.operator("nsdp.edit_targets", icon="EDITMODE_HLT")
-        layout.prop(s, "method")
+        layout.prop(s, "method", text="")
         if s.method == "NSDP":
-            layout.prop(s, "refine")
+            layout.prop(s, "refine", text="")
         row = layout.row(align=True)
         row.prop(s, "use_lambda", text="")
         sub = row.row()
@@ -468,8 +470,8 @@ class NSDP_PT_panel(bpy.types.Panel):
         row.scale_y = 1.4
         row.operator("nsdp.deform", icon="MOD_SIMPLEDEFORM")
         row.prop(s, "live", toggle=True, icon="PLAY")
-        if s.last_report:
-            layout.label(text=s.last_report, icon="INFO")
+        for i, line in enumerate(s.last_report.split("; ") if s.last_report else []):
+            layout.label(text=line, icon="INFO" if i == 0 else "BLANK1")
 
 
 CLASSES = (
