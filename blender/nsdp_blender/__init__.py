@@ -266,6 +266,14 @@ class NSDP_OT_add_handle(bpy.types.Operator):
         return {"FINISHED"}
 
 
+class OnMesh:
+    """Operators on the active mesh: available when the active object is one."""
+
+    @classmethod
+    def poll(cls, context):
+        return mesh_object(context) is not None
+
+
 class OnSelectedHandle:
     """Operators on the selected handle: available when the active mesh has one."""
 
@@ -319,16 +327,12 @@ def assign_hook(handle, empty):
     handle.hook_rest = [c for row in empty.matrix_world for c in row]
 
 
-class NSDP_OT_edit_targets(bpy.types.Operator):
+class NSDP_OT_edit_targets(OnMesh, bpy.types.Operator):
     """Edit the handles' targets: the shape key 'nsdp target' becomes active in Edit Mode; move the groups there"""
 
     bl_idname = "nsdp.edit_targets"
     bl_label = "Edit targets"
     bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context):
-        return mesh_object(context) is not None
 
     def execute(self, context):
         obj = context.object
@@ -342,16 +346,12 @@ class NSDP_OT_edit_targets(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class NSDP_OT_deform(bpy.types.Operator):
+class NSDP_OT_deform(OnMesh, bpy.types.Operator):
     """Deform the mesh from its handles; the result is the shape key 'nsdp'"""
 
     bl_idname = "nsdp.deform"
     bl_label = "Deform"
     bl_options = {"REGISTER", "UNDO"}
-
-    @classmethod
-    def poll(cls, context):
-        return mesh_object(context) is not None
 
     def execute(self, context):
         try:
