@@ -10,7 +10,7 @@ use std::time::Instant;
 use clap::{Parser, Subcommand, ValueEnum};
 use nsdp::handles::HandleFile;
 use nsdp::pipeline::{refine_prediction, CloudSource, Deformation, Deformer, GeometricSource, Normalize, Options};
-use nsdp::refine::{Baseline, Refine, ARAP_ITERATIONS, FALLBACK_ITERATIONS, FALLBACK_LAMBDA};
+use nsdp::refine::{Baseline, Refine, ARAP_ITERATIONS};
 use nsdp::{Error, Format, Mesh, MeshSource};
 use nsdp::{GeomError, UpAxis};
 
@@ -279,7 +279,7 @@ fn serve(args: ServeArgs) -> Result<(), Error> {
 
 fn deform(args: DeformArgs) -> Result<(), Error> {
     set_threads(args.shared.threads)?;
-    check_output_dir(&args.output)?;
+    nsdp::check_output_path(&args.output)?;
     let say = |msg: String| {
         if !args.shared.quiet {
             eprintln!("nsdp: {msg}");
@@ -406,20 +406,8 @@ fn check_method_options(shared: &SharedArgs, prediction: Option<&Path>) -> Resul
 
 /// The refinement: the model's (`nsdp.refine`), with the command line's overrides.
 fn refine_option(shared: &SharedArgs, deformer: &Deformer) -> Result<Refine, Error> {
-    if shared.refine == Some(RefineArg::None) {
-        return Ok(Refine::None);
-    }
-    let overridden = shared.lambda.is_some() || shared.iterations.is_some();
-    let (lambda, iterations) = match Refine::of_model(deformer.model())? {
-        Refine::Arap { lambda, iterations } => (lambda, iterations),
-        // A model that says `none` keeps its field unless the command line asks for a refinement.
-        Refine::None if shared.refine.is_none() && !overridden => return Ok(Refine::None),
-        Refine::None => (FALLBACK_LAMBDA, FALLBACK_ITERATIONS),
-    };
-    let refine =
-        Refine::Arap { lambda: shared.lambda.unwrap_or(lambda), iterations: shared.iterations.unwrap_or(iterations) };
-    refine.check().map_err(|why| Error::Input(format!("--lambda / --iterations: {why}")))?;
-    Ok(refine)
+    let arap = shared.refine.map(|r| r == RefineArg::Arap);
+    nsdp::pipeline::refinement(deformer.model(), arap, shared.lambda, shared.iterations)
 }
 
 fn describe(refine: Refine) -> String {
@@ -461,21 +449,6 @@ fn normalize_option(shared: &SharedArgs, input: Format) -> Result<Normalize, Err
         (NormalizeArg::Auto, Some(s)) if s.is_finite() && s > 0.0 => Ok(Normalize::FixedScale(up, s)),
         (NormalizeArg::Auto, Some(s)) => Err(Error::Input(format!("--scale {s}: must be a positive number"))),
     }
-}
-
-fn check_output_dir(output: &Path) -> Result<(), Error> {
-    let dir = match output.parent() {
-        Some(d) if !d.as_os_str().is_empty() => d,
-        _ => Path::new("."),
-    };
-    if !dir.is_dir() {
-        return Err(Error::Input(format!("{}: the output folder {} does not exist", output.display(), dir.display())));
-    }
-    if output.is_dir() {
-        return Err(Error::Input(format!("{}: is a folder, not an output file", output.display())));
-    }
-    Format::of_path(output)?;
-    Ok(())
 }
 
 fn eval(args: EvalArgs) -> Result<(), Error> {
