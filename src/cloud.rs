@@ -173,9 +173,12 @@ mod tests {
         let vertices = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]];
         let faces = vec![[0, 1, 2], [1, 3, 2]];
         let lift = |p: Point3| [p[0], p[1], 1.0];
-        let handles = VertexHandles {
-            targets: vec![Some(lift(vertices[0])), Some(lift(vertices[1])), Some(lift(vertices[2])), None],
-        };
+        let handles = VertexHandles::translations(vec![
+            Some(lift(vertices[0])),
+            Some(lift(vertices[1])),
+            Some(lift(vertices[2])),
+            None,
+        ]);
         let samples = [
             SurfaceSample { face: 0, bary: [0.2, 0.3, 0.5] },
             SurfaceSample { face: 1, bary: [1.0, 0.0, 0.0] }, // on vertex 1, but vertex 3 is free
@@ -196,7 +199,7 @@ mod tests {
         // 9 handle vertices on a line (every other vertex of 18), cap 3: the lowest index, the far end, the middle.
         let vertices: Vec<Point3> = (0..18).map(|i| [i as f32, 0.0, 0.0]).collect();
         let handles =
-            VertexHandles { targets: (0..18).map(|i| (i % 2 == 1).then_some([i as f32, 1.0, 0.0])).collect() };
+            VertexHandles::translations((0..18).map(|i| (i % 2 == 1).then_some([i as f32, 1.0, 0.0])).collect());
         assert_eq!(appended_handle_vertices(&vertices, &handles, 9), vec![1, 3, 5, 7, 9, 11, 13, 15, 17]);
         assert_eq!(appended_handle_vertices(&vertices, &handles, 3), vec![1, 9, 17]);
         assert_eq!(appended_handle_vertices(&vertices, &handles, 4), vec![1, 5, 9, 17]);
@@ -214,7 +217,7 @@ mod tests {
     #[test]
     fn vertex_cloud_is_the_mesh_vertices() {
         let vertices = vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]];
-        let handles = VertexHandles { targets: vec![None, Some([2.0, 0.0, 0.0]), None] };
+        let handles = VertexHandles::translations(vec![None, Some([2.0, 0.0, 0.0]), None]);
         let cloud = vertex_cloud(&vertices, None, &handles);
         assert_eq!(cloud.points, vertices);
         assert_eq!(cloud.mask, vec![0.0, 1.0, 0.0]);

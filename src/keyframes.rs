@@ -17,7 +17,10 @@ use std::path::{Path, PathBuf};
 use nsdp_geom::{Point3, Similarity};
 use serde_json::Value;
 
-use crate::handles::{check_keys, kind, parse_handles, parse_space, read_json, HandleError, HandleFile, VertexHandles};
+use crate::handles::{
+    check_keys, kind, parse_handles, parse_space, read_json, slerp, HandleError, HandleFile, Rotation, VertexHandles,
+    IDENTITY,
+};
 
 /// Most frames one animation may have.
 pub const MAX_FRAMES: usize = 10_000;
@@ -82,21 +85,67 @@ impl Keyframes {
             resolved.push(r);
         }
         let times: Vec<f64> = self.keys.iter().map(|k| k.0).collect();
+        let turning: Vec<bool> =
+            (0..mesh.vertices.len()).map(|v| resolved.iter().any(|r| r.rotation(v).is_some())).collect();
         let n = self.frame_count();
         Ok((0..n)
             .map(|i| {
                 let t = times[0] + i as f64 / self.fps;
-                let targets = (0..mesh.vertices.len())
-                    .map(|v| {
-                        resolved[0].targets[v]?;
+                // On a key (and clamped beyond the ends) a frame is that key, exactly.
+                let on_key = if t <= times[0] { Some(0) } else { times.iter().position(|&k| k == t) };
+                let on_key = on_key.or((t >= times[times.len() - 1]).then_some(times.len() - 1));
+                if let Some(k) = on_key {
+                    return resolved[k].clone();
+                }
+                let mut frame = VertexHandles::translations(vec![None; mesh.vertices.len()]);
+                for (v, &turns) in turning.iter().enumerate() {
+                    if resolved[0].targets[v].is_none() {
+                        continue;
+                    }
+                    if turns {
+                        let (target, rotation) = turned(&times, &resolved, v, to_model.apply(mesh.vertices[v]), t);
+                        frame.targets[v] = Some(target);
+                        if let Some(r) = rotation {
+                            frame.rotations.resize(mesh.vertices.len(), None);
+                            frame.rotations[v] = Some(r);
+                        }
+                    } else {
                         let points: Vec<Point3> = resolved.iter().map(|r| r.targets[v].unwrap_or_default()).collect();
-                        Some(catmull_rom(&times, &points, t))
-                    })
-                    .collect();
-                VertexHandles { targets }
+                        frame.targets[v] = Some(catmull_rom(&times, &points, t));
+                    }
+                }
+                frame
             })
             .collect())
     }
+}
+
+/// Vertex `v` (at `p` in model space) of a handle that rotates in some key, at time `t` strictly between two
+/// keys: its rotation by slerp between the two keys, its pivot and offset (what the target adds to the turn)
+/// on Catmull–Rom splines through the keys' (a key where the handle does not turn takes the pivot of the
+/// nearest key where it does). Returns the target and the rotation (`None` where it is the identity).
+fn turned(times: &[f64], keys: &[VertexHandles], v: usize, p: Point3, t: f64) -> (Point3, Option<Rotation>) {
+    let turning: Vec<usize> = (0..keys.len()).filter(|&k| keys[k].rotation(v).is_some()).collect();
+    let pivots: Vec<Point3> = (0..keys.len())
+        .map(|k| {
+            let nearest = *turning.iter().min_by_key(|&&j| j.abs_diff(k)).expect("a turning key");
+            keys[nearest].rotation(v).expect("turns").pivot
+        })
+        .collect();
+    let quaternions: Vec<[f64; 4]> = keys.iter().map(|r| r.rotation(v).map_or(IDENTITY, |r| r.quaternion)).collect();
+    let offsets: Vec<Point3> = (0..keys.len())
+        .map(|k| {
+            let turned = Rotation { quaternion: quaternions[k], pivot: pivots[k] }.apply(p);
+            let target = keys[k].targets[v].expect("every key selects the same vertices");
+            [0, 1, 2].map(|c| target[c] - turned[c])
+        })
+        .collect();
+    let k = times.partition_point(|&x| x <= t) - 1;
+    let s = (t - times[k]) / (times[k + 1] - times[k]);
+    let quaternion = slerp(quaternions[k], quaternions[k + 1], s);
+    let rotation = Rotation { quaternion, pivot: catmull_rom(times, &pivots, t) };
+    let (turned, offset) = (rotation.apply(p), catmull_rom(times, &offsets, t));
+    ([0, 1, 2].map(|c| turned[c] + offset[c]), (quaternion != IDENTITY).then_some(rotation))
 }
 
 /// The Catmull–Rom spline through `points` at `times` (see the module documentation), at `t` (clamped to the
@@ -241,6 +290,34 @@ mod tests {
         assert!(frames.iter().all(|f| f.targets[1].is_none()));
         let z: Vec<f32> = frames.iter().map(|f| f.targets[0].unwrap()[2]).collect();
         assert!(z.windows(2).all(|w| w[1] > w[0]), "monotone between two keys: {z:?}");
+    }
+
+    #[test]
+    fn rotations_are_slerped_and_offsets_splined() {
+        // Vertex 1 = (1, 0, 0) turns about +z through the origin: 0° at t = 0, 90° at t = 1, with a rising offset.
+        let turn = |time: f64, degrees: f64, z: f64| {
+            serde_json::json!({ "time": time, "handles": [ { "vertices": [1], "offset": [0.0, 0.0, z],
+                "rotate": { "axis": [0, 0, 1], "degrees": degrees, "pivot": [0, 0, 0] } }, { "vertices": [0] } ] })
+        };
+        let doc = serde_json::json!({ "fps": 4, "keys": [turn(0.0, 0.0, 0.0), turn(1.0, 90.0, 1.0)] });
+        let mesh = nsdp_geom::Mesh {
+            vertices: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+            faces: vec![[0, 1, 2]],
+        };
+        let frames = Keyframes::parse(&doc.to_string()).unwrap().frames(&mesh, &Similarity::identity()).unwrap();
+        assert_eq!(frames.len(), 5);
+        assert_eq!((frames[0].targets[1], frames[0].rotation(1)), (Some([1.0, 0.0, 0.0]), None));
+        for (i, frame) in frames.iter().enumerate().skip(1) {
+            // On the arc (unit distance from the axis) at 22.5° a frame: slerp, not the chord.
+            let t = frame.targets[1].unwrap();
+            let angle = (t[1] as f64).atan2(t[0] as f64).to_degrees();
+            assert!((t[0].hypot(t[1]) - 1.0).abs() < 1e-6 && (angle - 22.5 * i as f64).abs() < 1e-4, "{i}: {t:?}");
+            let z = catmull_rom(&[0.0, 1.0], &[[0.0; 3], [0.0, 0.0, 1.0]], i as f64 / 4.0)[2];
+            assert!((t[2] - z).abs() < 1e-6, "{i}: {t:?} vs z {z}");
+            let q = frame.rotation(1).unwrap().quaternion;
+            assert!((q[3] - (11.25 * i as f64).to_radians().sin()).abs() < 1e-9, "{i}: {q:?}");
+            assert_eq!(frame.targets[0], Some([0.0, 0.0, 0.0]));
+        }
     }
 
     fn error(doc: Value) -> String {

@@ -131,7 +131,7 @@ impl Canonical {
         // The parity path (`Refine::None`) never builds the welded surface.
         let vertices = match refine {
             Refine::None => y,
-            _ => refine::refine(self.surface(), &handles.targets, y, refine)?,
+            _ => refine::refine(self.surface(), handles, y, refine)?,
         };
         Ok(measured(handles, before, vertices, &self.to_model))
     }
@@ -346,7 +346,7 @@ fn geometric(
     baseline: Baseline,
 ) -> Result<Deformation, Error> {
     let before = handles.miss(&model_mesh.vertices);
-    let vertices = refine::baseline(model_mesh, &handles.targets, baseline)?;
+    let vertices = refine::baseline(model_mesh, handles, baseline)?;
     Ok(measured(handles, before, vertices, to_model))
 }
 
@@ -372,7 +372,7 @@ pub fn refine_prediction(
     let GeometricSource { to_model, model_mesh } = GeometricSource::new(mesh, options)?;
     let y = to_model.apply_all(prediction);
     let before = handles.miss(&y);
-    let vertices = refine::refine(&Surface::new(&model_mesh), &handles.targets, y, refine)?;
+    let vertices = refine::refine(&Surface::new(&model_mesh), handles, y, refine)?;
     Ok(measured(handles, before, vertices, &to_model))
 }
 

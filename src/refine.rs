@@ -5,6 +5,7 @@ use nsdp_geom::{harmonic_deform, Arap, GeomError, Mesh, Point3, Surface};
 use nsdp_nn::Model;
 
 use crate::error::Error;
+use crate::handles::VertexHandles;
 
 /// The metadata key holding a model's refinement, JSON `{"method": "arap", "lambda": L, "iterations": N}`.
 pub const METADATA_KEY: &str = "nsdp.refine";
@@ -98,35 +99,50 @@ pub enum Baseline {
     Harmonic,
 }
 
-/// Runs `refine` on the prediction `y` (model space) of `mesh`'s vertices with hard `targets`: the output
-/// positions, in model space. `surface` is the welded surface of `mesh` in model space.
+/// Runs `refine` on the prediction `y` (model space) of `mesh`'s vertices with `handles` hard: the output
+/// positions, in model space. `surface` is the welded surface of `mesh` in model space. A rotating handle's
+/// vertices start the rotation fit at its R (SPEC 5).
 pub fn refine(
     surface: &Surface,
-    targets: &[Option<Point3>],
+    handles: &VertexHandles,
     y: Vec<Point3>,
     refine: Refine,
 ) -> Result<Vec<Point3>, Error> {
     match refine {
         Refine::None => Ok(y),
         Refine::Arap { lambda, iterations } => {
-            let mask: Vec<bool> = targets.iter().map(Option::is_some).collect();
-            let arap = Arap::new(surface, &mask, lambda).map_err(internal)?;
+            let arap = Arap::new(surface, &handle_mask(handles), lambda).map_err(internal)?;
             // y is the start and the data term; what nothing anchors keeps it (follows the network).
-            arap.solve(targets, Some(&y), iterations).map_err(internal)
+            arap_solve(&arap, handles, Some(&y), iterations)
         }
     }
 }
 
-/// Runs a geometric baseline on `model_mesh` (already in model space) with hard `targets`.
-pub fn baseline(model_mesh: &Mesh, targets: &[Option<Point3>], baseline: Baseline) -> Result<Vec<Point3>, Error> {
+/// Runs a geometric baseline on `model_mesh` (already in model space) with `handles` hard.
+pub fn baseline(model_mesh: &Mesh, handles: &VertexHandles, baseline: Baseline) -> Result<Vec<Point3>, Error> {
     let surface = Surface::new(model_mesh);
     match baseline {
-        Baseline::Harmonic => harmonic_deform(&surface, targets).map_err(internal),
+        Baseline::Harmonic => harmonic_deform(&surface, &handles.targets).map_err(internal),
         Baseline::Arap { iterations } => {
-            let mask: Vec<bool> = targets.iter().map(Option::is_some).collect();
-            Arap::new(&surface, &mask, 0.0).and_then(|a| a.solve(targets, None, iterations)).map_err(internal)
+            let arap = Arap::new(&surface, &handle_mask(handles), 0.0).map_err(internal)?;
+            arap_solve(&arap, handles, None, iterations)
         }
     }
+}
+
+/// Which vertices `handles` holds (the handle set an [`Arap`] is factorised for).
+pub fn handle_mask(handles: &VertexHandles) -> Vec<bool> {
+    handles.targets.iter().map(Option::is_some).collect()
+}
+
+/// `arap` solved for `handles`' targets, the rotations of a rotating handle's vertices seeded with its R.
+pub fn arap_solve(
+    arap: &Arap<'_>,
+    handles: &VertexHandles,
+    data: Option<&[Point3]>,
+    iterations: usize,
+) -> Result<Vec<Point3>, Error> {
+    arap.solve_with_rotations(&handles.targets, data, iterations, &handles.rotation_seeds()).map_err(internal)
 }
 
 fn internal(e: GeomError) -> Error {

@@ -11,9 +11,12 @@ use nsdp_geom::{Mesh, Point3, Similarity};
 
 mod parse;
 mod resolve;
+mod rotation;
 
 use parse::parse_file;
 pub(crate) use parse::{check_keys, kind, parse_handles, parse_space};
+pub use rotation::Rotation;
+pub(crate) use rotation::{slerp, IDENTITY};
 
 /// Partial range of the release's region definitions, in model units (SPEC 5).
 pub const REGION_RANGE: f32 = 0.1;
@@ -125,10 +128,22 @@ enum Motion {
     Target(Point3),
 }
 
+/// An entry's `rotate`, as the file gives it (in the file's `space`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Rotate {
+    /// Not zero (checked when parsed); its length does not matter.
+    axis: Point3,
+    degrees: f64,
+    /// `None`: the centroid of the entry's selection.
+    pivot: Option<Point3>,
+}
+
 #[derive(Clone, Debug, PartialEq)]
 struct Entry {
     selection: Selection,
     motion: Motion,
+    /// Turns the selection about a pivot before `motion`'s offset (SPEC 5); never with a target.
+    rotate: Option<Rotate>,
 }
 
 /// A parsed, validated handle file (SPEC 5).
@@ -144,9 +159,28 @@ pub struct HandleFile {
 #[derive(Clone, Debug, PartialEq)]
 pub struct VertexHandles {
     pub targets: Vec<Option<Point3>>,
+    /// Per mesh vertex, the rotation of the handle that moves it (SPEC 5 `rotate`, model space), or empty when
+    /// no handle rotates: the refinement seeds these vertices' rotations with R.
+    pub rotations: Vec<Option<Rotation>>,
 }
 
 impl VertexHandles {
+    /// Handles that only move (no `rotate`).
+    pub fn translations(targets: Vec<Option<Point3>>) -> VertexHandles {
+        VertexHandles { targets, rotations: Vec::new() }
+    }
+
+    /// The rotation of vertex `i`'s handle, if it rotates.
+    pub fn rotation(&self, i: usize) -> Option<Rotation> {
+        self.rotations.get(i).copied().flatten()
+    }
+
+    /// Per vertex the quaternion (w, x, y, z) its rotation fit starts from (`Arap::solve_with_rotations`), or
+    /// empty.
+    pub fn rotation_seeds(&self) -> Vec<Option<[f64; 4]>> {
+        self.rotations.iter().map(|r| r.map(|r| r.quaternion)).collect()
+    }
+
     /// Number of handle vertices (pinned ones included).
     pub fn count(&self) -> usize {
         self.targets.iter().filter(|t| t.is_some()).count()
@@ -223,11 +257,11 @@ mod tests {
 
     #[test]
     fn miss_is_rms_and_max_over_the_handle_vertices_only() {
-        let handles = VertexHandles { targets: vec![Some([0.0, 0.0, 0.0]), None, Some([1.0, 0.0, 0.0])] };
+        let handles = VertexHandles::translations(vec![Some([0.0, 0.0, 0.0]), None, Some([1.0, 0.0, 0.0])]);
         let miss = handles.miss(&[[0.0, 3.0, 0.0], [9.0, 9.0, 9.0], [1.0, 0.0, 4.0]]);
         assert!((miss.rms - 12.5f32.sqrt()).abs() < 1e-6 && miss.max == 4.0 && miss.count == 2, "{miss:?}");
         let none = HandleMiss { count: 0, rms: 0.0, max: 0.0 };
-        assert_eq!(VertexHandles { targets: vec![None] }.miss(&[[1.0; 3]]), none);
+        assert_eq!(VertexHandles::translations(vec![None]).miss(&[[1.0; 3]]), none);
     }
 
     /// 5×5×5 grid over [-0.5, 0.5]³ (spacing 0.25), vertex i = (x, y, z) with x slowest; faces are one strip.
@@ -464,6 +498,94 @@ mod tests {
         assert!(err(r#"{"handles": [{"region": "nose"}]}"#).contains("unknown region \"nose\""));
         assert!(err(r#"{"handles": [{"region": "head", "vertices": [1]}]}"#).contains("give only one of"));
         assert!(err(r#"{"handles": [{"vertices": [1], "offset": [0,0,0], "target": [0,0,0]}]}"#).contains("not both"));
+    }
+
+    #[test]
+    fn rotation_turns_about_the_pivot_then_adds_the_offset() {
+        // Vertex 124 = (0.5, 0.5, 0.5); 90° about +z through (0.5, 0, 0): (0.5, 0.5) - (0.5, 0) = (0, 0.5) → (-0.5, 0),
+        // so (0, 0, 0.5), then the offset.
+        let json = r#"{"handles": [{"vertices": [124], "offset": [0.0, 0.0, 0.25],
+            "rotate": {"axis": [0, 0, 2], "degrees": 90, "pivot": [0.5, 0, 0]}}]}"#;
+        let h = resolve(json, &grid_mesh(), &Similarity::identity()).unwrap();
+        let t = h.targets[124].unwrap();
+        assert!(t[0].abs() < 1e-6 && t[1].abs() < 1e-6 && (t[2] - 0.75).abs() < 1e-6, "{t:?}");
+        let r = h.rotation(124).unwrap();
+        let half = std::f64::consts::FRAC_1_SQRT_2;
+        assert!((r.quaternion[0] - half).abs() < 1e-12 && (r.quaternion[3] - half).abs() < 1e-12, "{r:?}");
+        assert_eq!(h.rotation(0), None);
+        // The default pivot is the selection's centroid: the head slab (y = -0.5) turned 180° about y stays on
+        // its own slab, mirrored in x and z.
+        let json = r#"{"handles": [{"region": "head", "rotate": {"axis": [0, 1, 0], "degrees": 180}}]}"#;
+        let h = resolve(json, &grid_mesh(), &Similarity::identity()).unwrap();
+        for (i, p) in grid_mesh().vertices.iter().enumerate().filter(|(_, p)| p[1] == -0.5) {
+            let t = h.targets[i].unwrap();
+            assert!((t[0] + p[0]).abs() < 1e-6 && (t[1] - p[1]).abs() < 1e-6 && (t[2] + p[2]).abs() < 1e-6, "{i}");
+        }
+    }
+
+    #[test]
+    fn mesh_space_rotations_are_mapped_to_model_space() {
+        // y-up input: its up axis (+y) is the model's +z. A quarter turn about the input's up axis through the
+        // input point of the model's origin takes model +x to model +y, as a turn about model +z does.
+        let grid = grid_mesh();
+        let sim = Similarity::new([1.0, 2.0, 3.0], 2.0, UpAxis::Y);
+        let raw = Mesh { vertices: grid.vertices.iter().map(|&p| sim.inverse(p)).collect(), faces: grid.faces.clone() };
+        let c = sim.inverse([0.0; 3]);
+        let json = format!(
+            r#"{{"handles": [{{"vertices": [112], "rotate": {{"axis": [0, 1, 0], "degrees": 90, "pivot": {c:?}}}}}]}}"#
+        );
+        let h = HandleFile::parse(&json).unwrap().resolve(&raw, &sim).unwrap();
+        // Vertex 112 = model (0.5, 0, 0) → (0, 0.5, 0).
+        let t = h.targets[112].unwrap();
+        assert!(t[0].abs() < 1e-5 && (t[1] - 0.5).abs() < 1e-5 && t[2].abs() < 1e-5, "{t:?}");
+    }
+
+    #[test]
+    fn whole_turns_resolve_as_no_rotation() {
+        let plain = resolve(
+            r#"{"handles": [{"region": "tail", "offset": [0, 0, 0.1]}]}"#,
+            &grid_mesh(),
+            &Similarity::identity(),
+        );
+        for d in [0, 360, -720] {
+            let json = format!(
+                r#"{{"handles": [{{"region": "tail", "offset": [0, 0, 0.1], "rotate": {{"axis": [1, 2, 3], "degrees": {d}}}}}]}}"#
+            );
+            assert_eq!(resolve(&json, &grid_mesh(), &Similarity::identity()), plain, "{d}°");
+        }
+    }
+
+    #[test]
+    fn error_bad_rotations() {
+        assert!(err(r#"{"handles": [{"region": "head", "rotate": {"axis": [0, 0, 0], "degrees": 10}}]}"#)
+            .contains("handles[0].rotate.axis: must not be zero"));
+        assert!(err(r#"{"handles": [{"region": "head", "rotate": {"axis": [0, 0, 1], "degrees": 1e400}}]}"#)
+            .contains("invalid JSON"));
+        assert!(err(r#"{"handles": [{"region": "head", "rotate": {"axis": [0, 0, 1], "degrees": "ten"}}]}"#)
+            .contains("handles[0].rotate.degrees: must be a finite number"));
+        assert!(err(r#"{"handles": [{"region": "head", "rotate": {"axis": [0, 1e39, 1], "degrees": 5}}]}"#)
+            .contains("handles[0].rotate.axis: must be a list of 3 finite numbers"));
+        assert!(err(
+            r#"{"handles": [{"region": "head", "rotate": {"axis": [0, 0, 1], "degrees": 5, "pivot": [0, 1]}}]}"#
+        )
+        .contains("handles[0].rotate.pivot: must be a list of 3 finite numbers"));
+        assert!(err(r#"{"handles": [{"region": "head", "rotate": {"axis": [0, 0, 1]}}]}"#)
+            .contains("handles[0].rotate: missing key \"degrees\""));
+        assert!(err(r#"{"handles": [{"region": "head", "rotate": {"degrees": 3}}]}"#)
+            .contains("handles[0].rotate: missing key \"axis\""));
+        assert!(err(r#"{"handles": [{"region": "head", "rotate": {"axis": [0, 0, 1], "degrees": 3, "angle": 1}}]}"#)
+            .contains("handles[0].rotate: unknown key \"angle\""));
+        assert!(err(r#"{"handles": [{"region": "head", "rotate": [0, 0, 1]}]}"#)
+            .contains("handles[0].rotate: must be an object"));
+        assert!(err(
+            r#"{"handles": [{"vertices": [3], "target": [0, 0, 0], "rotate": {"axis": [0, 0, 1], "degrees": 3}}]}"#
+        )
+        .contains("handles[0]: \"rotate\" turns a selection about a pivot, not with a \"target\""));
+        // The same vertex turned by one entry and pinned by another.
+        let e = err(
+            r#"{"handles": [{"vertices": [62], "rotate": {"axis": [0, 0, 1], "degrees": 30}}, {"vertices": [62]}]}"#,
+        );
+        assert!(e.contains("vertex 62 is selected by handles[0] and handles[1] with different motions"), "{e}");
     }
 
     #[test]

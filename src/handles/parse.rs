@@ -2,7 +2,7 @@
 
 use serde_json::{Map, Value};
 
-use super::{Entry, HandleFile, Motion, Selection, Space, REGION_NAMES};
+use super::{Entry, HandleFile, Motion, Rotate, Selection, Space, REGION_NAMES};
 use nsdp_geom::Point3;
 
 pub(super) fn parse_file(json: &str) -> Result<HandleFile, String> {
@@ -40,7 +40,7 @@ pub(crate) fn parse_handles(space: Space, list: Option<&Value>, at: &str) -> Res
 fn parse_entry(e: usize, value: &Value) -> Result<Entry, String> {
     let at = format!("handles[{e}]");
     let obj = value.as_object().ok_or_else(|| format!("{at}: must be an object, found {}", kind(value)))?;
-    check_keys(obj, &["vertices", "region", "sphere", "offset", "target"], &at)?;
+    check_keys(obj, &["vertices", "region", "sphere", "offset", "target", "rotate"], &at)?;
     let selectors: Vec<&str> = ["vertices", "region", "sphere"].into_iter().filter(|k| obj.contains_key(*k)).collect();
     let selection = match selectors.as_slice() {
         ["vertices"] => Selection::Vertices(parse_indices(&at, &obj["vertices"])?),
@@ -75,7 +75,34 @@ fn parse_entry(e: usize, value: &Value) -> Result<Entry, String> {
             ));
         }
     }
-    Ok(Entry { selection, motion })
+    let rotate = obj.get("rotate").map(|r| parse_rotate(&at, r)).transpose()?;
+    if rotate.is_some() && matches!(motion, Motion::Target(_)) {
+        return Err(format!(
+            "{at}: \"rotate\" turns a selection about a pivot, not with a \"target\" (use \"offset\")"
+        ));
+    }
+    Ok(Entry { selection, motion, rotate })
+}
+
+/// `{"axis": [x, y, z], "degrees": d, "pivot": [x, y, z]}`, pivot optional, axis not zero.
+fn parse_rotate(at: &str, value: &Value) -> Result<Rotate, String> {
+    let at = format!("{at}.rotate");
+    let obj = value.as_object().ok_or_else(|| {
+        format!("{at}: must be an object {{\"axis\": [x, y, z], \"degrees\": d, \"pivot\": [x, y, z]}}")
+    })?;
+    check_keys(obj, &["axis", "degrees", "pivot"], &at)?;
+    let axis =
+        parse_vec3(&format!("{at}.axis"), obj.get("axis").ok_or_else(|| format!("{at}: missing key \"axis\""))?)?;
+    if axis.iter().all(|&c| c == 0.0) || !axis.iter().map(|&c| c as f64 * c as f64).sum::<f64>().is_normal() {
+        return Err(format!("{at}.axis: must not be zero, found {}", obj["axis"]));
+    }
+    let degrees_value = obj.get("degrees").ok_or_else(|| format!("{at}: missing key \"degrees\""))?;
+    let degrees = degrees_value
+        .as_f64()
+        .filter(|d| d.is_finite())
+        .ok_or_else(|| format!("{at}.degrees: must be a finite number, found {degrees_value}"))?;
+    let pivot = obj.get("pivot").map(|p| parse_vec3(&format!("{at}.pivot"), p)).transpose()?;
+    Ok(Rotate { axis, degrees, pivot })
 }
 
 fn parse_indices(at: &str, value: &Value) -> Result<Vec<u64>, String> {

@@ -2,7 +2,7 @@
 
 use nsdp_geom::{bounding_box, Mesh, Point3, Similarity, Welding};
 
-use super::{HandleFile, Motion, Selection, Space, VertexHandles};
+use super::{HandleFile, Motion, Rotation, Selection, Space, VertexHandles};
 
 impl HandleFile {
     pub(super) fn resolve_inner(&self, mesh: &Mesh, to_model: &Similarity) -> Result<VertexHandles, String> {
@@ -11,9 +11,14 @@ impl HandleFile {
         let to_point = |p: Point3| if self.space == Space::Mesh { to_model.apply(p) } else { p };
         let to_vector = |v: Point3| if self.space == Space::Mesh { to_model.apply_vector(v) } else { v };
 
-        let lists = self.entries.iter().any(|e| matches!(e.selection, Selection::Vertices(_)));
+        // Vertex lists select a seam vertex's copies too, and a default pivot counts them once.
+        let lists = self
+            .entries
+            .iter()
+            .any(|e| matches!(e.selection, Selection::Vertices(_)) || e.rotate.is_some_and(|r| r.pivot.is_none()));
         let welding = lists.then(|| Welding::new(&mesh.vertices)).filter(|w| !w.is_trivial());
         let mut targets: Vec<Option<Point3>> = vec![None; model.len()];
+        let mut rotations: Vec<Option<Rotation>> = Vec::new();
         let mut owner: Vec<usize> = vec![usize::MAX; model.len()];
         for (e, entry) in self.entries.iter().enumerate() {
             let selected: Vec<usize> = match &entry.selection {
@@ -68,20 +73,43 @@ impl HandleFile {
                     ));
                 }
             }
+            let rotation = entry.rotate.and_then(|r| {
+                let axis = to_vector(r.axis).map(f64::from);
+                let length = axis.iter().map(|c| c * c).sum::<f64>().sqrt();
+                let pivot = r.pivot.map_or_else(
+                    || {
+                        let distinct = |&&v: &&usize| welding.as_ref().is_none_or(|w| w.copies(v)[0] as usize == v);
+                        centroid(selected.iter().filter(distinct).map(|&v| model[v]))
+                    },
+                    to_point,
+                );
+                Rotation::new(axis.map(|c| c / length), r.degrees, pivot)
+            });
+            if let Some(r) = &rotation {
+                if !r.pivot.iter().chain(&r.quaternion.map(|c| c as f32)).all(|c| c.is_finite()) {
+                    return Err(format!("handles[{e}].rotate: not finite in model space"));
+                }
+                if rotations.is_empty() {
+                    rotations = vec![None; model.len()];
+                }
+            }
             for i in selected {
+                // The rotation about the pivot first, then the offset (SPEC 5).
+                let moved = rotation.map_or(model[i], |r| r.apply(model[i]));
                 let t = match entry.motion {
-                    Motion::Pinned => model[i],
+                    Motion::Pinned => moved,
                     Motion::Offset(o) => {
                         let o = to_vector(o);
-                        [model[i][0] + o[0], model[i][1] + o[1], model[i][2] + o[2]]
+                        [moved[0] + o[0], moved[1] + o[1], moved[2] + o[2]]
                     }
                     Motion::Target(t) => to_point(t),
                 };
                 if !t.iter().all(|c| c.is_finite()) {
                     return Err(format!("handles[{e}]: the target of vertex {i} is not finite in model space"));
                 }
+                let turned = rotations.get(i).copied().flatten();
                 match targets[i] {
-                    Some(prev) if prev != t && owner[i] != e => {
+                    Some(prev) if (prev != t || turned != rotation) && owner[i] != e => {
                         return Err(format!(
                             "vertex {i} is selected by handles[{}] and handles[{e}] with different motions",
                             owner[i]
@@ -91,10 +119,25 @@ impl HandleFile {
                     None => {
                         targets[i] = Some(t);
                         owner[i] = e;
+                        if let Some(r) = rotation {
+                            rotations[i] = Some(r);
+                        }
                     }
                 }
             }
         }
-        Ok(VertexHandles { targets })
+        Ok(VertexHandles { targets, rotations })
     }
+}
+
+/// The mean of `points` (f64 sums).
+fn centroid(points: impl Iterator<Item = Point3>) -> Point3 {
+    let (mut sum, mut n) = ([0.0f64; 3], 0usize);
+    for p in points {
+        for k in 0..3 {
+            sum[k] += p[k] as f64;
+        }
+        n += 1;
+    }
+    sum.map(|c| (c / n.max(1) as f64) as f32)
 }

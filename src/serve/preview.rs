@@ -10,11 +10,12 @@ use nsdp_geom::{Arap, Point3};
 use crate::error::Error;
 use crate::handles::VertexHandles;
 use crate::pipeline::{Canonical, Deformation};
-use crate::refine::Refine;
+use crate::refine::{arap_solve, handle_mask, Refine};
 
-/// One refinement for the solver thread: targets per vertex, the prediction y (model space), where to answer.
+/// One refinement for the solver thread: the handles (targets and rotations per vertex), the prediction y
+/// (model space), where to answer.
 struct Job {
-    targets: Vec<Option<Point3>>,
+    handles: VertexHandles,
     y: Vec<Point3>,
     reply: Sender<Result<Vec<Point3>, Error>>,
 }
@@ -37,18 +38,18 @@ impl Previewer {
         let before = handles.miss(&y);
         let x = match self.refine {
             Refine::None => y,
-            Refine::Arap { .. } => self.solve(handles.targets.clone(), y)?,
+            Refine::Arap { .. } => self.solve(handles.clone(), y)?,
         };
         let after = handles.miss(&x);
         Ok(Deformation { vertices: self.canonical.to_model().inverse_all(&x), before, after })
     }
 
-    fn solve(&self, targets: Vec<Option<Point3>>, y: Vec<Point3>) -> Result<Vec<Point3>, Error> {
+    fn solve(&self, handles: VertexHandles, y: Vec<Point3>) -> Result<Vec<Point3>, Error> {
         let (reply, answer) = channel();
         {
             let mut jobs = self.jobs.lock().unwrap_or_else(|p| p.into_inner());
             let sender = jobs.get_or_insert_with(|| self.spawn());
-            if let Err(SendError(job)) = sender.send(Job { targets, y, reply }) {
+            if let Err(SendError(job)) = sender.send(Job { handles, y, reply }) {
                 // The thread is gone (it panicked on an earlier job): a new one.
                 let fresh = self.spawn();
                 let _ = fresh.send(job);
@@ -73,7 +74,7 @@ fn serve(canonical: &Canonical, refine: Refine, jobs: Receiver<Job>) {
     let mut solver: Option<(Vec<bool>, Arap<'_>)> = None;
     let internal = |e: nsdp_geom::GeomError| Error::Internal(e.to_string());
     while let Ok(job) = jobs.recv() {
-        let mask: Vec<bool> = job.targets.iter().map(Option::is_some).collect();
+        let mask = handle_mask(&job.handles);
         if solver.as_ref().is_none_or(|(m, _)| *m != mask) {
             solver = match Arap::new(surface, &mask, lambda) {
                 Ok(arap) => Some((mask, arap)),
@@ -84,7 +85,7 @@ fn serve(canonical: &Canonical, refine: Refine, jobs: Receiver<Job>) {
             };
         }
         if let Some((_, arap)) = &solver {
-            let _ = job.reply.send(arap.solve(&job.targets, Some(&job.y), iterations).map_err(internal));
+            let _ = job.reply.send(arap_solve(arap, &job.handles, Some(&job.y), iterations));
         }
     }
 }

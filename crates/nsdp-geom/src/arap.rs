@@ -18,7 +18,8 @@ use crate::{GeomError, Point3};
 
 type Vec3 = [f64; 3];
 type Mat3 = [[f64; 3]; 3];
-type Quat = [f64; 4];
+/// A unit quaternion (w, x, y, z).
+pub type Quat = [f64; 4];
 
 /// Most steps of one rotation fit (Newton converges in a handful once warm; a cold start far from the
 /// answer takes quarter-turn steps first).
@@ -74,6 +75,21 @@ impl<'a> Arap<'a> {
         data: Option<&[Point3]>,
         iterations: usize,
     ) -> Result<Vec<Point3>, GeomError> {
+        self.solve_with_rotations(targets, data, iterations, &[])
+    }
+
+    /// [`Arap::solve`] with rotations seeded: `seeds` is empty or has one entry per input vertex, a unit
+    /// quaternion (w, x, y, z) where the rotation R_i is known to be near (a rotating handle's, SPEC 5) and
+    /// `None` where it starts at the identity (copies of a welded node: the first copy's). Every rotation is
+    /// still fitted in every local step; the fit starts from its seed, so a large turn is found without
+    /// quarter-turn steps from the identity, in its own basin.
+    pub fn solve_with_rotations(
+        &self,
+        targets: &[Option<Point3>],
+        data: Option<&[Point3]>,
+        iterations: usize,
+        seeds: &[Option<Quat>],
+    ) -> Result<Vec<Point3>, GeomError> {
         let s = self.surface;
         let n = s.vertex_count();
         let marked: Vec<bool> = targets.iter().map(Option::is_some).collect();
@@ -86,6 +102,9 @@ impl<'a> Arap<'a> {
         if self.lambda > 0.0 && data.is_none() {
             return Err(GeomError::Solver("λ > 0 needs a prediction for the data term".into()));
         }
+        if !seeds.is_empty() && seeds.len() != n {
+            return Err(GeomError::Solver(format!("the rotation seeds need one entry per vertex ({n})")));
+        }
         let y = data.map(|y| s.to_nodes(y));
         let mut x = y.clone().unwrap_or_else(|| (0..s.node_count()).map(|i| s.rest(i)).collect());
         for (i, t) in self.node_targets(targets).into_iter().enumerate() {
@@ -97,6 +116,12 @@ impl<'a> Arap<'a> {
         let unknowns = &self.system.unknowns;
         // Buffers kept across iterations, allocated once.
         let mut rotations: Vec<Quat> = vec![[1.0, 0.0, 0.0, 0.0]; s.node_count()];
+        let mut seeded = vec![false; if seeds.is_empty() { 0 } else { s.node_count() }];
+        for (v, q) in seeds.iter().enumerate() {
+            if let (Some(q), false) = (q, seeded[s.node_of(v)]) {
+                (rotations[s.node_of(v)], seeded[s.node_of(v)]) = (normalized(*q), true);
+            }
+        }
         let mut rhs: Vec<Vec3> = vec![[0.0; 3]; unknowns.len()];
         for _ in 0..iterations {
             rotations.par_iter_mut().enumerate().filter(|(i, _)| s.in_face(*i)).for_each(|(i, q)| {

@@ -17,7 +17,7 @@ mod rng;
 mod sampling;
 mod weld;
 
-pub use arap::{harmonic_deform, Arap};
+pub use arap::{harmonic_deform, Arap, Quat};
 pub use error::GeomError;
 pub use formats::{
     carry_normals, encode_plain, grouped_normals, parse_mesh, read_mesh, vertex_normal_groups, write_atomic,
