@@ -4,9 +4,12 @@ protocol with the standard library only: start the server on a free port with th
 pin three feet with the region presets, click the front-left foot (a moving handle), drag it up with mouse
 input events (the page sees real pointer events), check that the handle and the mesh moved, that the drag
 showed previews and the page settled on a full update, save a screenshot, replay the page's handle file with `nsdp deform` (the page's OBJ and native-format exports must be
-the same bytes), switch the method, undo, pin the head by a click and remove it by Alt-click, open the mesh again with Open mesh…, orbit, pan and zoom.
+the same bytes), switch the method, undo, pin the head by a click and remove it by Alt-click, open the mesh again with Open mesh…, orbit, pan and zoom,
+then turn the head in rotate mode (a drag around the pivot marker), move the pivot, replay the exported handle
+file (with its `rotate`) byte for byte and undo both.
 
     python3 tools/web_smoke.py [--nsdp target/release/nsdp] [--mesh examples/fox_pose.obj] [--out F.png]
+                               [--rotate-out G.png]
 
 Exit 0 on success, 1 on a failed check, 77 when no Chromium is installed (CI prints that it skipped).
 """
@@ -14,6 +17,7 @@ Exit 0 on success, 1 on a failed check, 77 when no Chromium is installed (CI pri
 import argparse
 import base64
 import json
+import math
 import os
 import shutil
 import socket
@@ -32,6 +36,7 @@ def parse_args():
     p.add_argument("--nsdp", default=str(ROOT / "target/release/nsdp"), help="the nsdp binary")
     p.add_argument("--mesh", default=str(ROOT / "examples/fox_pose.obj"), help="mesh the page opens (one that parses by itself: a .gltf with external buffers cannot be uploaded)")
     p.add_argument("--out", default=str(ROOT / "target/web_smoke.png"), help="screenshot (PNG)")
+    p.add_argument("--rotate-out", default=str(ROOT / "target/web_smoke_rotate.png"), help="screenshot of the turned head (PNG)")
     p.add_argument("--size", default="1200,760", help="window size W,H")
     p.add_argument("--timeout", type=float, default=120.0, help="seconds for the whole test")
     return p.parse_args()
@@ -327,6 +332,95 @@ def check_pin_click(page, deadline):
     page.js("document.querySelector('input[name=tool][value=move]').click()")
 
 
+# In the page: the visible vertex of REGION farthest on screen from the pivot marker, and its pixel.
+FIND_FAR = """(() => {
+  const s = nsdpEditor.state, ids = s.mesh.regions['REGION'], m = document.getElementById('pivot');
+  const px = parseFloat(m.style.left), py = parseFloat(m.style.top);
+  let best = null;
+  for (const i of ids) {
+    const [x, y] = nsdpEditor.project([0, 1, 2].map((k) => s.current[3 * i + k])), hit = nsdpEditor.pick(x, y);
+    const d = Math.hypot(x - px, y - py);
+    if (hit && ids.includes(hit.vertex) && (!best || d > best.d)) best = { x, y, d, vertex: i };
+  }
+  return best && { ...best, px, py };
+})()"""
+
+# In the page: the largest distance of the last group's vertices from where its motion puts them, over the
+# mesh's diagonal (the server's answer holds handles exactly).
+HANDLE_ERROR = """(() => {
+  const s = nsdpEditor.state, g = s.groups[s.groups.length - 1], src = s.mesh.source;
+  let worst = 0;
+  for (const v of g.vertices) {
+    const p = nsdpEditor.moved(g, [src[3 * v], src[3 * v + 1], src[3 * v + 2]]);
+    worst = Math.max(worst, Math.hypot(...[0, 1, 2].map((k) => s.current[3 * v + k] - p[k])));
+  }
+  return worst / s.mesh.diag;
+})()"""
+
+
+def check_rotate(page, args, scratch, deadline):
+    """Rotate mode on a fresh session: the head region a moving handle, the feet pinned; a drag around the pivot
+    marker turns the head (the group gains `rotate`, the server puts the head where the turn says), dragging the
+    marker moves the pivot and keeps the head in place, the exported handle file replays with `nsdp deform` byte
+    for byte, and undo takes back the pivot move, then the turn."""
+    for region, button in [("feet", "regionpin"), ("head", "regionmove")]:
+        page.js(f"document.getElementById('region').value = '{region}'; document.getElementById('{button}').click()")
+    settled(page, deadline)
+    page.js("document.getElementById('rotatemode').click()")
+    if page.js("document.getElementById('pivot').hidden"):
+        raise RuntimeError("rotate mode shows no pivot for the selected handle")
+    far = page.js(FIND_FAR.replace("REGION", "head"))
+    if not far or far["d"] < 15:
+        raise RuntimeError(f"no visible head vertex away from the pivot: {far}")
+    radius, start = far["d"], math.atan2(far["y"] - far["py"], far["x"] - far["px"])
+    page.mouse("mousePressed", far["x"], far["y"], 1)
+    steps, sweep = 10, math.radians(40)
+    for k in range(1, steps + 1):
+        a = start - sweep * k / steps  # counter-clockwise on screen (y down)
+        page.mouse("mouseMoved", far["px"] + radius * math.cos(a), far["py"] + radius * math.sin(a), 1)
+        time.sleep(0.05)
+    page.mouse("mouseReleased", far["px"] + radius * math.cos(start - sweep), far["py"] + radius * math.sin(start - sweep))
+    settled(page, deadline)
+    turn = page.js("nsdpEditor.state.groups[nsdpEditor.state.groups.length - 1].rotate")
+    if not turn or abs(turn["degrees"] - 40) > 1:
+        raise RuntimeError(f"a 40° drag around the pivot gave the rotation {turn}")
+    error = page.js(HANDLE_ERROR)
+    if not error < 1e-5:
+        raise RuntimeError(f"the turned head is {error:.2e} diagonals from where the turn puts it")
+    shot = page.call("Page.captureScreenshot", format="png")
+    Path(args.rotate_out).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.rotate_out).write_bytes(base64.b64decode(shot["data"]))
+    head = f"Array.from(nsdpEditor.state.current.slice({3 * far['vertex']}, {3 * far['vertex'] + 3}))"
+    turned = page.js(head)
+    x, y = far["px"], far["py"]
+    page.mouse("mousePressed", x, y, 1)
+    for k in range(1, 6):
+        page.mouse("mouseMoved", x + 6 * k, y - 4 * k, 1)
+    page.mouse("mouseReleased", x + 30, y - 20)
+    settled(page, deadline)
+    moved = page.js("nsdpEditor.state.groups[nsdpEditor.state.groups.length - 1].rotate")
+    if moved["pivot"] == turn["pivot"]:
+        raise RuntimeError("dragging the pivot marker did not move the pivot")
+    diag = page.js("nsdpEditor.state.mesh.diag")
+    shift = math.dist(page.js(head), turned) / diag
+    if page.js(HANDLE_ERROR) > 1e-5 or shift > 1e-4:
+        raise RuntimeError(f"moving the pivot moved the turned head by {shift:.2e} diagonals")
+    exported = page.js("JSON.stringify(nsdpEditor.handleFile())")
+    if '"rotate"' not in exported:
+        raise RuntimeError("the exported handle file has no rotate")
+    check_replay(page, args, scratch)
+    page.js("document.getElementById('undo').click()")
+    settled(page, deadline)
+    if page.js("nsdpEditor.state.groups[nsdpEditor.state.groups.length - 1].rotate.pivot") != turn["pivot"]:
+        raise RuntimeError("undo did not put the pivot back")
+    page.js("document.getElementById('undo').click()")
+    settled(page, deadline)
+    if page.js("nsdpEditor.state.groups[nsdpEditor.state.groups.length - 1].rotate") is not None:
+        raise RuntimeError("undo did not take the turn back")
+    page.js("document.querySelector('input[name=dragmode][value=move]').click()")
+    return turn["degrees"]
+
+
 def run(args, chromium):
     deadline = time.time() + args.timeout
     profile = tempfile.mkdtemp(prefix="nsdp-web-smoke-")
@@ -376,12 +470,14 @@ def run(args, chromium):
         check_pin_click(page, deadline)
         check_open(page, args, deadline)
         check_camera(page)
+        degrees = check_rotate(page, args, profile, deadline)
         offsets = page.js("JSON.stringify(nsdpEditor.state.groups.map((g) => g.offset))")
         if not lift > 0.02 * diag:
             raise RuntimeError(f"the dragged foot vertex rose by {lift:.4f} (diagonal {diag:.3f}; offsets {offsets}): {status}")
         if moved_sum == source_sum:
             raise RuntimeError("the mesh did not change")
         print(f"web smoke: the foot rose by {lift:.4f} of a {diag:.3f} diagonal; status: {status!r}")
+        print(f"web smoke: the head turned {degrees:.2f}° in rotate mode; its handle file replayed byte for byte")
         print(f"web smoke: screenshot {args.out}")
         print("1 passed, 0 failed")
     finally:

@@ -1,6 +1,6 @@
 // The nsdp editor page (SPEC 10): WebGL2 view, handle picking and dragging, the server's /api.
-// Handles are kept as a SPEC 5 handle file in mesh units: each group is {vertices, offset} (moving) or
-// {vertices} (pinned), so the exported file replays with `nsdp deform`.
+// Handles are kept as a SPEC 5 handle file in mesh units: each group is {vertices, offset, rotate} (moving;
+// rotate null or {axis, degrees, pivot}) or {vertices} (pinned), so the exported file replays with `nsdp deform`.
 'use strict';
 
 const $ = (id) => document.getElementById(id);
@@ -9,7 +9,7 @@ const COLORS = { free: [0.78, 0.74, 0.69], move: [1.0, 0.5, 0.08], pin: [0.22, 0
 const state = {
   mesh: null,        // {name, source: Float32Array, faces: Uint32Array, regions, session, diag, center}
   current: null,     // Float32Array: the positions shown
-  groups: [],        // [{vertices: [i...], offset: [x,y,z] | null}]
+  groups: [],        // [{vertices: [i...], offset: [x,y,z] | null, rotate: {axis, degrees, pivot} | null}]
   owner: null,       // Int32Array: group of each vertex, -1 = free
   undo: [],
   method: 'nsdp',
@@ -18,6 +18,7 @@ const state = {
   inflight: false,
   pending: false,
   activeGroup: -1,
+  selected: -1,      // the moving group whose pivot is shown in rotate mode (the last one placed or dragged)
   lastReply: null,
   regionNames: null, // the region presets in SPEC 5 order (from /api/info)
   previews: 0,       // answers shown that were previews (drag updates without the network)
@@ -33,6 +34,27 @@ const V = {
   cross: (a, b) => [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]],
   norm: (a) => Math.hypot(a[0], a[1], a[2]),
   unit: (a) => { const n = V.norm(a) || 1; return [a[0] / n, a[1] / n, a[2] / n]; },
+};
+
+// Unit quaternions [w, x, y, z] for the turn of a handle (SPEC 5 `rotate`).
+const Q = {
+  fromAxisDegrees: (axis, degrees) => {
+    const u = V.unit(axis), h = degrees * Math.PI / 360, s = Math.sin(h);
+    return [Math.cos(h), u[0] * s, u[1] * s, u[2] * s];
+  },
+  mul: (p, q) => [p[0] * q[0] - p[1] * q[1] - p[2] * q[2] - p[3] * q[3], p[0] * q[1] + p[1] * q[0] + p[2] * q[3] - p[3] * q[2],
+    p[0] * q[2] - p[1] * q[3] + p[2] * q[0] + p[3] * q[1], p[0] * q[3] + p[1] * q[2] - p[2] * q[1] + p[3] * q[0]],
+  apply: (q, v) => {
+    const u = [q[1], q[2], q[3]], t = V.scale(V.cross(u, v), 2);
+    return V.add(V.add(v, V.scale(t, q[0])), V.cross(u, t));
+  },
+  conj: (q) => [q[0], -q[1], -q[2], -q[3]],
+  // {axis, degrees} with degrees in [0, 180]; a turn too small to have an axis keeps `fallback`.
+  toAxisDegrees: (q, fallback) => {
+    const w = q[0] < 0 ? q.map((c) => -c) : q, n = Math.hypot(w[1], w[2], w[3]);
+    if (n < 1e-12) return { axis: fallback, degrees: 0 };
+    return { axis: [w[1] / n, w[2] / n, w[3] / n], degrees: 2 * Math.atan2(n, w[0]) * 180 / Math.PI };
+  },
 };
 
 function perspective(fovy, aspect, near, far) {
@@ -179,7 +201,7 @@ function draw() {
   gl.viewport(0, 0, w, h);
   gl.clearColor(0.125, 0.14, 0.17, 1);
   gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
-  if (!state.mesh) return;
+  if (!state.mesh) { placePivot(); return; }
   const f = cameraFrame(), d = state.mesh.diag;
   const mvp = multiply(perspective(camera.fovy, w / h, camera.dist * 0.01 + d * 0.001, camera.dist + d * 4),
     lookAt(f.eye, camera.target, worldUp()));
@@ -188,6 +210,7 @@ function draw() {
   gl.uniform3fv(render.eye, f.eye);
   gl.bindVertexArray(render.vao);
   gl.drawElements(gl.TRIANGLES, state.mesh.faces.length, gl.UNSIGNED_INT, 0);
+  placePivot();
 }
 
 // ---------- picking: the nearest triangle the ray hits (Möller–Trumbore), on the shown positions ----------
@@ -234,9 +257,10 @@ function assign(vertices, moving, target) {
   const set = new Set(vertices);
   for (const g of state.groups) g.vertices = g.vertices.filter((v) => !set.has(v));
   let group = target >= 0 ? state.groups[target] : null;
-  if (!group) { group = { vertices: [], offset: moving ? [0, 0, 0] : null }; state.groups.push(group); }
+  if (!group) { group = { vertices: [], offset: moving ? [0, 0, 0] : null, rotate: null }; state.groups.push(group); }
   group.vertices.push(...set);
   state.groups = state.groups.filter((g) => g.vertices.length > 0);
+  if (moving) state.selected = state.groups.indexOf(group);
   rebuildOwner();
 }
 
@@ -252,21 +276,58 @@ function brushVertices(sourcePoint, nearest) {
 
 function handleFile() {
   const round = (x) => Math.round(x * 1e6) / 1e6;
-  return {
-    space: 'mesh',
-    handles: state.groups.map((g) => g.offset
-      ? { vertices: g.vertices.slice().sort((a, b) => a - b), offset: g.offset.map(round) }
-      : { vertices: g.vertices.slice().sort((a, b) => a - b) }),
+  const entry = (g) => {
+    const e = { vertices: g.vertices.slice().sort((a, b) => a - b) };
+    if (g.offset) e.offset = g.offset.map(round);
+    if (g.rotate) e.rotate = { axis: g.rotate.axis.map(round), degrees: round(g.rotate.degrees), pivot: g.rotate.pivot.map(round) };
+    return e;
   };
+  return { space: 'mesh', handles: state.groups.map(entry) };
 }
 
-// Moving handle vertices shown at source + offset (where the next answer will put them).
+// The centroid of a group's source vertices (SPEC 5's default pivot).
+function centroid(g) {
+  const src = state.mesh.source, c = [0, 0, 0];
+  for (const v of g.vertices) for (let k = 0; k < 3; k++) c[k] += src[3 * v + k];
+  return V.scale(c, 1 / Math.max(1, g.vertices.length));
+}
+
+function groupPivot(g) { return g.rotate ? g.rotate.pivot : centroid(g); }
+function groupTurn(g) { return g.rotate ? Q.fromAxisDegrees(g.rotate.axis, g.rotate.degrees) : [1, 0, 0, 0]; }
+// Where the pivot is shown: its image under the group's motion (pivot + offset).
+function shownPivot(g) { return V.add(groupPivot(g), g.offset || [0, 0, 0]); }
+
+// A source point p moved by group g: R (p − pivot) + pivot + offset (SPEC 5).
+function moved(g, p) {
+  if (!g.rotate) return V.add(p, g.offset);
+  const c = g.rotate.pivot;
+  return V.add(V.add(Q.apply(groupTurn(g), V.sub(p, c)), c), g.offset);
+}
+
+// Moving handle vertices shown where the next answer will put them.
 function placeHandles() {
   const src = state.mesh.source;
   for (const g of state.groups) {
     if (!g.offset) continue;
-    for (const v of g.vertices) for (let k = 0; k < 3; k++) state.current[3 * v + k] = src[3 * v + k] + g.offset[k];
+    for (const v of g.vertices) state.current.set(moved(g, [src[3 * v], src[3 * v + 1], src[3 * v + 2]]), 3 * v);
   }
+}
+
+// The selected moving group (rotate mode turns it), or null.
+function selectedGroup() {
+  const g = state.groups[state.selected];
+  return g && g.offset ? g : null;
+}
+
+function rotateMode() { return $('rotatemode').checked; }
+
+// The pivot marker over the canvas: shown in rotate mode for the selected moving group.
+function placePivot() {
+  const marker = $('pivot'), g = state.mesh && rotateMode() ? selectedGroup() : null;
+  marker.hidden = !g;
+  if (!g) return;
+  const [x, y] = project(shownPivot(g));
+  marker.style.left = `${x}px`; marker.style.top = `${y}px`;
 }
 
 function handlesChanged() {
@@ -306,7 +367,7 @@ async function openMesh(bytes, name) {
       diag: V.norm(V.sub(hi, lo)) || 1, center: V.scale(V.add(lo, hi), 0.5) };
     state.current = source.slice();
     state.owner = new Int32Array(n).fill(-1);
-    state.groups = []; state.undo = []; state.activeGroup = -1; state.seq++;
+    state.groups = []; state.undo = []; state.activeGroup = -1; state.selected = -1; state.seq++;
     $('meshname').textContent = `${name}: ${n} vertices, ${r.faces.length / 3} triangles`;
     const select = $('region');
     select.innerHTML = '';
@@ -341,7 +402,7 @@ async function pump() {
     // While a handle is dragged the server refines its last network prediction toward the new handle
     // positions (fast), with a full update (the network) every FULL_EVERY_MS so a long drag shows the
     // network's shape; on release the network runs again and the mesh settles.
-    const preview = drag.mode === 'handle' && performance.now() - state.lastFull < FULL_EVERY_MS;
+    const preview = (drag.mode === 'handle' || drag.mode === 'rotate') && performance.now() - state.lastFull < FULL_EVERY_MS;
     const body = JSON.stringify({ session, method, handles: handleFile(), preview });
     const t0 = performance.now();
     try {
@@ -398,7 +459,7 @@ function download(blob, filename) {
 }
 
 // ---------- pointer interaction ----------
-const drag = { mode: null, x: 0, y: 0, moved: false, group: -1, plane: null, startOffset: null, button: 0 };
+const drag = { mode: null, x: 0, y: 0, moved: false, group: -1, plane: null, startOffset: null, startRotate: null, button: 0 };
 
 function onPointerDown(e) {
   if (!state.mesh) return;
@@ -409,8 +470,10 @@ function onPointerDown(e) {
     const g = hit ? hitGroup(hit) : -1;
     if (g >= 0 && state.groups[g].offset) {
       pushUndo();
-      Object.assign(drag, { mode: 'handle', group: g, plane: hit.point, startOffset: state.groups[g].offset.slice() });
-      state.activeGroup = g; uploadColors(); draw();
+      const group = state.groups[g];
+      Object.assign(drag, { mode: rotateMode() ? 'rotate' : 'handle', group: g, plane: hit.point, startOffset: group.offset.slice(),
+        startRotate: group.rotate ? JSON.parse(JSON.stringify(group.rotate)) : null });
+      state.activeGroup = g; state.selected = g; uploadColors(); draw();
       state.lastFull = performance.now();   // the shown prediction is for these handles: preview from it first
       return;
     }
@@ -443,6 +506,13 @@ function onPointerMove(e) {
   if (!drag.mode) return;
   const dx = e.offsetX - drag.x, dy = e.offsetY - drag.y;
   if (Math.abs(dx) + Math.abs(dy) > 3) drag.moved = true;
+  if (drag.mode === 'rotate') {
+    turnGroup(e.offsetX, e.offsetY);
+    placeHandles(); uploadGeometry(); draw();
+    state.seq++;
+    requestDeform();
+    return;
+  }
   if (drag.mode === 'handle') {
     const f = cameraFrame(), r = ray(e.offsetX, e.offsetY);
     const t = V.dot(V.sub(drag.plane, r.origin), f.forward) / V.dot(r.dir, f.forward);
@@ -466,10 +536,57 @@ function onPointerMove(e) {
   draw();
 }
 
+// Rotate mode: the dragged group turns about the view axis through its shown pivot by the angle the pointer
+// swept around the pivot on screen (counter-clockwise on screen = counter-clockwise as seen), after the turn
+// it had when the drag began; pivot and offset stay.
+function turnGroup(x, y) {
+  const g = state.groups[drag.group], start = drag.startRotate;
+  const [px, py] = project(shownPivot(g));
+  const swept = Math.atan2(drag.y - py, drag.x - px) - Math.atan2(y - py, x - px);
+  const view = V.scale(cameraFrame().forward, -1);
+  const before = start ? Q.fromAxisDegrees(start.axis, start.degrees) : [1, 0, 0, 0];
+  const turn = Q.toAxisDegrees(Q.mul(Q.fromAxisDegrees(view, swept * 180 / Math.PI), before), view);
+  g.rotate = { axis: turn.axis, degrees: turn.degrees, pivot: start ? start.pivot.slice() : centroid(g) };
+}
+
+// Dragging the pivot marker moves the selected group's pivot in the view plane, the group's motion kept:
+// with p ↦ R (p − c) + c + o, a pivot c' = c + Rᵀ (d' − d) shown at d' needs o' = d' − c'.
+const pivotDrag = { group: null, plane: null, moved: false };
+
+function onPivotDown(e) {
+  const g = selectedGroup();
+  if (!g) return;
+  e.stopPropagation();
+  $('pivot').setPointerCapture(e.pointerId);
+  pushUndo();
+  Object.assign(pivotDrag, { group: g, plane: shownPivot(g), moved: false });
+}
+
+function onPivotMove(e) {
+  const g = pivotDrag.group;
+  if (!g) return;
+  const view = $('view').getBoundingClientRect(), f = cameraFrame();
+  const r = ray(e.clientX - view.left, e.clientY - view.top);
+  const t = V.dot(V.sub(pivotDrag.plane, r.origin), f.forward) / V.dot(r.dir, f.forward);
+  const target = V.add(r.origin, V.scale(r.dir, t)), from = shownPivot(g);
+  const turn = groupTurn(g), c = V.add(groupPivot(g), Q.apply(Q.conj(turn), V.sub(target, from)));
+  g.rotate = g.rotate ? { ...g.rotate, pivot: c } : { axis: V.scale(f.forward, -1), degrees: 0, pivot: c };
+  g.offset = V.sub(target, c);
+  pivotDrag.moved = true;
+  placePivot();
+}
+
+function onPivotUp() {
+  if (!pivotDrag.group) return;
+  pivotDrag.group = null;
+  if (!pivotDrag.moved) { state.undo.pop(); return; }
+  handlesChanged();
+}
+
 function onPointerUp(e) {
   const mode = drag.mode;
   drag.mode = null;
-  if (mode === 'handle') {
+  if (mode === 'handle' || mode === 'rotate') {
     state.activeGroup = -1;
     if (!drag.moved) state.undo.pop();
     updateReplay();
@@ -485,7 +602,7 @@ function onPointerUp(e) {
     const g = near ? hitGroup(near) : hitGroup(hit);
     if (g < 0) return;
     pushUndo();
-    state.groups.splice(g, 1); rebuildOwner(); handlesChanged();
+    state.groups.splice(g, 1); state.selected = -1; rebuildOwner(); handlesChanged();
     return;
   }
   const moving = document.querySelector('input[name=tool]:checked').value === 'move';
@@ -507,6 +624,7 @@ function undo() {
   state.groups = JSON.parse(state.undo.pop());
   rebuildOwner();
   handlesChanged();
+  draw();
 }
 
 function addRegion(moving) {
@@ -547,7 +665,19 @@ function wire() {
   canvas.addEventListener('wheel', onWheel, { passive: false });
   canvas.addEventListener('contextmenu', (e) => e.preventDefault());
   window.addEventListener('resize', draw);
-  window.addEventListener('keydown', (e) => { if ((e.ctrlKey || e.metaKey) && e.key === 'z') { e.preventDefault(); undo(); } });
+  window.addEventListener('keydown', (e) => {
+    if ((e.ctrlKey || e.metaKey) && e.key === 'z') { e.preventDefault(); undo(); }
+    else if (e.key === 'r' && !e.ctrlKey && !e.metaKey && !e.altKey) {
+      document.querySelector(`input[name=dragmode][value=${rotateMode() ? 'move' : 'rotate'}]`).checked = true;
+      draw();
+    }
+  });
+  for (const r of document.querySelectorAll('input[name=dragmode]')) r.addEventListener('change', draw);
+  const pivot = $('pivot');
+  pivot.addEventListener('pointerdown', onPivotDown);
+  pivot.addEventListener('pointermove', onPivotMove);
+  pivot.addEventListener('pointerup', onPivotUp);
+  pivot.addEventListener('pointercancel', onPivotUp);
   $('file').addEventListener('change', (e) => e.target.files[0] && readFile(e.target.files[0]));
   window.addEventListener('dragover', (e) => { e.preventDefault(); document.body.classList.add('dragover'); });
   window.addEventListener('dragleave', () => document.body.classList.remove('dragover'));
@@ -560,7 +690,7 @@ function wire() {
   $('regionmove').addEventListener('click', () => addRegion(true));
   $('regionpin').addEventListener('click', () => addRegion(false));
   $('undo').addEventListener('click', undo);
-  $('clear').addEventListener('click', () => { if (state.mesh && state.groups.length) { pushUndo(); state.groups = []; rebuildOwner(); handlesChanged(); } });
+  $('clear').addEventListener('click', () => { if (state.mesh && state.groups.length) { pushUndo(); state.groups = []; state.selected = -1; rebuildOwner(); handlesChanged(); } });
   $('reset').addEventListener('click', resetView);
   $('method').addEventListener('change', (e) => { state.method = e.target.value; state.seq++; updateReplay(); if (state.mesh && state.groups.length) requestDeform(); });
   $('exportmesh').addEventListener('click', () => exportMesh(false));
@@ -580,5 +710,5 @@ async function main() {
 }
 
 // The page's own test hooks (tools/web_smoke.sh drives the page through them).
-window.nsdpEditor = { state, camera, project, pick, handleFile };
+window.nsdpEditor = { state, camera, project, pick, handleFile, shownPivot, moved };
 main();
