@@ -10,7 +10,10 @@
 //! `t₀ + i / fps`, up to the last key; its targets follow a Catmull–Rom spline through the keys' targets
 //! (tangent at key k: (p_{k+1} − p_{k−1}) / (t_{k+1} − t_{k−1}); at the ends the end key stands in for the
 //! missing neighbour, one interval away), evaluated in model space. A handle whose target does not change
-//! between two keys stays exactly there in between.
+//! between two keys stays exactly there in between. A handle that rotates in some key (SPEC 5 `rotate`)
+//! follows its rotation instead: the quaternion by slerp between the two keys around the frame (the shorter
+//! way), pivot and offset on the same spline, so its vertices move on arcs, not chords. A frame on a key is
+//! that key exactly.
 
 use std::path::{Path, PathBuf};
 
