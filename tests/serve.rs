@@ -345,3 +345,33 @@ fn a_preview_refines_the_last_prediction_without_the_network() {
     assert_eq!(status, 400);
     assert!(error_of(&body).contains("`preview`"));
 }
+
+#[test]
+fn a_rotating_handle_previews_and_exports_what_nsdp_deform_writes() {
+    let addr = server();
+    let (session, _) = open_session(addr);
+    let handles = json!({"space": "mesh", "handles": [
+        {"region": "head", "offset": [0.0, 0.0, 0.01], "rotate": {"axis": [0, 0.2, 1], "degrees": 50}},
+        {"region": "tail"}]});
+    let request = |preview: bool| json!({"session": session, "method": "nsdp", "handles": handles, "preview": preview});
+    let deform = |preview: bool| {
+        let (status, body) = post(addr, "/api/deform", request(preview).to_string().as_bytes());
+        assert_eq!(status, 200, "{}", String::from_utf8_lossy(&body));
+        DeformReply::decode(&body).unwrap()
+    };
+    let full = deform(false);
+    // The drag path (the refinement alone, on the kept factorisation) seeds the same rotations.
+    let preview = deform(true);
+    assert_eq!(preview.info["preview"], true);
+    assert_eq!(preview.vertices, full.vertices);
+    let dir = temp_dir("serve-rotate");
+    let (mesh, file, out) = (dir.join("mesh.obj"), dir.join("handles.json"), dir.join("out.obj"));
+    std::fs::write(&mesh, golden_obj()).unwrap();
+    std::fs::write(&file, handles.to_string()).unwrap();
+    let model = model_path();
+    let run = nsdp_cli(&["deform", "--mesh", s(&mesh), "--handles", s(&file), "-o", s(&out)], s(&model));
+    assert!(run.status.success(), "{}", String::from_utf8_lossy(&run.stderr));
+    let (status, exported) = post(addr, "/api/export.obj", request(false).to_string().as_bytes());
+    assert_eq!(status, 200);
+    assert!(exported == std::fs::read(&out).unwrap(), "export.obj of a rotating handle differs from nsdp deform's");
+}
