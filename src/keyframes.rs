@@ -91,35 +91,39 @@ impl Keyframes {
         let turning: Vec<bool> =
             (0..mesh.vertices.len()).map(|v| resolved.iter().any(|r| r.rotation(v).is_some())).collect();
         let n = self.frame_count();
-        Ok((0..n)
-            .map(|i| {
-                let t = times[0] + i as f64 / self.fps;
-                // On a key (and clamped beyond the ends) a frame is that key, exactly.
-                let on_key = if t <= times[0] { Some(0) } else { times.iter().position(|&k| k == t) };
-                let on_key = on_key.or((t >= times[times.len() - 1]).then_some(times.len() - 1));
-                if let Some(k) = on_key {
-                    return resolved[k].clone();
+        let mut frames = Vec::with_capacity(n);
+        for i in 0..n {
+            let t = times[0] + i as f64 / self.fps;
+            // On a key (and clamped beyond the ends) a frame is that key, exactly.
+            let on_key = if t <= times[0] { Some(0) } else { times.iter().position(|&k| k == t) };
+            if let Some(k) = on_key.or((t >= times[times.len() - 1]).then_some(times.len() - 1)) {
+                frames.push(resolved[k].clone());
+                continue;
+            }
+            let mut frame = VertexHandles::translations(vec![None; mesh.vertices.len()]);
+            for (v, &turns) in turning.iter().enumerate() {
+                if resolved[0].targets[v].is_none() {
+                    continue;
                 }
-                let mut frame = VertexHandles::translations(vec![None; mesh.vertices.len()]);
-                for (v, &turns) in turning.iter().enumerate() {
-                    if resolved[0].targets[v].is_none() {
-                        continue;
+                let target = if turns {
+                    let (target, rotation) = turned(&times, &resolved, v, to_model.apply(mesh.vertices[v]), t);
+                    if let Some(r) = rotation {
+                        frame.rotations.resize(mesh.vertices.len(), None);
+                        frame.rotations[v] = Some(r);
                     }
-                    if turns {
-                        let (target, rotation) = turned(&times, &resolved, v, to_model.apply(mesh.vertices[v]), t);
-                        frame.targets[v] = Some(target);
-                        if let Some(r) = rotation {
-                            frame.rotations.resize(mesh.vertices.len(), None);
-                            frame.rotations[v] = Some(r);
-                        }
-                    } else {
-                        let points: Vec<Point3> = resolved.iter().map(|r| r.targets[v].unwrap_or_default()).collect();
-                        frame.targets[v] = Some(catmull_rom(&times, &points, t));
-                    }
+                    target
+                } else {
+                    let points: Vec<Point3> = resolved.iter().map(|r| r.targets[v].unwrap_or_default()).collect();
+                    catmull_rom(&times, &points, t)
+                };
+                if !target.iter().all(|c| c.is_finite()) {
+                    return Err(invalid(format!("frame {i}: the target of vertex {v} is not finite in model space")));
                 }
-                frame
-            })
-            .collect())
+                frame.targets[v] = Some(target);
+            }
+            frames.push(frame);
+        }
+        Ok(frames)
     }
 }
 
