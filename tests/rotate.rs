@@ -219,3 +219,37 @@ fn a_rotating_head_beats_translations_imitating_the_turn() {
         assert!(r.fnc > t.fnc && r.folded < t.folded, "{degrees}°");
     }
 }
+
+#[test]
+fn bad_rotations_exit_2_with_one_line_and_write_nothing() {
+    let dir = common::temp_dir("rotate-cli");
+    let out = dir.join("out.obj");
+    let mesh = example("fox_pose.obj");
+    for (rotate, says) in [
+        (serde_json::json!({ "axis": [0, 0, 0], "degrees": 30 }), "handles[0].rotate.axis: must not be zero"),
+        (
+            serde_json::json!({ "axis": [0, 0, 1], "degrees": "30" }),
+            "handles[0].rotate.degrees: must be a finite number",
+        ),
+        (serde_json::json!({ "axis": [0, 0, 1] }), "handles[0].rotate: missing key \"degrees\""),
+    ] {
+        let file = dir.join("h.json");
+        let doc = serde_json::json!({ "handles": [ { "region": "head", "rotate": rotate }, { "region": "feet" } ] });
+        std::fs::write(&file, doc.to_string()).unwrap();
+        let run = common::nsdp(&[
+            "deform",
+            "--mesh",
+            mesh.to_str().unwrap(),
+            "--handles",
+            file.to_str().unwrap(),
+            "-o",
+            out.to_str().unwrap(),
+            "--method",
+            "arap",
+        ]);
+        let stderr = String::from_utf8_lossy(&run.stderr);
+        assert_eq!(run.status.code(), Some(2), "{stderr}");
+        assert!(stderr.contains(says) && stderr.trim_end().lines().count() == 1, "{stderr}");
+        assert!(!out.exists());
+    }
+}
