@@ -5,8 +5,8 @@ pin three feet with the region presets, click the front-left foot (a moving hand
 input events (the page sees real pointer events), check that the handle and the mesh moved, that the drag
 showed previews and the page settled on a full update, save a screenshot, replay the page's handle file with `nsdp deform` (the page's OBJ and native-format exports must be
 the same bytes), switch the method, undo, pin the head by a click and remove it by Alt-click, open the mesh again with Open mesh…, orbit, pan and zoom,
-then turn the head in rotate mode (a drag around the pivot marker), move the pivot, replay the exported handle
-file (with its `rotate`) byte for byte and undo both.
+then, with the feet pinned, turn the head 60° about the up axis in rotate mode (a drag around the pivot
+marker), move the pivot, replay the exported handle file (with its `rotate`) byte for byte and undo both.
 
     python3 tools/web_smoke.py [--nsdp target/release/nsdp] [--mesh examples/fox_pose.obj] [--out F.png]
                                [--rotate-out G.png]
@@ -359,14 +359,14 @@ HANDLE_ERROR = """(() => {
 
 
 def check_rotate(page, args, scratch, deadline):
-    """Rotate mode on a fresh session: the head region a moving handle, the feet pinned; a drag around the pivot
-    marker turns the head (the group gains `rotate`, the server puts the head where the turn says), dragging the
+    """Rotate mode on a fresh session: the head region a moving handle, the feet pinned; a 60° drag around the
+    pivot marker turns the head about the up axis (the group gains `rotate`, the server puts the head where the turn says), dragging the
     marker moves the pivot and keeps the head in place, the exported handle file replays with `nsdp deform` byte
     for byte, and undo takes back the pivot move, then the turn."""
     for region, button in [("feet", "regionpin"), ("head", "regionmove")]:
         page.js(f"document.getElementById('region').value = '{region}'; document.getElementById('{button}').click()")
     settled(page, deadline)
-    page.js("document.getElementById('rotatemode').click()")
+    page.js("document.getElementById('rotatemode').click(); document.getElementById('turnaxis').value = 'up'")
     if page.js("document.getElementById('pivot').hidden"):
         raise RuntimeError("rotate mode shows no pivot for the selected handle")
     far = page.js(FIND_FAR.replace("REGION", "head"))
@@ -374,7 +374,7 @@ def check_rotate(page, args, scratch, deadline):
         raise RuntimeError(f"no visible head vertex away from the pivot: {far}")
     radius, start = far["d"], math.atan2(far["y"] - far["py"], far["x"] - far["px"])
     page.mouse("mousePressed", far["x"], far["y"], 1)
-    steps, sweep = 10, math.radians(40)
+    steps, sweep = 12, math.radians(60)
     for k in range(1, steps + 1):
         a = start - sweep * k / steps  # counter-clockwise on screen (y down)
         page.mouse("mouseMoved", far["px"] + radius * math.cos(a), far["py"] + radius * math.sin(a), 1)
@@ -382,8 +382,8 @@ def check_rotate(page, args, scratch, deadline):
     page.mouse("mouseReleased", far["px"] + radius * math.cos(start - sweep), far["py"] + radius * math.sin(start - sweep))
     settled(page, deadline)
     turn = page.js("nsdpEditor.state.groups[nsdpEditor.state.groups.length - 1].rotate")
-    if not turn or abs(turn["degrees"] - 40) > 1:
-        raise RuntimeError(f"a 40° drag around the pivot gave the rotation {turn}")
+    if not turn or abs(turn["degrees"] - 60) > 1 or turn["axis"][:2] != [0, 0] or abs(turn["axis"][2]) != 1:
+        raise RuntimeError(f"a 60° drag around the pivot about the up axis gave the rotation {turn}")
     error = page.js(HANDLE_ERROR)
     if not error < 1e-5:
         raise RuntimeError(f"the turned head is {error:.2e} diagonals from where the turn puts it")
@@ -477,7 +477,7 @@ def run(args, chromium):
         if moved_sum == source_sum:
             raise RuntimeError("the mesh did not change")
         print(f"web smoke: the foot rose by {lift:.4f} of a {diag:.3f} diagonal; status: {status!r}")
-        print(f"web smoke: the head turned {degrees:.2f}° in rotate mode; its handle file replayed byte for byte")
+        print(f"web smoke: the head turned {degrees:.2f}° about the up axis in rotate mode; its handle file replayed byte for byte")
         print(f"web smoke: screenshot {args.out}")
         print("1 passed, 0 failed")
     finally:

@@ -536,14 +536,16 @@ function onPointerMove(e) {
   draw();
 }
 
-// Rotate mode: the dragged group turns about the view axis through its shown pivot by the angle the pointer
-// swept around the pivot on screen (counter-clockwise on screen = counter-clockwise as seen), after the turn
-// it had when the drag began; pivot and offset stay.
+// Rotate mode: the dragged group turns through its shown pivot by the angle the pointer swept around the
+// pivot on screen (counter-clockwise on screen = counter-clockwise as seen), after the turn it had when the
+// drag began; pivot and offset stay. The axis is the view axis, or the mesh's up axis (pointing toward the
+// viewer's side, so the sense of the turn is the one seen).
 function turnGroup(x, y) {
   const g = state.groups[drag.group], start = drag.startRotate;
   const [px, py] = project(shownPivot(g));
   const swept = Math.atan2(drag.y - py, drag.x - px) - Math.atan2(y - py, x - px);
-  const view = V.scale(cameraFrame().forward, -1);
+  const toViewer = V.scale(cameraFrame().forward, -1), up = worldUp();
+  const view = $('turnaxis').value === 'up' ? V.scale(up, V.dot(up, toViewer) < 0 ? -1 : 1) : toViewer;
   const before = start ? Q.fromAxisDegrees(start.axis, start.degrees) : [1, 0, 0, 0];
   const turn = Q.toAxisDegrees(Q.mul(Q.fromAxisDegrees(view, swept * 180 / Math.PI), before), view);
   g.rotate = { axis: turn.axis, degrees: turn.degrees, pivot: start ? start.pivot.slice() : centroid(g) };
