@@ -80,9 +80,9 @@ impl<'a> Arap<'a> {
 
     /// [`Arap::solve`] with rotations seeded: `seeds` is empty or has one entry per input vertex, a unit
     /// quaternion (w, x, y, z) where the rotation R_i is known to be near (a rotating handle's, SPEC 5) and
-    /// `None` where it starts at the identity (copies of a welded node: the first copy's). Every rotation is
-    /// still fitted in every local step; the fit starts from its seed, so a large turn is found without
-    /// quarter-turn steps from the identity, in its own basin.
+    /// `None` where it starts at the identity (copies of a welded node: the first copy's; a seed that is not
+    /// a finite non-zero quaternion is ignored). Every rotation is still fitted in every local step; the fit
+    /// only starts from its seed instead of the identity (fewer Newton steps for a large turn).
     pub fn solve_with_rotations(
         &self,
         targets: &[Option<Point3>],
@@ -118,8 +118,9 @@ impl<'a> Arap<'a> {
         let mut rotations: Vec<Quat> = vec![[1.0, 0.0, 0.0, 0.0]; s.node_count()];
         let mut seeded = vec![false; if seeds.is_empty() { 0 } else { s.node_count() }];
         for (v, q) in seeds.iter().enumerate() {
-            if let (Some(q), false) = (q, seeded[s.node_of(v)]) {
-                (rotations[s.node_of(v)], seeded[s.node_of(v)]) = (normalized(*q), true);
+            let usable = q.filter(|q| q.iter().map(|c| c * c).sum::<f64>().is_normal());
+            if let (Some(q), false) = (usable, seeded[s.node_of(v)]) {
+                (rotations[s.node_of(v)], seeded[s.node_of(v)]) = (normalized(q), true);
             }
         }
         let mut rhs: Vec<Vec3> = vec![[0.0; 3]; unknowns.len()];
