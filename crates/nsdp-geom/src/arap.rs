@@ -13,7 +13,7 @@
 
 use rayon::prelude::*;
 
-use crate::laplacian::{sub, FreeSystem, Surface};
+use crate::laplacian::{energy_triangle, half_cotangent, sub, FreeSystem, Solver, Surface};
 use crate::{GeomError, Point3};
 
 type Vec3 = [f64; 3];
@@ -24,6 +24,43 @@ type Quat = [f64; 4];
 /// answer takes quarter-turn steps first).
 const ROTATION_STEPS: usize = 30;
 
+/// Which edges each rotation R_i is fitted to (SPEC 8's energy kind).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Energy {
+    /// The edges at i (its one-ring's spokes): Σ_i Σ_{j∈N(i)} w_ij ‖(x_i − x_j) − R_i (p_i − p_j)‖².
+    #[default]
+    Spokes,
+    /// The three edges of every face around i (spokes and rims, libigl's default for 3-D meshes):
+    /// ⅔ Σ_f Σ_{i∈f} Σ_{(j,k)∈f} c_jk ‖(x_j − x_k) − R_i (p_j − p_k)‖², c_jk the face's ½ cot facing the edge
+    /// (an edge whose weight was raised to the floor shares the floor among its faces). The ⅔ makes the
+    /// x-part the same Laplacian as the spokes energy, so λ means the same for both.
+    SpokesAndRims,
+}
+
+impl Energy {
+    /// The name in `nsdp.refine` metadata and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            Energy::Spokes => "spokes",
+            Energy::SpokesAndRims => "spokes-and-rims",
+        }
+    }
+
+    /// The energy of a [`Energy::name`].
+    pub fn from_name(name: &str) -> Option<Energy> {
+        [Energy::Spokes, Energy::SpokesAndRims].into_iter().find(|e| e.name() == name)
+    }
+}
+
+/// The choices of an ARAP problem besides its handles and λ.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ArapOptions {
+    /// The energy kind.
+    pub energy: Energy,
+    /// How the global step is solved.
+    pub solver: Solver,
+}
+
 /// A factorised ARAP problem: one welded surface, one set of handle vertices, one λ.
 pub struct Arap<'a> {
     surface: &'a Surface,
@@ -31,13 +68,25 @@ pub struct Arap<'a> {
     /// Per node: a handle (fixed at its target).
     handle: Vec<bool>,
     system: FreeSystem,
+    /// The spokes-and-rims energy's per-face weights (`None` for spokes).
+    rims: Option<Rims>,
 }
 
 impl<'a> Arap<'a> {
     /// Prefactors the global step for the vertices marked in `handles` (one entry per input vertex) and data
-    /// weight `lambda` ≥ 0. With λ = 0 only components that hold a handle move; with λ > 0 every node in a
-    /// face is solved for (the data term anchors it).
+    /// weight `lambda` ≥ 0, spokes energy. With λ = 0 only components that hold a handle move; with λ > 0
+    /// every node in a face is solved for (the data term anchors it).
     pub fn new(surface: &'a Surface, handles: &[bool], lambda: f64) -> Result<Arap<'a>, GeomError> {
+        Arap::with_options(surface, handles, lambda, ArapOptions::default())
+    }
+
+    /// [`Arap::new`] with another energy kind or solver.
+    pub fn with_options(
+        surface: &'a Surface,
+        handles: &[bool],
+        lambda: f64,
+        options: ArapOptions,
+    ) -> Result<Arap<'a>, GeomError> {
         if handles.len() != surface.vertex_count() {
             return Err(GeomError::Solver(format!(
                 "{} handle flags for a mesh of {} vertices",
@@ -48,18 +97,38 @@ impl<'a> Arap<'a> {
         if !(lambda >= 0.0 && lambda.is_finite()) {
             return Err(GeomError::Solver(format!("the data weight λ must be a finite number ≥ 0, not {lambda}")));
         }
+        if options.energy == Energy::SpokesAndRims && !surface.has_faces() {
+            return Err(GeomError::Solver("the spokes-and-rims energy needs a surface built with its faces".into()));
+        }
         let handle = surface.node_mask(handles);
         let anchored = surface.anchored_by(&handle);
         let unknown: Vec<bool> = (0..surface.node_count())
             .map(|i| !handle[i] && surface.in_face(i) && (lambda > 0.0 || anchored[i]))
             .collect();
-        let system = FreeSystem::new(surface, &unknown, lambda * surface.mean_diagonal()).map_err(GeomError::Solver)?;
-        Ok(Arap { surface, lambda, handle, system })
+        let system = FreeSystem::new(surface, &unknown, lambda * surface.mean_diagonal(), options.solver)
+            .map_err(GeomError::Solver)?;
+        let rims = (options.energy == Energy::SpokesAndRims).then(|| Rims::new(surface));
+        Ok(Arap { surface, lambda, handle, system, rims })
     }
 
     /// Number of nodes solved for in the global step.
     pub fn free_nodes(&self) -> usize {
         self.system.unknowns.len()
+    }
+
+    /// The energy kind.
+    pub fn energy(&self) -> Energy {
+        if self.rims.is_some() {
+            Energy::SpokesAndRims
+        } else {
+            Energy::Spokes
+        }
+    }
+
+    /// For a multilevel global step: the hierarchy's depth and the conjugate-gradient iterations of the solves
+    /// so far; `None` for a direct one.
+    pub fn multilevel_stats(&self) -> Option<(usize, usize)> {
+        self.system.multilevel_stats()
     }
 
     /// Runs `iterations` local/global steps and returns every input vertex's position.
@@ -74,6 +143,17 @@ impl<'a> Arap<'a> {
         data: Option<&[Point3]>,
         iterations: usize,
     ) -> Result<Vec<Point3>, GeomError> {
+        let (x, _) = self.solve_nodes(targets, data, iterations)?;
+        Ok(self.surface.to_vertices(&x))
+    }
+
+    /// [`Arap::solve`]'s node positions and the rotations of its last local step.
+    fn solve_nodes(
+        &self,
+        targets: &[Option<Point3>],
+        data: Option<&[Point3]>,
+        iterations: usize,
+    ) -> Result<(Vec<Vec3>, Vec<Quat>), GeomError> {
         let s = self.surface;
         let n = s.vertex_count();
         let marked: Vec<bool> = targets.iter().map(Option::is_some).collect();
@@ -86,8 +166,10 @@ impl<'a> Arap<'a> {
         if self.lambda > 0.0 && data.is_none() {
             return Err(GeomError::Solver("λ > 0 needs a prediction for the data term".into()));
         }
-        let y = data.map(|y| s.to_nodes(y));
-        let mut x = y.clone().unwrap_or_else(|| (0..s.node_count()).map(|i| s.rest(i)).collect());
+        // y as nodes is kept only for the data term (λ > 0): at a million nodes it is 24 MB.
+        let start = data.map(|y| s.to_nodes(y));
+        let y = if self.lambda > 0.0 { start.clone() } else { None };
+        let mut x = start.unwrap_or_else(|| (0..s.node_count()).map(|i| s.rest(i)).collect());
         for (i, t) in self.node_targets(targets).into_iter().enumerate() {
             if let Some(t) = t {
                 x[i] = t;
@@ -98,37 +180,86 @@ impl<'a> Arap<'a> {
         // Buffers kept across iterations, allocated once.
         let mut rotations: Vec<Quat> = vec![[1.0, 0.0, 0.0, 0.0]; s.node_count()];
         let mut rhs: Vec<Vec3> = vec![[0.0; 3]; unknowns.len()];
+        let mut solution: Vec<Vec3> = vec![[0.0; 3]; unknowns.len()];
         for _ in 0..iterations {
             rotations.par_iter_mut().enumerate().filter(|(i, _)| s.in_face(*i)).for_each(|(i, q)| {
-                *q = best_rotation(s, &x, i, *q);
+                let a = match &self.rims {
+                    None => spokes_covariance(s, &x, i),
+                    Some(rims) => rims.covariance(s, &x, i),
+                };
+                *q = closest_rotation(&a, *q);
             });
             rhs.par_iter_mut().zip(unknowns).for_each(|(b, &i)| {
                 *b = match &y {
                     Some(y) => y[i].map(|c| shift * c),
                     None => [0.0; 3],
                 };
-                let own = quaternion_matrix(rotations[i]);
-                for (j, w) in s.neighbours(i) {
-                    let j = j as usize;
-                    let e = sub(s.rest(i), s.rest(j));
-                    // R_j from its quaternion here rather than a stored matrix per node (72 MB at a million).
-                    let r = add(mul(&own, e), mul(&quaternion_matrix(rotations[j]), e));
-                    for c in 0..3 {
-                        b[c] += 0.5 * w * r[c];
-                    }
-                    if self.system.index[j] == usize::MAX {
+                let known = |j: usize| self.system.index[j] == u32::MAX;
+                match &self.rims {
+                    None => spokes_right_side(s, &rotations, &x, known, i, b),
+                    Some(rims) => {
+                        let rotated = rims.rotated_edges(s, &rotations, i);
                         for c in 0..3 {
-                            b[c] += w * x[j][c];
+                            b[c] += rotated[c];
+                        }
+                        for (j, w) in s.neighbours(i).filter(|&(j, _)| known(j as usize)) {
+                            for c in 0..3 {
+                                b[c] += w * x[j as usize][c];
+                            }
                         }
                     }
                 }
             });
-            self.system.solve(&mut rhs);
-            for (&i, v) in unknowns.iter().zip(&rhs) {
+            for (v, &i) in solution.iter_mut().zip(unknowns) {
+                *v = x[i];
+            }
+            self.system.solve(s, &mut rhs, &mut solution);
+            for (&i, v) in unknowns.iter().zip(&solution) {
                 x[i] = *v;
             }
         }
-        Ok(s.to_vertices(&x))
+        Ok((x, rotations))
+    }
+
+    /// The energy E(x, R) this solver minimises at node positions `x` and rotations `rotations` (one per
+    /// node): the edge sum of [`Energy`] plus the data term 2λd̄ Σ‖x_i − y_i‖² over the free nodes — twice
+    /// SPEC 8's written λ·d̄, since the spokes sum meets every edge from both ends and the global step solves
+    /// (L + λd̄ I) x = … for it.
+    #[cfg(test)]
+    fn total_energy(&self, x: &[Vec3], rotations: &[Quat], y: Option<&[Vec3]>) -> f64 {
+        let s = self.surface;
+        let residual = |r: &Mat3, a: usize, b: usize| {
+            let d = sub(sub(x[a], x[b]), mul(r, sub(s.rest(a), s.rest(b))));
+            d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
+        };
+        let mut e = 0.0;
+        match &self.rims {
+            None => {
+                for i in (0..s.node_count()).filter(|&i| s.in_face(i)) {
+                    let r = quaternion_matrix(rotations[i]);
+                    e += s.neighbours(i).map(|(j, w)| w * residual(&r, i, j as usize)).sum::<f64>();
+                }
+            }
+            Some(rims) => {
+                for (f, face) in s.faces().iter().enumerate() {
+                    for &i in face {
+                        let r = quaternion_matrix(rotations[i as usize]);
+                        for k in 0..3 {
+                            let (a, b) = (face[(k + 1) % 3] as usize, face[(k + 2) % 3] as usize);
+                            e += 2.0 / 3.0 * rims.weight[f][k] * residual(&r, a, b);
+                        }
+                    }
+                }
+            }
+        }
+        if let Some(y) = y {
+            let shift = self.lambda * s.mean_diagonal();
+            for &i in &self.system.unknowns {
+                let d = sub(x[i], y[i]);
+                e += 2.0 * shift * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+            }
+        }
+        e
     }
 
     fn node_targets(&self, targets: &[Option<Point3>]) -> Vec<Option<Vec3>> {
@@ -142,6 +273,160 @@ impl<'a> Arap<'a> {
             }
         }
         sum.into_iter().map(|e| e.map(|(p, k)| p.map(|c| c / k))).collect()
+    }
+}
+
+/// The spokes-and-rims energy's weights: every face's ½ cot facing each of its edges, and the faces around
+/// each node.
+struct Rims {
+    /// Per face of [`Surface::faces`]: the weight of the edge facing corner k, (k + 1, k + 2).
+    weight: Vec<[f64; 3]>,
+    /// Faces around each node, CSR: `around[start[i]..start[i + 1]]`, increasing.
+    start: Vec<u32>,
+    around: Vec<u32>,
+}
+
+impl Rims {
+    fn new(s: &Surface) -> Rims {
+        let faces = s.faces();
+        let rest = |f: &[u32; 3]| energy_triangle(&f.map(|i| s.rest(i as usize)), [0, 1, 2]);
+        // Each entry's unclamped sum, faces in order as the surface summed it, so that an edge whose weight
+        // differs from it (bitwise) is one the floor raised; that weight is shared by its faces.
+        let (mut raw, mut count) = (vec![0.0f64; s.entries()], vec![0u32; s.entries()]);
+        let mut weight: Vec<[f64; 3]> = Vec::with_capacity(faces.len());
+        let entries = |f: &[u32; 3], k: usize| {
+            let (a, b) = (f[(k + 1) % 3], f[(k + 2) % 3]);
+            (s.entry(a as usize, b).expect("face edge"), s.entry(b as usize, a).expect("face edge"))
+        };
+        for f in faces {
+            let (x, double_area) = rest(f).expect("the surface keeps faces that carry energy");
+            let half = [0, 1, 2].map(|k| half_cotangent(&x, double_area, k));
+            for (k, h) in half.iter().enumerate() {
+                let (ab, ba) = entries(f, k);
+                for e in [ab, ba] {
+                    raw[e] += h;
+                    count[e] += 1;
+                }
+            }
+            weight.push(half);
+        }
+        for (f, w) in faces.iter().zip(&mut weight) {
+            for (k, w) in w.iter_mut().enumerate() {
+                let (ab, _) = entries(f, k);
+                if s.weight_at(ab).to_bits() != raw[ab].to_bits() {
+                    *w = s.weight_at(ab) / count[ab] as f64;
+                }
+            }
+        }
+        drop((raw, count));
+        let mut start = vec![0u32; s.node_count() + 1];
+        for f in faces {
+            for &v in f {
+                start[v as usize + 1] += 1;
+            }
+        }
+        for i in 0..s.node_count() {
+            start[i + 1] += start[i];
+        }
+        let mut around = vec![0u32; start[s.node_count()] as usize];
+        let mut fill = start.clone();
+        for (face, f) in faces.iter().enumerate() {
+            for &v in f {
+                around[fill[v as usize] as usize] = face as u32;
+                fill[v as usize] += 1;
+            }
+        }
+        Rims { weight, start, around }
+    }
+
+    fn faces_around(&self, i: usize) -> &[u32] {
+        &self.around[self.start[i] as usize..self.start[i + 1] as usize]
+    }
+
+    /// A_i = Σ_{f∋i} Σ_{(a,b)∈f} c_ab (x_a − x_b)(p_a − p_b)ᵀ.
+    fn covariance(&self, s: &Surface, x: &[Vec3], i: usize) -> Mat3 {
+        let mut a = [[0.0f64; 3]; 3];
+        for &f in self.faces_around(i) {
+            let face = s.faces()[f as usize];
+            for k in 0..3 {
+                let (p, q) = (face[(k + 1) % 3] as usize, face[(k + 2) % 3] as usize);
+                accumulate(&mut a, self.weight[f as usize][k], sub(x[p], x[q]), sub(s.rest(p), s.rest(q)));
+            }
+        }
+        a
+    }
+
+    /// The rotations' part of the global step's right-hand side at node i: Σ_{f∋i} Σ_{j∈f} ⅓ c_ij
+    /// (R_a + R_b + R_c)(p_i − p_j), the face's three rotations.
+    fn rotated_edges(&self, s: &Surface, rotations: &[Quat], i: usize) -> Vec3 {
+        let mut b = [0.0; 3];
+        for &f in self.faces_around(i) {
+            let face = s.faces()[f as usize];
+            let r = face.map(|v| quaternion_matrix(rotations[v as usize]));
+            for k in 0..3 {
+                let (p, q) = (face[(k + 1) % 3] as usize, face[(k + 2) % 3] as usize);
+                let other = if p == i {
+                    q
+                } else if q == i {
+                    p
+                } else {
+                    continue;
+                };
+                let e = sub(s.rest(i), s.rest(other));
+                let turned = add(add(mul(&r[0], e), mul(&r[1], e)), mul(&r[2], e));
+                let c = self.weight[f as usize][k] / 3.0;
+                for d in 0..3 {
+                    b[d] += c * turned[d];
+                }
+            }
+        }
+        b
+    }
+}
+
+/// A_i = Σ_j w_ij (x_i − x_j)(p_i − p_j)ᵀ of the spokes energy.
+fn spokes_covariance(s: &Surface, x: &[Vec3], i: usize) -> Mat3 {
+    let (pi, xi) = (s.rest(i), x[i]);
+    let mut a = [[0.0f64; 3]; 3];
+    for (j, w) in s.neighbours(i) {
+        accumulate(&mut a, w, sub(xi, x[j as usize]), sub(pi, s.rest(j as usize)));
+    }
+    a
+}
+
+/// Adds the spokes energy's right-hand side at node i to `b`: Σ_j ½ w_ij (R_i + R_j)(p_i − p_j), and
+/// w_ij x_j for the `known` neighbours.
+fn spokes_right_side(
+    s: &Surface,
+    rotations: &[Quat],
+    x: &[Vec3],
+    known: impl Fn(usize) -> bool,
+    i: usize,
+    b: &mut Vec3,
+) {
+    let own = quaternion_matrix(rotations[i]);
+    for (j, w) in s.neighbours(i) {
+        let j = j as usize;
+        let e = sub(s.rest(i), s.rest(j));
+        // R_j from its quaternion here rather than a stored matrix per node (72 MB at a million).
+        let r = add(mul(&own, e), mul(&quaternion_matrix(rotations[j]), e));
+        for c in 0..3 {
+            b[c] += 0.5 * w * r[c];
+        }
+        if known(j) {
+            for c in 0..3 {
+                b[c] += w * x[j][c];
+            }
+        }
+    }
+}
+
+/// a += w · u vᵀ.
+fn accumulate(a: &mut Mat3, w: f64, u: Vec3, v: Vec3) {
+    for r in 0..3 {
+        for c in 0..3 {
+            a[r][c] += w * u[r] * v[c];
+        }
     }
 }
 
@@ -165,7 +450,7 @@ pub fn harmonic_deform(surface: &Surface, targets: &[Option<Point3>]) -> Result<
         .map(|&i| {
             let mut b = [0.0; 3];
             for (j, w) in surface.neighbours(i) {
-                if system.index[j as usize] == usize::MAX {
+                if system.index[j as usize] == u32::MAX {
                     for c in 0..3 {
                         b[c] += w * displacement[j as usize][c];
                     }
@@ -174,27 +459,13 @@ pub fn harmonic_deform(surface: &Surface, targets: &[Option<Point3>]) -> Result<
             b
         })
         .collect();
-    system.solve(&mut rhs);
+    let mut d = vec![[0.0; 3]; rhs.len()];
+    system.solve(surface, &mut rhs, &mut d);
     let mut x: Vec<Vec3> = (0..surface.node_count()).map(|i| add(surface.rest(i), displacement[i])).collect();
-    for (&i, d) in system.unknowns.iter().zip(rhs) {
+    for (&i, d) in system.unknowns.iter().zip(d) {
         x[i] = add(surface.rest(i), d);
     }
     Ok(surface.to_vertices(&x))
-}
-
-/// The rotation R_i minimising Σ_j w_ij ‖(x_i − x_j) − R (p_i − p_j)‖², from the start `q`.
-fn best_rotation(s: &Surface, x: &[Vec3], i: usize, q: Quat) -> Quat {
-    let (pi, xi) = (s.rest(i), x[i]);
-    let mut a = [[0.0f64; 3]; 3]; // Σ w b aᵀ, b = current edge, a = rest edge
-    for (j, w) in s.neighbours(i) {
-        let (e, b) = (sub(pi, s.rest(j as usize)), sub(xi, x[j as usize]));
-        for r in 0..3 {
-            for c in 0..3 {
-                a[r][c] += w * b[r] * e[c];
-            }
-        }
-    }
-    closest_rotation(&a, q)
 }
 
 /// argmax over rotations R of tr(Rᵀ A), by rotating `q` by ω until ω vanishes. With M = A Rᵀ, the gradient
@@ -434,5 +705,91 @@ mod tests {
         let arap = Arap::new(&s, &mask, 0.0).unwrap();
         let out = arap.solve(&targets, None, 300).unwrap();
         assert!(max_distance(&out, &rigid) < 1e-5, "{}", max_distance(&out, &rigid));
+    }
+
+    /// One equilateral triangle of side 1 (every ½ cot is c = 1/(2√3)), stretched to twice its size, R_0 a half
+    /// turn about x and R_1 = R_2 = I. Per edge e, ‖2e − R e‖² is 1 for R = I; under R_0 it is 1 for e = p₁ − p₀
+    /// (on the axis) and 7 for the two others. Spokes: c·(1 + 7) at node 0 and c·(1 + 1) at nodes 1 and 2, 12c.
+    /// Spokes and rims: ⅔c·(1 + 7 + 7) at node 0 and ⅔c·3 at each other node, 14c.
+    #[test]
+    fn energies_match_a_hand_computed_value() {
+        let h = 3f32.sqrt() / 2.0;
+        let mesh = Mesh { vertices: vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, h, 0.0]], faces: vec![[0, 1, 2]] };
+        let s = Surface::with_faces(&mesh);
+        let x: Vec<Vec3> = (0..3).map(|i| s.rest(i).map(|c| 2.0 * c)).collect();
+        let rotations = [[0.0, 1.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]];
+        let c = 1.0 / (2.0 * 3f64.sqrt());
+        for (energy, want) in [(Energy::Spokes, 12.0 * c), (Energy::SpokesAndRims, 14.0 * c)] {
+            let options = ArapOptions { energy, ..ArapOptions::default() };
+            let arap = Arap::with_options(&s, &[false; 3], 0.0, options).unwrap();
+            let e = arap.total_energy(&x, &rotations, None);
+            assert!((e - want).abs() < 1e-6 * want, "{energy:?}: {e} vs {want}");
+        }
+        // Without its faces the surface cannot serve the spokes-and-rims energy.
+        let options = ArapOptions { energy: Energy::SpokesAndRims, ..ArapOptions::default() };
+        assert!(Arap::with_options(&Surface::new(&mesh), &[false; 3], 0.0, options).is_err());
+    }
+
+    /// Each local step (rotations for fixed x) and each global step (x for fixed rotations) lowers E, so E
+    /// after every iteration is no higher than after the one before: for both energies, both solvers, with and
+    /// without the data term. A right-hand side that did not belong to the energy would break this.
+    #[test]
+    fn every_iteration_lowers_the_energy() {
+        let mesh = blob();
+        let s = Surface::with_faces(&mesh);
+        let (r, shift) = (rotation([0.3, 1.0, -0.2], 0.9), [0.5, -0.2, 1.0]);
+        let mask: Vec<bool> = (0..mesh.vertices.len()).map(|i| i % 9 == 0).collect();
+        // A non-rigid target: the handles rotated and pushed outward by a varying amount.
+        let targets: Vec<Option<Point3>> = mesh
+            .vertices
+            .iter()
+            .enumerate()
+            .map(|(i, &p)| mask[i].then(|| apply(&r, shift, p.map(|c| c * (1.0 + 0.3 * (i % 4) as f32)))))
+            .collect();
+        let y: Vec<Point3> = mesh.vertices.iter().map(|&p| apply(&r, shift, p)).collect();
+        for energy in [Energy::Spokes, Energy::SpokesAndRims] {
+            for solver in [Solver::Direct, Solver::Multilevel] {
+                for lambda in [0.0, 0.05] {
+                    let arap = Arap::with_options(&s, &mask, lambda, ArapOptions { energy, solver }).unwrap();
+                    let data = (lambda > 0.0).then_some(&y[..]);
+                    let yn = data.map(|y| s.to_nodes(y));
+                    let mut last = f64::INFINITY;
+                    for k in 1..=8 {
+                        let (x, q) = arap.solve_nodes(&targets, data, k).unwrap();
+                        let e = arap.total_energy(&x, &q, yn.as_deref());
+                        assert!(
+                            e <= last * (1.0 + 1e-9),
+                            "{energy:?} {solver:?} λ {lambda}, iteration {k}: {e} > {last}"
+                        );
+                        last = e;
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn spokes_and_rims_converges_to_the_rigid_motion_and_solvers_agree() {
+        let mesh = blob();
+        let s = Surface::with_faces(&mesh);
+        let (r, shift) = (rotation([0.3, 1.0, -0.2], 0.6), [0.5, -0.2, 1.0]);
+        let rigid: Vec<Point3> = mesh.vertices.iter().map(|&p| apply(&r, shift, p)).collect();
+        let mask: Vec<bool> = (0..mesh.vertices.len()).map(|i| i % 5 == 0).collect();
+        let targets: Vec<Option<Point3>> = rigid.iter().zip(&mask).map(|(p, &m)| m.then_some(*p)).collect();
+        let mut outputs = Vec::new();
+        for solver in [Solver::Direct, Solver::Multilevel] {
+            let options = ArapOptions { energy: Energy::SpokesAndRims, solver };
+            let arap = Arap::with_options(&s, &mask, 0.0, options).unwrap();
+            let out = arap.solve(&targets, None, 300).unwrap();
+            // The multilevel solve stops at a relative residual of 1e-6, so its fixed point is that close (2e-5
+            // on this blob of size 3), not exact.
+            let tolerance = if solver == Solver::Direct { 1e-5 } else { 1e-4 };
+            assert!(max_distance(&out, &rigid) < tolerance, "{solver:?}: {}", max_distance(&out, &rigid));
+            assert_eq!(arap.multilevel_stats().is_some(), solver == Solver::Multilevel);
+            outputs.push(arap.solve(&targets, None, 10).unwrap());
+        }
+        // Ten iterations from the rest pose: the multilevel solve (relative residual 1e-6) stays with the
+        // exact one.
+        assert!(max_distance(&outputs[0], &outputs[1]) < 1e-4, "{}", max_distance(&outputs[0], &outputs[1]));
     }
 }

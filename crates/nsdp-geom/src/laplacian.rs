@@ -16,6 +16,8 @@ use faer::{Mat, Side};
 use crate::mesh::{dot, norm, triangle_cross};
 use crate::{Mesh, Point3};
 
+mod multilevel;
+
 /// Lower bound of an edge weight, relative to the mean edge weight of the mesh (SPEC 8's ε).
 pub const WEIGHT_FLOOR: f64 = 1e-3;
 
@@ -28,13 +30,17 @@ const DEGENERATE: f64 = 1e-7;
 pub struct Surface {
     /// Node of every input vertex.
     node_of: Vec<u32>,
-    /// Rest position of every node (the position its vertices share), f64.
-    rest: Vec<[f64; 3]>,
+    /// Rest position of every node (the position its vertices share; f32 as read, used as f64).
+    rest: Vec<Point3>,
     /// Neighbours of each node and their weights, CSR: `neighbour[start[i]..start[i + 1]]` (sorted by node)
     /// and `weight[..]` the same range.
     start: Vec<usize>,
     neighbour: Vec<u32>,
     weight: Vec<f64>,
+    /// The faces that carry energy, as nodes, in input order (the spokes-and-rims energy sums over them); only
+    /// kept by [`Surface::with_faces`] (24 MB at two million faces).
+    faces: Vec<[u32; 3]>,
+    keeps_faces: bool,
     /// Connected component of each node (through non-degenerate faces); isolated nodes have their own.
     component: Vec<u32>,
     /// Mean of the weighted Laplacian's diagonal over the nodes that lie in a face (SPEC 8's d̄).
@@ -51,6 +57,20 @@ impl Surface {
     /// the same order from both ends and the matrix is exactly symmetric; no per-edge map or per-node list is
     /// held (a million-vertex mesh: ~50 MB of transient incidence instead of ~400 MB).
     pub fn new(mesh: &Mesh) -> Surface {
+        Surface::build(mesh, false)
+    }
+
+    /// [`Surface::new`] that also keeps the faces, as the spokes-and-rims energy needs.
+    pub fn with_faces(mesh: &Mesh) -> Surface {
+        Surface::build(mesh, true)
+    }
+
+    /// Whether the faces are kept ([`Surface::with_faces`]).
+    pub fn has_faces(&self) -> bool {
+        self.keeps_faces
+    }
+
+    fn build(mesh: &Mesh, keep_faces: bool) -> Surface {
         let (node_of, rest) = weld(&mesh.vertices);
         let n = rest.len();
         let nodes = |f: &[u32; 3]| f.map(|i| node_of[i as usize]);
@@ -74,6 +94,10 @@ impl Surface {
                 fill[v as usize] += 1;
             }
         }
+        let faces: Vec<[u32; 3]> = match keep_faces {
+            true => mesh.faces.iter().zip(&keep).filter(|(_, &k)| k).map(|(f, _)| nodes(f)).collect(),
+            false => Vec::new(),
+        };
         drop((fill, keep));
         // Rows: ½ cot of the corner facing each edge (i, j), summed over the faces around i in face order.
         let mut start = Vec::with_capacity(n + 1);
@@ -96,10 +120,10 @@ impl Surface {
                     } else {
                         continue;
                     };
-                    let cot = dot(sub(x[(k + 1) % 3], x[k]), sub(x[(k + 2) % 3], x[k])) / double_area;
+                    let half = half_cotangent(&x, double_area, k);
                     match row.iter_mut().find(|(j, _)| *j == other) {
-                        Some((_, w)) => *w += 0.5 * cot,
-                        None => row.push((other, 0.0 + 0.5 * cot)),
+                        Some((_, w)) => *w += half,
+                        None => row.push((other, 0.0 + half)),
                     }
                 }
             }
@@ -133,7 +157,20 @@ impl Surface {
         let diagonals: Vec<f64> =
             (0..n).map(|i| weight[start[i]..start[i + 1]].iter().sum::<f64>()).filter(|&d| d > 0.0).collect();
         let mean_diagonal = diagonals.iter().sum::<f64>() / diagonals.len().max(1) as f64;
-        Surface { node_of, rest, start, neighbour, weight, component, mean_diagonal, clamped, degenerate }
+        let rest = rest.iter().map(|&p| p32(p)).collect();
+        Surface {
+            node_of,
+            rest,
+            start,
+            neighbour,
+            weight,
+            faces,
+            keeps_faces: keep_faces,
+            component,
+            mean_diagonal,
+            clamped,
+            degenerate,
+        }
     }
 
     /// Number of input vertices.
@@ -168,13 +205,36 @@ impl Surface {
 
     /// The rest position of node `i`.
     pub(crate) fn rest(&self, i: usize) -> [f64; 3] {
-        self.rest[i]
+        self.rest[i].map(f64::from)
     }
 
     /// Neighbours of node `i` and their weights, sorted by node.
     pub(crate) fn neighbours(&self, i: usize) -> impl Iterator<Item = (u32, f64)> + '_ {
         let range = self.start[i]..self.start[i + 1];
         self.neighbour[range.clone()].iter().copied().zip(self.weight[range].iter().copied())
+    }
+
+    /// Where edge (i, j) is among the neighbour entries (`None` when they are not neighbours): an index below
+    /// [`Surface::entries`], for [`Surface::weight_at`] and per-entry tables.
+    pub(crate) fn entry(&self, i: usize, j: u32) -> Option<usize> {
+        let range = self.start[i]..self.start[i + 1];
+        Some(range.start + self.neighbour[range].binary_search(&j).ok()?)
+    }
+
+    /// Number of neighbour entries (each edge twice).
+    pub(crate) fn entries(&self) -> usize {
+        self.neighbour.len()
+    }
+
+    /// The weight of neighbour entry `k`.
+    pub(crate) fn weight_at(&self, k: usize) -> f64 {
+        self.weight[k]
+    }
+
+    /// The faces that carry energy (no degenerate one), as node triples in input order; empty unless built by
+    /// [`Surface::with_faces`].
+    pub(crate) fn faces(&self) -> &[[u32; 3]] {
+        &self.faces
     }
 
     /// Whether node `i` lies in a non-degenerate face.
@@ -225,76 +285,173 @@ impl Surface {
     }
 }
 
-/// `L_ff + shift·I` over the `unknown` nodes, Cholesky-factorised once (SPEC 8's global step), with the
-/// couplings to the known nodes that move to the right-hand side.
+/// How the global step's system is solved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Solver {
+    /// [`Solver::Direct`] up to [`MULTILEVEL_ABOVE`] free nodes, [`Solver::Multilevel`] above.
+    #[default]
+    Auto,
+    /// A sparse Cholesky factorisation, exact (its fill grows faster than the node count).
+    Direct,
+    /// Conjugate gradients preconditioned by an aggregation multigrid V-cycle, from the last iterate, to a
+    /// relative residual of 1e-9: memory in proportion to the node count.
+    Multilevel,
+}
+
+/// Above this many free nodes [`Solver::Auto`] solves by [`Solver::Multilevel`] (a factor of ~150 MB here).
+pub const MULTILEVEL_ABOVE: usize = 250_000;
+
+/// `L_ff + shift·I` over the `unknown` nodes (SPEC 8's global step), factorised or with its multilevel
+/// hierarchy, built once, with the couplings to the known nodes that move to the right-hand side.
 pub(crate) struct FreeSystem {
     /// Node of each unknown, in increasing node order.
     pub unknowns: Vec<usize>,
-    /// Unknown index of each node (`usize::MAX` for known nodes).
-    pub index: Vec<usize>,
-    llt: Option<Llt<u32, f64>>,
+    /// Unknown index of each node (`u32::MAX` for known nodes).
+    pub index: Vec<u32>,
+    method: Method,
+}
+
+enum Method {
+    /// No unknowns.
+    Empty,
+    Direct(Llt<u32, f64>),
+    /// The hierarchy below the finest level, and the shift (the finest level is read from the surface).
+    Multilevel(multilevel::Multilevel, f64),
+}
+
+/// The finest level of the multilevel solve: `L_ff + shift·I` read from the surface (its diagonal summed as
+/// the rows are read: no array of its own).
+struct Fine<'a> {
+    surface: &'a Surface,
+    unknowns: &'a [usize],
+    index: &'a [u32],
+    shift: f64,
+}
+
+impl multilevel::Rows for Fine<'_> {
+    fn len(&self) -> usize {
+        self.unknowns.len()
+    }
+
+    fn row(&self, i: usize, mut f: impl FnMut(usize, f64)) -> f64 {
+        let mut diagonal = self.shift;
+        for (j, w) in self.surface.neighbours(self.unknowns[i]) {
+            diagonal += w;
+            let k = self.index[j as usize];
+            if k != u32::MAX {
+                f(k as usize, -w);
+            }
+        }
+        diagonal
+    }
 }
 
 impl FreeSystem {
-    /// Factorises the system for the nodes where `unknown` is true. Every unknown must lie in a face and, when
+    /// Prepares the system for the nodes where `unknown` is true. Every unknown must lie in a face and, when
     /// `shift` is 0, in a component that holds a known node (otherwise the matrix is singular).
-    pub fn new(surface: &Surface, unknown: &[bool], shift: f64) -> Result<FreeSystem, String> {
+    pub fn new(surface: &Surface, unknown: &[bool], shift: f64, solver: Solver) -> Result<FreeSystem, String> {
         let unknowns: Vec<usize> = (0..surface.node_count()).filter(|&i| unknown[i]).collect();
-        let mut index = vec![usize::MAX; surface.node_count()];
-        for (k, &i) in unknowns.iter().enumerate() {
-            index[i] = k;
-        }
-        if unknowns.is_empty() {
-            return Ok(FreeSystem { unknowns, index, llt: None });
-        }
-        // The lower triangle, column by column: the diagonal, then the unknown neighbours below it (rows sorted,
-        // as the neighbours are). 32-bit indices: half the index memory of the factor's structure.
         let too_large = || format!("the Laplacian of {} free nodes is too large to factorise", unknowns.len());
-        let mut col_ptr: Vec<u32> = Vec::with_capacity(unknowns.len() + 1);
-        let mut row_idx: Vec<u32> = Vec::new();
-        let mut values: Vec<f64> = Vec::new();
-        col_ptr.push(0);
-        for (k, &i) in unknowns.iter().enumerate() {
-            let diagonal = surface.neighbours(i).fold(shift, |d, (_, w)| d + w);
-            row_idx.push(u32::try_from(k).map_err(|_| too_large())?);
-            values.push(diagonal);
-            for (j, w) in surface.neighbours(i) {
-                let row = index[j as usize];
-                if row != usize::MAX && row > k {
-                    row_idx.push(row as u32);
-                    values.push(-w);
-                }
-            }
-            col_ptr.push(u32::try_from(row_idx.len()).map_err(|_| too_large())?);
+        if unknowns.len() >= u32::MAX as usize {
+            return Err(too_large());
         }
-        let m = unknowns.len();
-        let matrix = SparseColMat::new(SymbolicSparseColMat::new_checked(m, m, col_ptr, None, row_idx), values);
-        let symbolic = SymbolicLlt::try_new(matrix.symbolic(), Side::Lower)
-            .map_err(|e| format!("analysing the Laplacian: {e:?}"))?;
-        let llt = Llt::try_new_with_symbolic(symbolic, matrix.as_ref(), Side::Lower)
-            .map_err(|e| format!("factorising the Laplacian (not positive definite): {e:?}"))?;
-        Ok(FreeSystem { unknowns, index, llt: Some(llt) })
+        let mut index = vec![u32::MAX; surface.node_count()];
+        for (k, &i) in unknowns.iter().enumerate() {
+            index[i] = k as u32;
+        }
+        let multilevel = match solver {
+            Solver::Auto => unknowns.len() > MULTILEVEL_ABOVE,
+            Solver::Direct => false,
+            Solver::Multilevel => true,
+        };
+        let method = if unknowns.is_empty() {
+            Method::Empty
+        } else if multilevel {
+            let hierarchy = multilevel::Multilevel::new(&Fine { surface, unknowns: &unknowns, index: &index, shift })?;
+            Method::Multilevel(hierarchy, shift)
+        } else {
+            Method::Direct(factorize(surface, &unknowns, &index, shift).map_err(|e| e.unwrap_or_else(too_large))?)
+        };
+        Ok(FreeSystem { unknowns, index, method })
     }
 
-    /// Solves for the unknowns in place: `rhs` holds one row per unknown on entry, the solution on return.
-    pub fn solve(&self, rhs: &mut [[f64; 3]]) {
-        let Some(llt) = &self.llt else { return };
-        let mut b = Mat::<f64>::from_fn(rhs.len(), 3, |r, c| rhs[r][c]);
-        llt.solve_in_place(b.as_mut());
-        for (r, row) in rhs.iter_mut().enumerate() {
-            *row = [b[(r, 0)], b[(r, 1)], b[(r, 2)]];
+    /// Solves for the unknowns of `surface` (the one this system was built on): `rhs` one row per unknown
+    /// (overwritten), `x` the start on entry (the multilevel solve iterates from it; the direct one does not
+    /// need it), the solution on return.
+    pub fn solve(&self, surface: &Surface, rhs: &mut [[f64; 3]], x: &mut [[f64; 3]]) {
+        match &self.method {
+            Method::Empty => {}
+            Method::Direct(llt) => {
+                let mut b = Mat::<f64>::from_fn(rhs.len(), 3, |r, c| rhs[r][c]);
+                llt.solve_in_place(b.as_mut());
+                for (r, row) in x.iter_mut().enumerate() {
+                    *row = [b[(r, 0)], b[(r, 1)], b[(r, 2)]];
+                }
+            }
+            Method::Multilevel(m, shift) => {
+                m.solve(&Fine { surface, unknowns: &self.unknowns, index: &self.index, shift: *shift }, rhs, x)
+            }
         }
     }
+
+    /// The multilevel hierarchy's depth and the conjugate-gradient iterations run so far (`None` for a
+    /// direct solve).
+    pub fn multilevel_stats(&self) -> Option<(usize, usize)> {
+        match &self.method {
+            Method::Multilevel(m, _) => Some((m.depth(), m.iterations())),
+            _ => None,
+        }
+    }
+}
+
+/// The Cholesky factor of `L_ff + shift·I`; `Err(None)` when an index does not fit in 32 bits.
+fn factorize(
+    surface: &Surface,
+    unknowns: &[usize],
+    index: &[u32],
+    shift: f64,
+) -> Result<Llt<u32, f64>, Option<String>> {
+    // The lower triangle, column by column: the diagonal, then the unknown neighbours below it (rows sorted,
+    // as the neighbours are). 32-bit indices: half the index memory of the factor's structure.
+    let mut col_ptr: Vec<u32> = Vec::with_capacity(unknowns.len() + 1);
+    let mut row_idx: Vec<u32> = Vec::new();
+    let mut values: Vec<f64> = Vec::new();
+    col_ptr.push(0);
+    for (k, &i) in unknowns.iter().enumerate() {
+        let diagonal = surface.neighbours(i).fold(shift, |d, (_, w)| d + w);
+        row_idx.push(k as u32);
+        values.push(diagonal);
+        for (j, w) in surface.neighbours(i) {
+            let row = index[j as usize];
+            if row != u32::MAX && row as usize > k {
+                row_idx.push(row);
+                values.push(-w);
+            }
+        }
+        col_ptr.push(u32::try_from(row_idx.len()).map_err(|_| None)?);
+    }
+    let m = unknowns.len();
+    let matrix = SparseColMat::new(SymbolicSparseColMat::new_checked(m, m, col_ptr, None, row_idx), values);
+    let symbolic = SymbolicLlt::try_new(matrix.symbolic(), Side::Lower)
+        .map_err(|e| Some(format!("analysing the Laplacian: {e:?}")))?;
+    Llt::try_new_with_symbolic(symbolic, matrix.as_ref(), Side::Lower)
+        .map_err(|e| Some(format!("factorising the Laplacian (not positive definite): {e:?}")))
 }
 
 /// The rest positions of a face's nodes and its doubled area, or `None` for a face that carries no energy
 /// (a repeated node, or an area below [`DEGENERATE`] of its edges' scale).
-fn energy_triangle(rest: &[[f64; 3]], v: [u32; 3]) -> Option<([[f64; 3]; 3], f64)> {
+pub(crate) fn energy_triangle(rest: &[[f64; 3]], v: [u32; 3]) -> Option<([[f64; 3]; 3], f64)> {
     let x = v.map(|i| rest[i as usize]);
     let double_area = norm(triangle_cross(p32(x[0]), p32(x[1]), p32(x[2])));
     let scale = dot(sub(x[1], x[0]), sub(x[1], x[0])) + dot(sub(x[2], x[0]), sub(x[2], x[0]));
     let repeated = v[0] == v[1] || v[1] == v[2] || v[0] == v[2];
     (!(repeated || double_area.is_nan() || double_area <= DEGENERATE * scale)).then_some((x, double_area))
+}
+
+/// ½ cot of corner `k` of a face with rest positions `x` and doubled area `double_area`: its share of the
+/// weight of the edge facing it (k + 1, k + 2).
+pub(crate) fn half_cotangent(x: &[[f64; 3]; 3], double_area: f64, k: usize) -> f64 {
+    0.5 * (dot(sub(x[(k + 1) % 3], x[k]), sub(x[(k + 2) % 3], x[k])) / double_area)
 }
 
 /// One node per distinct position (bitwise, with −0 = +0), numbered in order of first appearance.
@@ -401,7 +558,8 @@ mod tests {
         let s = Surface::new(&mesh);
         let mut expected: HashMap<(u32, u32), f64> = HashMap::new();
         for f in &mesh.faces {
-            let (x, double_area) = energy_triangle(&s.rest, *f).unwrap();
+            let rest: Vec<[f64; 3]> = (0..s.node_count()).map(|i| s.rest(i)).collect();
+            let (x, double_area) = energy_triangle(&rest, *f).unwrap();
             for k in 0..3 {
                 let (a, b) = (f[(k + 1) % 3], f[(k + 2) % 3]);
                 let cot = dot(sub(x[(k + 1) % 3], x[k]), sub(x[(k + 2) % 3], x[k])) / double_area;

@@ -17,7 +17,7 @@ mod rng;
 mod sampling;
 mod weld;
 
-pub use arap::{harmonic_deform, Arap};
+pub use arap::{harmonic_deform, Arap, ArapOptions, Energy};
 pub use error::GeomError;
 pub use formats::{
     carry_normals, encode_plain, grouped_normals, parse_mesh, read_mesh, vertex_normal_groups, write_atomic,
@@ -25,7 +25,7 @@ pub use formats::{
 };
 pub use fps::{farthest_point_order, farthest_point_sampling};
 pub use knn::{knn, knn_with, KnnIndex, KnnMethod, BRUTE_FORCE_MAX_REFERENCE};
-pub use laplacian::{Surface, WEIGHT_FLOOR};
+pub use laplacian::{Solver, Surface, MULTILEVEL_ABOVE, WEIGHT_FLOOR};
 pub use mesh::{bounding_box, write_obj, Mesh};
 pub use metrics::{metrics, Metrics, CD_SAMPLES};
 pub use normalize::{model_space, surface_moments, Similarity, UpAxis, MODEL_SPACE_EXTENT};
