@@ -28,7 +28,7 @@ fn refine(c: &mut Criterion) {
     let handles = HandleFile::read(&root.join("examples/lift_front_left_foot.json")).expect("example handles");
     let deformer = Deformer::new(nsdp::load_model(None).expect("the embedded model (models/default.safetensors)"));
     let refine = Refine::of_model(deformer.model()).expect("nsdp.refine");
-    let Refine::Arap { lambda, iterations } = refine else { panic!("the default model refines with ARAP") };
+    let Refine::Arap { lambda, iterations, .. } = refine else { panic!("the default model refines with ARAP") };
     let mut group = c.benchmark_group("refine");
     for threads in [1, 2] {
         let pool = pool(threads);

@@ -13,7 +13,7 @@ use nsdp_nn::{Model, TdNet};
 use crate::cloud::{CloudPoints, EncoderCloud};
 use crate::error::Error;
 use crate::handles::{HandleFile, HandleMiss, VertexHandles};
-use crate::refine::{self, Baseline, Refine};
+use crate::refine::{self, Baseline, Energy, Refine};
 
 /// What the encoders see of the source mesh.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -94,6 +94,8 @@ pub struct Canonical {
     canonical_vertices: Vec<Point3>,
     /// The welded surface in model space, built on the first refinement.
     surface: OnceLock<Surface>,
+    /// The same with its faces, for the spokes-and-rims energy.
+    surface_with_faces: OnceLock<Surface>,
 }
 
 impl Canonical {
@@ -131,7 +133,7 @@ impl Canonical {
         // The parity path (`Refine::None`) never builds the welded surface.
         let vertices = match refine {
             Refine::None => y,
-            _ => refine::refine(self.surface(), &handles.targets, y, refine)?,
+            _ => refine::refine(self.surface_for(refine), &handles.targets, y, refine)?,
         };
         Ok(measured(handles, before, vertices, &self.to_model))
     }
@@ -139,6 +141,17 @@ impl Canonical {
     /// The welded surface of the source in model space (SPEC 8), built once.
     pub fn surface(&self) -> &Surface {
         self.surface.get_or_init(|| Surface::new(&self.model_mesh))
+    }
+
+    /// The welded surface [`refine`] needs for `refine` (with its faces for the spokes-and-rims energy), built
+    /// once.
+    pub fn surface_for(&self, refine: Refine) -> &Surface {
+        match refine {
+            Refine::Arap { energy: Energy::SpokesAndRims, .. } => {
+                self.surface_with_faces.get_or_init(|| Surface::with_faces(&self.model_mesh))
+            }
+            _ => self.surface(),
+        }
     }
 }
 
@@ -212,6 +225,7 @@ impl Deformer {
             canonical_samples,
             canonical_vertices,
             surface: OnceLock::new(),
+            surface_with_faces: OnceLock::new(),
         })
     }
 
@@ -372,7 +386,7 @@ pub fn refine_prediction(
     let GeometricSource { to_model, model_mesh } = GeometricSource::new(mesh, options)?;
     let y = to_model.apply_all(prediction);
     let before = handles.miss(&y);
-    let vertices = refine::refine(&Surface::new(&model_mesh), &handles.targets, y, refine)?;
+    let vertices = refine::refine(&refine::surface(&model_mesh, refine), &handles.targets, y, refine)?;
     Ok(measured(handles, before, vertices, &to_model))
 }
 

@@ -8,12 +8,12 @@ use std::path::Path;
 use common::golden_path;
 use nsdp::handles::HandleFile;
 use nsdp::pipeline::{deform_geometric, CloudSource, Deformation, Deformer, Options};
-use nsdp::refine::{Baseline, Refine};
+use nsdp::refine::{Baseline, Energy, Refine};
 use nsdp::Mesh;
 use nsdp_geom::Point3;
 
-const REFINE: Refine = Refine::Arap { lambda: 0.01, iterations: 5 };
-const ARAP: Baseline = Baseline::Arap { iterations: 20 };
+const REFINE: Refine = Refine::Arap { lambda: 0.01, iterations: 5, energy: Energy::Spokes };
+const ARAP: Baseline = Baseline::Arap { iterations: 20, energy: Energy::Spokes };
 
 fn fox() -> Mesh {
     Mesh::read_obj(&Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/fox_pose.obj")).unwrap()
@@ -224,7 +224,13 @@ fn rigid_motion_of_every_handle_and_prediction_is_kept_rigid() {
         .map(|i| serde_json::json!({ "vertices": [i], "target": rigid(mesh.vertices[i]) }))
         .collect();
     let handles = HandleFile::parse(&serde_json::json!({ "handles": handles }).to_string()).unwrap();
-    let g = deform_geometric(&mesh, &handles, &Options::default(), Baseline::Arap { iterations: 300 }).unwrap();
+    let g = deform_geometric(
+        &mesh,
+        &handles,
+        &Options::default(),
+        Baseline::Arap { iterations: 300, energy: Energy::Spokes },
+    )
+    .unwrap();
     let worst = g.vertices.iter().zip(&mesh.vertices).map(|(a, p)| distance(*a, rigid(*p))).fold(0.0, f32::max);
     assert!(worst < 1e-5, "{worst}");
 }

@@ -10,7 +10,7 @@ use std::time::Instant;
 use clap::{Parser, Subcommand, ValueEnum};
 use nsdp::handles::HandleFile;
 use nsdp::pipeline::{refine_prediction, CloudSource, Deformation, Deformer, GeometricSource, Normalize, Options};
-use nsdp::refine::{Baseline, Refine, ARAP_ITERATIONS, FALLBACK_ITERATIONS, FALLBACK_LAMBDA};
+use nsdp::refine::{Baseline, Energy, Refine, ARAP_ITERATIONS, FALLBACK_ITERATIONS, FALLBACK_LAMBDA};
 use nsdp::{Error, Format, Mesh, MeshSource};
 use nsdp::{GeomError, UpAxis};
 
@@ -111,6 +111,10 @@ struct SharedArgs {
     /// Local/global iterations of the refinement (default: the model's) or of `--method arap` (default 50).
     #[arg(long)]
     iterations: Option<usize>,
+    /// ARAP energy kind of the refinement (default: the model's) or of `--method arap` (default spokes):
+    /// `spokes` (each vertex's edges) or `spokes-and-rims` (every edge of the faces around it; SPEC 8).
+    #[arg(long, value_parser = parse_energy)]
+    energy: Option<Energy>,
     /// Worker threads (default: all cores).
     #[arg(long)]
     threads: Option<usize>,
@@ -335,7 +339,8 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
         Some(baseline) => {
             let name = match baseline {
                 Baseline::Harmonic => "harmonic".to_string(),
-                Baseline::Arap { iterations } => format!("ARAP, {iterations} iterations"),
+                Baseline::Arap { iterations, energy: Energy::Spokes } => format!("ARAP, {iterations} iterations"),
+                Baseline::Arap { iterations, energy } => format!("ARAP ({}), {iterations} iterations", energy.name()),
             };
             say(format!("{}: {vertices_in} vertices, {faces_in} faces; {name} (no network)", args.mesh.display()));
             let deformation = GeometricSource::new(&mesh, &options)?.deform(&resolved, baseline)?;
@@ -372,7 +377,10 @@ impl SharedArgs {
         match self.method {
             MethodArg::Nsdp => None,
             MethodArg::Harmonic => Some(Baseline::Harmonic),
-            MethodArg::Arap => Some(Baseline::Arap { iterations: self.iterations.unwrap_or(ARAP_ITERATIONS) }),
+            MethodArg::Arap => Some(Baseline::Arap {
+                iterations: self.iterations.unwrap_or(ARAP_ITERATIONS),
+                energy: self.energy.unwrap_or_default(),
+            }),
         }
     }
 }
@@ -395,11 +403,16 @@ fn check_method_options(shared: &SharedArgs, prediction: Option<&Path>) -> Resul
     if shared.method == MethodArg::Harmonic && shared.iterations.is_some() {
         return Err(Error::Input("--iterations: the harmonic baseline is one solve".into()));
     }
+    if shared.method == MethodArg::Harmonic && shared.energy.is_some() {
+        return Err(Error::Input("--energy goes with --method arap or the ARAP refinement".into()));
+    }
     if prediction.is_some() && shared.refine == Some(RefineArg::None) {
         return Err(Error::Input("--prediction is refined: it cannot go with --refine none".into()));
     }
-    if shared.refine == Some(RefineArg::None) && (shared.lambda.is_some() || shared.iterations.is_some()) {
-        return Err(Error::Input("--lambda / --iterations go with --refine arap, not --refine none".into()));
+    if shared.refine == Some(RefineArg::None)
+        && (shared.lambda.is_some() || shared.iterations.is_some() || shared.energy.is_some())
+    {
+        return Err(Error::Input("--lambda / --iterations / --energy go with --refine arap, not --refine none".into()));
     }
     Ok(())
 }
@@ -409,23 +422,36 @@ fn refine_option(shared: &SharedArgs, deformer: &Deformer) -> Result<Refine, Err
     if shared.refine == Some(RefineArg::None) {
         return Ok(Refine::None);
     }
-    let overridden = shared.lambda.is_some() || shared.iterations.is_some();
-    let (lambda, iterations) = match Refine::of_model(deformer.model())? {
-        Refine::Arap { lambda, iterations } => (lambda, iterations),
+    let overridden = shared.lambda.is_some() || shared.iterations.is_some() || shared.energy.is_some();
+    let (lambda, iterations, energy) = match Refine::of_model(deformer.model())? {
+        Refine::Arap { lambda, iterations, energy } => (lambda, iterations, energy),
         // A model that says `none` keeps its field unless the command line asks for a refinement.
         Refine::None if shared.refine.is_none() && !overridden => return Ok(Refine::None),
-        Refine::None => (FALLBACK_LAMBDA, FALLBACK_ITERATIONS),
+        Refine::None => (FALLBACK_LAMBDA, FALLBACK_ITERATIONS, Energy::Spokes),
     };
-    let refine =
-        Refine::Arap { lambda: shared.lambda.unwrap_or(lambda), iterations: shared.iterations.unwrap_or(iterations) };
+    let refine = Refine::Arap {
+        lambda: shared.lambda.unwrap_or(lambda),
+        iterations: shared.iterations.unwrap_or(iterations),
+        energy: shared.energy.unwrap_or(energy),
+    };
     refine.check().map_err(|why| Error::Input(format!("--lambda / --iterations: {why}")))?;
     Ok(refine)
+}
+
+/// `--energy`'s value.
+fn parse_energy(name: &str) -> Result<Energy, String> {
+    Energy::from_name(name).ok_or_else(|| format!("`{name}`: the energy is `spokes` or `spokes-and-rims`"))
 }
 
 fn describe(refine: Refine) -> String {
     match refine {
         Refine::None => "none (the network's field)".to_string(),
-        Refine::Arap { lambda, iterations } => format!("arap (λ {lambda}, {iterations} iterations)"),
+        Refine::Arap { lambda, iterations, energy: Energy::Spokes } => {
+            format!("arap (λ {lambda}, {iterations} iterations)")
+        }
+        Refine::Arap { lambda, iterations, energy } => {
+            format!("arap (λ {lambda}, {iterations} iterations, {} energy)", energy.name())
+        }
     }
 }
 

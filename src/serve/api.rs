@@ -31,7 +31,7 @@ use super::{Config, Limits, Reply};
 use crate::error::Error;
 use crate::handles::{region_names, HandleFile, HandleMiss};
 use crate::pipeline::{deform_geometric, Canonical, Deformation, Deformer, Normalize, Options};
-use crate::refine::{Baseline, Refine, ARAP_ITERATIONS};
+use crate::refine::{Baseline, Energy, Refine, ARAP_ITERATIONS};
 
 /// One uploaded mesh after the backward network.
 pub(crate) struct Session {
@@ -136,11 +136,19 @@ impl App {
         &self.limits
     }
 
+    /// The ARAP baseline's energy: the refinement's, spokes when the model does not refine with ARAP.
+    fn arap_energy(&self) -> Energy {
+        match self.refine {
+            Refine::Arap { energy, .. } => energy,
+            Refine::None => Energy::Spokes,
+        }
+    }
+
     pub(crate) fn info(&self) -> Reply {
         let refine = match self.refine {
             Refine::None => json!({"method": "none"}),
-            Refine::Arap { lambda, iterations } => {
-                json!({"method": "arap", "lambda": lambda, "iterations": iterations})
+            Refine::Arap { lambda, iterations, energy } => {
+                json!({"method": "arap", "lambda": lambda, "iterations": iterations, "energy": energy.name()})
             }
         };
         Reply::json(&json!({
@@ -315,7 +323,7 @@ impl App {
                 canonical.source(),
                 &handles,
                 &session.options,
-                Baseline::Arap { iterations: ARAP_ITERATIONS },
+                Baseline::Arap { iterations: ARAP_ITERATIONS, energy: self.arap_energy() },
             ),
             (Method::Harmonic, _) => {
                 deform_geometric(canonical.source(), &handles, &session.options, Baseline::Harmonic)

@@ -5,7 +5,7 @@
 use std::sync::mpsc::{channel, Receiver, SendError, Sender};
 use std::sync::{Arc, Mutex};
 
-use nsdp_geom::{Arap, Point3};
+use nsdp_geom::{Arap, ArapOptions, Point3};
 
 use crate::error::Error;
 use crate::handles::VertexHandles;
@@ -68,14 +68,15 @@ impl Previewer {
 }
 
 fn serve(canonical: &Canonical, refine: Refine, jobs: Receiver<Job>) {
-    let Refine::Arap { lambda, iterations } = refine else { return };
-    let surface = canonical.surface();
+    let Refine::Arap { lambda, iterations, energy } = refine else { return };
+    let surface = canonical.surface_for(refine);
     let mut solver: Option<(Vec<bool>, Arap<'_>)> = None;
     let internal = |e: nsdp_geom::GeomError| Error::Internal(e.to_string());
     while let Ok(job) = jobs.recv() {
         let mask: Vec<bool> = job.targets.iter().map(Option::is_some).collect();
         if solver.as_ref().is_none_or(|(m, _)| *m != mask) {
-            solver = match Arap::new(surface, &mask, lambda) {
+            solver = match Arap::with_options(surface, &mask, lambda, ArapOptions { energy, ..ArapOptions::default() })
+            {
                 Ok(arap) => Some((mask, arap)),
                 Err(e) => {
                     let _ = job.reply.send(Err(internal(e)));
