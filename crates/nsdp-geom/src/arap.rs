@@ -690,14 +690,20 @@ mod tests {
         assert!(max_distance(&out, &mesh.vertices) < 1e-6);
     }
 
-    #[test]
-    fn rigid_motion_of_the_handles_gives_a_rigid_output() {
-        let mesh = blob();
-        let s = Surface::new(&mesh);
+    /// `mesh` moved rigidly, every fifth vertex a handle, and their targets on the moved mesh.
+    fn rigid_handles(mesh: &Mesh) -> (Vec<Point3>, Vec<bool>, Vec<Option<Point3>>) {
         let (r, shift) = (rotation([0.3, 1.0, -0.2], 0.6), [0.5, -0.2, 1.0]);
         let rigid: Vec<Point3> = mesh.vertices.iter().map(|&p| apply(&r, shift, p)).collect();
         let mask: Vec<bool> = (0..mesh.vertices.len()).map(|i| i % 5 == 0).collect();
         let targets: Vec<Option<Point3>> = rigid.iter().zip(&mask).map(|(p, &m)| m.then_some(*p)).collect();
+        (rigid, mask, targets)
+    }
+
+    #[test]
+    fn rigid_motion_of_the_handles_gives_a_rigid_output() {
+        let mesh = blob();
+        let s = Surface::new(&mesh);
+        let (rigid, mask, targets) = rigid_handles(&mesh);
         // Refinement of an exact prediction: rigid after one iteration.
         let arap = Arap::new(&s, &mask, 0.01).unwrap();
         assert!(max_distance(&arap.solve(&targets, Some(&rigid), 1).unwrap(), &rigid) < 1e-5);
@@ -772,10 +778,7 @@ mod tests {
     fn spokes_and_rims_converges_to_the_rigid_motion_and_solvers_agree() {
         let mesh = blob();
         let s = Surface::with_faces(&mesh);
-        let (r, shift) = (rotation([0.3, 1.0, -0.2], 0.6), [0.5, -0.2, 1.0]);
-        let rigid: Vec<Point3> = mesh.vertices.iter().map(|&p| apply(&r, shift, p)).collect();
-        let mask: Vec<bool> = (0..mesh.vertices.len()).map(|i| i % 5 == 0).collect();
-        let targets: Vec<Option<Point3>> = rigid.iter().zip(&mask).map(|(p, &m)| m.then_some(*p)).collect();
+        let (rigid, mask, targets) = rigid_handles(&mesh);
         let mut outputs = Vec::new();
         for solver in [Solver::Direct, Solver::Multilevel] {
             let options = ArapOptions { energy: Energy::SpokesAndRims, solver };
