@@ -71,8 +71,9 @@ class Canonical:
         refine: RefineMode = None,
         lambda_: Optional[float] = None,
         iterations: Optional[int] = None,
+        energy: Optional[str] = None,
     ) -> Deformation:
-        """Deforms the source for ``handles`` (the CLI's ``--method``, ``--refine``, ``--lambda``, ``--iterations``)."""
+        """Deforms the source for ``handles`` (the CLI's ``--method``, ``--refine``, ``--lambda``, ``--iterations``, ``--energy``)."""
     @property
     def cloud_len(self) -> int:
         """Number of points in the backward encoder's cloud."""
@@ -115,6 +116,7 @@ def deform(
     refine: RefineMode = None,
     lambda_: Optional[float] = None,
     iterations: Optional[int] = None,
+    energy: Optional[str] = None,
     normalize: Normalize = "auto",
     up: Up = "z",
     scale: Optional[float] = None,
@@ -134,6 +136,7 @@ def deform_file(
     refine: RefineMode = None,
     lambda_: Optional[float] = None,
     iterations: Optional[int] = None,
+    energy: Optional[str] = None,
     normalize: Normalize = "auto",
     up: Optional[Up] = None,
     scale: Optional[float] = None,

@@ -13,7 +13,7 @@ use nsdp_nn::{Model, TdNet};
 use crate::cloud::{CloudPoints, EncoderCloud};
 use crate::error::Error;
 use crate::handles::{HandleFile, HandleMiss, VertexHandles};
-use crate::refine::{self, Baseline, Refine, FALLBACK_ITERATIONS, FALLBACK_LAMBDA};
+use crate::refine::{self, Baseline, Energy, Refine, FALLBACK_ITERATIONS, FALLBACK_LAMBDA};
 
 /// What the encoders see of the source mesh.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -94,6 +94,8 @@ pub struct Canonical {
     canonical_vertices: Vec<Point3>,
     /// The welded surface in model space, built on the first refinement.
     surface: OnceLock<Surface>,
+    /// The same with its faces, for the spokes-and-rims energy.
+    surface_with_faces: OnceLock<Surface>,
 }
 
 impl Canonical {
@@ -131,7 +133,7 @@ impl Canonical {
         // The parity path (`Refine::None`) never builds the welded surface.
         let vertices = match refine {
             Refine::None => y,
-            _ => refine::refine(self.surface(), handles, y, refine)?,
+            _ => refine::refine(self.surface_for(refine), handles, y, refine)?,
         };
         Ok(measured(handles, before, vertices, &self.to_model))
     }
@@ -139,6 +141,17 @@ impl Canonical {
     /// The welded surface of the source in model space (SPEC 8), built once.
     pub fn surface(&self) -> &Surface {
         self.surface.get_or_init(|| Surface::new(&self.model_mesh))
+    }
+
+    /// The welded surface [`refine`] needs for `refine` (with its faces for the spokes-and-rims energy), built
+    /// once.
+    pub fn surface_for(&self, refine: Refine) -> &Surface {
+        match refine {
+            Refine::Arap { energy: Energy::SpokesAndRims, .. } => {
+                self.surface_with_faces.get_or_init(|| Surface::with_faces(&self.model_mesh))
+            }
+            _ => self.surface(),
+        }
     }
 }
 
@@ -212,6 +225,7 @@ impl Deformer {
             canonical_samples,
             canonical_vertices,
             surface: OnceLock::new(),
+            surface_with_faces: OnceLock::new(),
         })
     }
 
@@ -300,7 +314,7 @@ impl Deformer {
 }
 
 /// The refinement a deformation with the networks runs (`--refine`, `--lambda`, `--iterations`; SPEC 8): the
-/// model's `nsdp.refine` with `lambda` and `iterations` overriding its values. `arap`: `Some(false)` asks for the
+/// model's `nsdp.refine` with `lambda`, `iterations` and `energy` overriding its values. `arap`: `Some(false)` asks for the
 /// network's field (`--refine none`), `Some(true)` for a refinement even where the model says `none`, `None`
 /// for the model's choice. The CLI and the Python package both use it, so their outputs are the same.
 pub fn refinement(
@@ -308,19 +322,23 @@ pub fn refinement(
     arap: Option<bool>,
     lambda: Option<f64>,
     iterations: Option<usize>,
+    energy: Option<Energy>,
 ) -> Result<Refine, Error> {
     if arap == Some(false) {
         return Ok(Refine::None);
     }
-    let overridden = lambda.is_some() || iterations.is_some();
-    let (model_lambda, model_iterations) = match Refine::of_model(model)? {
-        Refine::Arap { lambda, iterations } => (lambda, iterations),
+    let overridden = lambda.is_some() || iterations.is_some() || energy.is_some();
+    let (model_lambda, model_iterations, model_energy) = match Refine::of_model(model)? {
+        Refine::Arap { lambda, iterations, energy } => (lambda, iterations, energy),
         // A model that says `none` keeps its field unless a refinement is asked for.
         Refine::None if arap.is_none() && !overridden => return Ok(Refine::None),
-        Refine::None => (FALLBACK_LAMBDA, FALLBACK_ITERATIONS),
+        Refine::None => (FALLBACK_LAMBDA, FALLBACK_ITERATIONS, Energy::Spokes),
     };
-    let refine =
-        Refine::Arap { lambda: lambda.unwrap_or(model_lambda), iterations: iterations.unwrap_or(model_iterations) };
+    let refine = Refine::Arap {
+        lambda: lambda.unwrap_or(model_lambda),
+        iterations: iterations.unwrap_or(model_iterations),
+        energy: energy.unwrap_or(model_energy),
+    };
     refine.check().map_err(|why| Error::Input(format!("--lambda / --iterations: {why}")))?;
     Ok(refine)
 }
@@ -398,7 +416,7 @@ pub fn refine_prediction(
     let GeometricSource { to_model, model_mesh } = GeometricSource::new(mesh, options)?;
     let y = to_model.apply_all(prediction);
     let before = handles.miss(&y);
-    let vertices = refine::refine(&Surface::new(&model_mesh), handles, y, refine)?;
+    let vertices = refine::refine(&refine::surface(&model_mesh, refine), handles, y, refine)?;
     Ok(measured(handles, before, vertices, &to_model))
 }
 

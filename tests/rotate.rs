@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use common::golden_path;
 use nsdp::handles::HandleFile;
 use nsdp::pipeline::{deform_geometric, Deformer, Options};
-use nsdp::refine::{Baseline, Refine};
+use nsdp::refine::{Baseline, Energy, Refine};
 use nsdp::Mesh;
 use nsdp_geom::{Arap, Point3, Surface};
 
@@ -55,13 +55,17 @@ fn turning_every_handle_about_one_pivot_gives_the_rigidly_turned_mesh() {
     let rigid: Vec<[f64; 3]> = mesh.vertices.iter().map(|&p| rotated(p, AXIS, 75.0, PIVOT)).collect();
     let h = every_ninth_turned();
     // The ARAP baseline from the rest pose.
-    let arap = deform_geometric(&mesh, &h, &Options::default(), Baseline::Arap { iterations: 400 }).unwrap();
+    let arap =
+        deform_geometric(&mesh, &h, &Options::default(), Baseline::Arap { iterations: 400, energy: Energy::Spokes })
+            .unwrap();
     let e = max_distance(&arap.vertices, &rigid);
     assert!(e < 1e-5, "ARAP baseline: {e}");
     // The refinement of a network prediction (the small test model's, far from rigid).
     let d = Deformer::new(nsdp::load_model(Some(&golden_path("small.model.safetensors"))).unwrap());
     let canonical = d.canonicalize(mesh.clone(), &Options::default()).unwrap();
-    let refined = d.deform_refined(&canonical, &h, Refine::Arap { lambda: 0.0, iterations: 400 }).unwrap();
+    let refined = d
+        .deform_refined(&canonical, &h, Refine::Arap { lambda: 0.0, iterations: 400, energy: Energy::Spokes })
+        .unwrap();
     let e = max_distance(&refined.vertices, &rigid);
     assert!(e < 1e-5, "refinement: {e}");
 }
@@ -76,7 +80,9 @@ fn zero_degrees_is_no_rotation_and_a_whole_turn_is_zero() {
         }
         handles(serde_json::json!({ "handles": [e, { "region": "feet" }] }))
     };
-    let run = |h: &HandleFile| deform_geometric(&mesh, h, &Options::default(), Baseline::Arap { iterations: 5 });
+    let run = |h: &HandleFile| {
+        deform_geometric(&mesh, h, &Options::default(), Baseline::Arap { iterations: 5, energy: Energy::Spokes })
+    };
     let plain = run(&entry(None)).unwrap().vertices;
     for d in [0.0, 360.0, -360.0] {
         assert_eq!(run(&entry(Some(d))).unwrap().vertices, plain, "{d}°");

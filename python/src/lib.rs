@@ -9,7 +9,7 @@ use std::sync::Arc;
 use ndarray::Array2;
 use nsdp_lib::handles::{HandleFile, HandleMiss, VertexHandles};
 use nsdp_lib::pipeline::{self, CloudSource, GeometricSource, Normalize, Options};
-use nsdp_lib::refine::{Baseline, Refine, ARAP_ITERATIONS};
+use nsdp_lib::refine::{Baseline, Energy, Refine, ARAP_ITERATIONS};
 use nsdp_lib::{Error, Mesh, UpAxis};
 use numpy::{IntoPyArray, PyArray2, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
@@ -140,10 +140,12 @@ impl Canonical {
     ///
     /// `handles` is a handle file (SPEC 5) as a dict, its JSON text, or a path (`pathlib.Path`). `method` is
     /// `"nsdp"` (the networks), `"arap"` or `"harmonic"` (the geometric baselines, no network); `refine` is
-    /// `"arap"`, `"none"` (the network's field) or `None` (the model's choice), `lambda_` and `iterations`
-    /// override the model's refinement (or the ARAP baseline's iterations), as the CLI's options do. Returns a
+    /// `"arap"`, `"none"` (the network's field) or `None` (the model's choice), `lambda_`, `iterations` and
+    /// `energy` (`"spokes"` or `"spokes-and-rims"`) override the model's refinement (or the ARAP baseline's),
+    /// as the CLI's options do. Returns a
     /// `Deformation`; its vertices are the numbers `nsdp deform` writes for the same inputs.
-    #[pyo3(signature = (handles, *, method = "nsdp", refine = None, lambda_ = None, iterations = None))]
+    #[pyo3(signature = (handles, *, method = "nsdp", refine = None, lambda_ = None, iterations = None, energy = None))]
+    #[allow(clippy::too_many_arguments)]
     fn deform(
         &self,
         py: Python<'_>,
@@ -152,9 +154,10 @@ impl Canonical {
         refine: Option<&str>,
         lambda_: Option<f64>,
         iterations: Option<usize>,
+        energy: Option<&str>,
     ) -> PyResult<Deformation> {
         let handles = handle_file(py, handles)?;
-        let method = Method::parse(&self.engine, method, refine, lambda_, iterations)?;
+        let method = Method::parse(&self.engine, method, refine, lambda_, iterations, energy)?;
         let c = &self.canonical;
         let result = self.engine.run(py, || {
             let resolved = c.resolve(&handles)?;
@@ -206,14 +209,28 @@ enum Method {
 }
 
 impl Method {
-    /// The CLI's `--method`, `--refine`, `--lambda` and `--iterations`, with its rules on which go together.
+    /// The CLI's `--method`, `--refine`, `--lambda`, `--iterations` and `--energy`, with its rules on which go
+    /// together.
     fn parse(
         engine: &Engine,
         method: &str,
         refine: Option<&str>,
         lambda: Option<f64>,
         iterations: Option<usize>,
+        energy: Option<&str>,
     ) -> PyResult<Method> {
+        let energy = energy
+            .map(|name| {
+                Energy::from_name(name)
+                    .ok_or_else(|| bad(format!("energy={name:?}: must be \"spokes\" or \"spokes-and-rims\"")))
+            })
+            .transpose()?;
+        if method == "harmonic" && energy.is_some() {
+            return Err(bad("energy goes with method=\"nsdp\" or \"arap\" (the harmonic baseline has none)"));
+        }
+        if refine == Some("none") && energy.is_some() {
+            return Err(bad("energy goes with refine=\"arap\", not refine=\"none\""));
+        }
         let arap = match refine {
             None => None,
             Some("arap") => Some(true),
@@ -230,13 +247,14 @@ impl Method {
             return Err(bad("lambda_ / iterations go with refine=\"arap\", not refine=\"none\""));
         }
         match method {
-            "nsdp" => pipeline::refinement(engine.deformer.model(), arap, lambda, iterations)
+            "nsdp" => pipeline::refinement(engine.deformer.model(), arap, lambda, iterations, energy)
                 .map(Method::Network)
                 .map_err(py_error),
             "arap" => {
-                let refine = Refine::Arap { lambda: 0.0, iterations: iterations.unwrap_or(ARAP_ITERATIONS) };
+                let (iterations, energy) = (iterations.unwrap_or(ARAP_ITERATIONS), energy.unwrap_or(Energy::Spokes));
+                let refine = Refine::Arap { lambda: 0.0, iterations, energy };
                 refine.check().map_err(|why| bad(format!("iterations: {why}")))?;
-                Ok(Method::Baseline(Baseline::Arap { iterations: iterations.unwrap_or(ARAP_ITERATIONS) }))
+                Ok(Method::Baseline(Baseline::Arap { iterations, energy }))
             }
             "harmonic" if iterations.is_some() => Err(bad("iterations: the harmonic baseline is one solve")),
             "harmonic" => Ok(Method::Baseline(Baseline::Harmonic)),
@@ -338,7 +356,8 @@ fn write_mesh(
 /// (`method="arap"`, `"harmonic"`) run no network; for several edits of one mesh, canonicalize it once instead.
 #[pyfunction]
 #[pyo3(signature = (vertices, faces, handles, *, model = None, threads = None, method = "nsdp", refine = None,
-    lambda_ = None, iterations = None, normalize = "auto", up = "z", scale = None, points = None, seed = 0))]
+    lambda_ = None, iterations = None, energy = None, normalize = "auto", up = "z", scale = None, points = None,
+    seed = 0))]
 #[allow(clippy::too_many_arguments)]
 fn deform(
     py: Python<'_>,
@@ -351,6 +370,7 @@ fn deform(
     refine: Option<&str>,
     lambda_: Option<f64>,
     iterations: Option<usize>,
+    energy: Option<&str>,
     normalize: &str,
     up: &str,
     scale: Option<f64>,
@@ -361,7 +381,7 @@ fn deform(
     let options = options(normalize, up, scale, points, seed)?;
     let handles = handle_file(py, handles)?;
     let engine = Arc::new(engine(model, threads)?);
-    let method = Method::parse(&engine, method, refine, lambda_, iterations)?;
+    let method = Method::parse(&engine, method, refine, lambda_, iterations, energy)?;
     let faces = faces_array(py, &mesh.faces);
     let result = engine.run(py, || deform_mesh(&engine.deformer, mesh, &options, &handles, method, None));
     Ok(Deformation::new(py, result.map_err(py_error)?, faces))
@@ -373,7 +393,8 @@ fn deform(
 /// (`up=None`: the format's convention). Returns the `Deformation`.
 #[pyfunction]
 #[pyo3(signature = (mesh, handles, output, *, model = None, threads = None, method = "nsdp", refine = None,
-    lambda_ = None, iterations = None, normalize = "auto", up = None, scale = None, points = None, seed = 0))]
+    lambda_ = None, iterations = None, energy = None, normalize = "auto", up = None, scale = None, points = None,
+    seed = 0))]
 #[allow(clippy::too_many_arguments)]
 fn deform_file(
     py: Python<'_>,
@@ -386,6 +407,7 @@ fn deform_file(
     refine: Option<&str>,
     lambda_: Option<f64>,
     iterations: Option<usize>,
+    energy: Option<&str>,
     normalize: &str,
     up: Option<&str>,
     scale: Option<f64>,
@@ -401,7 +423,7 @@ fn deform_file(
     });
     let options = options(normalize, up, scale, points, seed)?;
     let engine = engine(model, threads)?;
-    let method = Method::parse(&engine, method, refine, lambda_, iterations)?;
+    let method = Method::parse(&engine, method, refine, lambda_, iterations, energy)?;
     let faces = faces_array(py, &source_mesh.faces);
     let result = engine
         .run(py, || deform_mesh(&engine.deformer, source_mesh, &options, &handles, method, Some((&output, &source))));
