@@ -183,7 +183,7 @@ impl Deformer {
     /// Normalises the source, samples the encoder cloud, runs the backward encoder and canonicalises the cloud
     /// and every vertex. The mesh is kept in the result ([`Canonical::source`]).
     pub fn canonicalize(&self, mesh: Mesh, options: &Options) -> Result<Canonical, Error> {
-        check_finite(&mesh)?;
+        check_source(&mesh)?;
         options.check()?;
         let to_model = options.to_model(&mesh);
         let model_mesh = Mesh { vertices: to_model.apply_all(&mesh.vertices), faces: mesh.faces.clone() };
@@ -320,7 +320,7 @@ pub struct GeometricSource {
 impl GeometricSource {
     /// `mesh` checked and mapped to model space by `options`.
     pub fn new(mesh: &Mesh, options: &Options) -> Result<GeometricSource, Error> {
-        check_finite(mesh)?;
+        check_source(mesh)?;
         let to_model = options.to_model(mesh);
         Ok(GeometricSource {
             model_mesh: Mesh { vertices: to_model.apply_all(&mesh.vertices), faces: mesh.faces.clone() },
@@ -361,7 +361,7 @@ pub fn refine_prediction(
     prediction: &[Point3],
     refine: Refine,
 ) -> Result<Deformation, Error> {
-    check_finite(mesh)?;
+    check_source(mesh)?;
     if prediction.len() != mesh.vertices.len() || prediction.iter().flatten().any(|c| !c.is_finite()) {
         return Err(Error::Input(format!(
             "the prediction must have the mesh's {} vertices, all finite (it has {})",
@@ -387,11 +387,13 @@ fn points_matrix(points: &[Point3]) -> Array2<f32> {
     Array2::from_shape_fn((points.len(), 3), |(i, c)| points[i][c])
 }
 
-fn check_finite(mesh: &Mesh) -> Result<(), Error> {
-    match mesh.vertices.iter().position(|v| v.iter().any(|c| !c.is_finite())) {
-        Some(i) => Err(Error::Input(format!("mesh vertex {i} has a non-finite coordinate"))),
-        None => Ok(()),
+/// Refuses a source mesh no deformation can use: a non-finite vertex, or no surface (no model space, nothing
+/// to sample: [`Mesh::check_surface`]).
+fn check_source(mesh: &Mesh) -> Result<(), Error> {
+    if let Some(i) = mesh.vertices.iter().position(|v| v.iter().any(|c| !c.is_finite())) {
+        return Err(Error::Input(format!("mesh vertex {i} has a non-finite coordinate")));
     }
+    Ok(mesh.check_surface()?)
 }
 
 #[cfg(test)]

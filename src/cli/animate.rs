@@ -11,7 +11,7 @@ use nsdp::{Error, Mesh, MeshSource};
 
 use super::progress::Progress;
 use super::AnimateArgs;
-use super::{check_method_options, describe, output_error, refine_option, set_threads};
+use super::{check_method_options, describe, output_error, read_source, refine_option, set_threads};
 
 /// Most bytes of morph-target positions one GLB animation may hold (frames × vertices × 12); beyond, the
 /// frames go to a folder.
@@ -56,7 +56,7 @@ pub(super) fn animate(args: AnimateArgs) -> Result<(), Error> {
         }
     };
     let start = Instant::now();
-    let (mesh, source) = nsdp::read_mesh(&args.mesh)?;
+    let (mesh, source) = read_source(&args.mesh)?;
     let keys = Keyframes::read(&args.keys)?;
     check_method_options(shared, None)?;
     let options = shared.options(source.format)?;

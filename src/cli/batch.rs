@@ -221,7 +221,7 @@ fn run_job(job: &Job, deformer: Option<&Deformer>, loaded: &mut Option<Loaded>) 
     let shared = &args.shared;
     check_method_options(shared, None)?;
     if loaded.is_none() {
-        let (mesh, source) = nsdp::read_mesh(&args.mesh)?;
+        let (mesh, source) = super::read_source(&args.mesh)?;
         *loaded = Some(Loaded { mesh, source, canonical: None });
     }
     let l = loaded.as_mut().expect("loaded above");

@@ -253,12 +253,13 @@ fn serve(args: ServeArgs) -> Result<(), Error> {
             // read with its folder, which also gives the error for a bad file, and goes to the page as GLB.
             let bytes = std::fs::read(path).ok();
             let alone = bytes.as_deref().zip(Format::of_path(path).ok());
-            match (alone.is_some_and(|(b, format)| nsdp::parse_mesh(b, format, path).is_ok()), bytes) {
-                (true, Some(bytes)) => {
+            match (alone.and_then(|(b, format)| nsdp::parse_mesh(b, format, path).ok()), bytes) {
+                (Some((mesh, _)), Some(bytes)) => {
+                    has_surface(&mesh, path)?;
                     Some((path.file_name().map_or("mesh".into(), |n| n.to_string_lossy().into_owned()), bytes))
                 }
                 _ => {
-                    let (mesh, _) = nsdp::read_mesh(path)?;
+                    let (mesh, _) = read_source(path)?;
                     let stem = path.file_stem().map_or("mesh".into(), |n| n.to_string_lossy().into_owned());
                     Some((format!("{stem}.glb"), nsdp::encode_plain(Format::Glb, &mesh)))
                 }
@@ -286,7 +287,7 @@ fn deform(args: DeformArgs) -> Result<(), Error> {
         }
     };
     let start = Instant::now();
-    let (mesh, source) = nsdp::read_mesh(&args.mesh)?;
+    let (mesh, source) = read_source(&args.mesh)?;
     let handles = HandleFile::read(&args.handles)?;
     let options = args.shared.options(source.format)?;
     check_method_options(&args.shared, args.prediction.as_deref())?;
@@ -461,6 +462,19 @@ fn normalize_option(shared: &SharedArgs, input: Format) -> Result<Normalize, Err
         (NormalizeArg::Auto, Some(s)) if s.is_finite() && s > 0.0 => Ok(Normalize::FixedScale(up, s)),
         (NormalizeArg::Auto, Some(s)) => Err(Error::Input(format!("--scale {s}: must be a positive number"))),
     }
+}
+
+/// The source mesh of a deformation, read and refused (naming the file) when it has no surface
+/// ([`Mesh::check_surface`]), before its handles are resolved or a network runs.
+fn read_source(path: &Path) -> Result<(Mesh, MeshSource), Error> {
+    let (mesh, source) = nsdp::read_mesh(path)?;
+    has_surface(&mesh, path)?;
+    Ok((mesh, source))
+}
+
+/// [`Mesh::check_surface`], the error naming `path`.
+fn has_surface(mesh: &Mesh, path: &Path) -> Result<(), Error> {
+    mesh.check_surface().map_err(|e| Error::Mesh(e.with_path(path.to_path_buf())))
 }
 
 fn check_output_dir(output: &Path) -> Result<(), Error> {

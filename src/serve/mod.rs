@@ -145,7 +145,8 @@ fn serve_loop(http: &tiny_http::Server, app: &api::App, guard: &HostGuard) {
 }
 
 /// An HTTP answer before it is written: status, content type, body, extra headers.
-pub(crate) struct Reply {
+#[derive(Debug)]
+pub struct Reply {
     status: u16,
     content_type: &'static str,
     body: Vec<u8>,
@@ -174,6 +175,21 @@ impl Reply {
     pub(crate) fn with_header(mut self, name: &'static str, value: String) -> Reply {
         self.headers.push((name, value));
         self
+    }
+
+    /// The HTTP status.
+    pub fn status(&self) -> u16 {
+        self.status
+    }
+
+    /// The Content-Type.
+    pub fn content_type(&self) -> &'static str {
+        self.content_type
+    }
+
+    /// The body.
+    pub fn body(&self) -> &[u8] {
+        &self.body
     }
 
     fn into_response(self) -> Response<std::io::Cursor<Vec<u8>>> {
@@ -261,12 +277,7 @@ fn host_name(ip: IpAddr) -> String {
 fn handle(app: &api::App, guard: &HostGuard, mut request: Request) {
     let reply = match guard.check(&request).and_then(|()| read_body(&mut request, app.limits().max_body)) {
         Err(reply) => reply,
-        Ok(body) => {
-            let (method, url) = (request.method().clone(), request.url().to_string());
-            let path = url.split('?').next().unwrap_or("").to_string();
-            catch_unwind(AssertUnwindSafe(|| route(app, &method, &path, &body)))
-                .unwrap_or_else(|_| Reply::error(500, "internal error while handling the request (see the server log)"))
-        }
+        Ok(body) => respond(app, request.method(), request.url(), &body),
     };
     let close = reply.status == 413;
     let mut response = reply.into_response();
@@ -278,10 +289,45 @@ fn handle(app: &api::App, guard: &HostGuard, mut request: Request) {
     let _ = request.respond(response);
 }
 
+/// The answer to a request that passed the gate: routed to its handler; a handler that panics answers 500.
+fn respond(app: &api::App, method: &Method, url: &str, body: &[u8]) -> Reply {
+    let path = url.split('?').next().unwrap_or("");
+    catch_unwind(AssertUnwindSafe(|| route(app, method, path, body)))
+        .unwrap_or_else(|_| Reply::error(500, "internal error while handling the request (see the server log)"))
+}
+
+/// The server's request handling without sockets, for tests and the fuzzer: the same body limit, routing and
+/// handlers as [`Server`] (the Host and Origin gate aside, which needs a listening address).
+pub struct Api {
+    app: api::App,
+}
+
+impl Api {
+    /// The API of a server with this model and configuration (its host, port and workers unused).
+    pub fn new(deformer: Deformer, config: Config) -> Api {
+        Api { app: api::App::new(deformer, config) }
+    }
+
+    /// The reply to `method` (`GET`, `POST`, ...) on `url` with `body`, as the server answers it.
+    pub fn handle(&self, method: &str, url: &str, body: &[u8]) -> Reply {
+        let max = self.app.limits().max_body;
+        if body.len() > max {
+            return too_large(body.len().to_string(), max);
+        }
+        match method.parse::<Method>() {
+            Ok(method) => respond(&self.app, &method, url, body),
+            Err(()) => Reply::error(400, format!("unknown HTTP method `{method}`")),
+        }
+    }
+}
+
+fn too_large(n: String, max: usize) -> Reply {
+    Reply::error(413, format!("the request body is {n} bytes; this server takes at most {max} bytes"))
+}
+
 /// The body, or 413 when it is larger than `max` (refused from Content-Length before reading when sent).
 fn read_body(request: &mut Request, max: usize) -> Result<Vec<u8>, Reply> {
-    let too_large =
-        |n: String| Reply::error(413, format!("the request body is {n} bytes; this server takes at most {max} bytes"));
+    let too_large = |n: String| too_large(n, max);
     if let Some(n) = request.body_length() {
         if n > max {
             return Err(too_large(n.to_string()));

@@ -13,6 +13,9 @@ pub enum GeomError {
     Format { path: PathBuf, message: String },
     /// The OBJ text parsed but holds no triangle.
     NoFaces { path: Option<PathBuf> },
+    /// The mesh has faces but no surface: every face is degenerate, or their total area is negligible for the
+    /// mesh's size ([`crate::Mesh::check_surface`]). `why` says which, with the numbers.
+    NoSurface { path: Option<PathBuf>, why: String },
     /// Two meshes that must share connectivity (SPEC 7) do not.
     ConnectivityMismatch { message: String },
     /// A Laplacian or ARAP solve could not be set up (a caller's inconsistent inputs, or a matrix that is not
@@ -21,11 +24,12 @@ pub enum GeomError {
 }
 
 impl GeomError {
-    /// Attach the file an error came from (parse errors are produced without one).
-    pub(crate) fn with_path(self, file: PathBuf) -> GeomError {
+    /// Attach the file an error came from (parse and surface errors are produced without one).
+    pub fn with_path(self, file: PathBuf) -> GeomError {
         match self {
             GeomError::Obj { line, message, .. } => GeomError::Obj { path: Some(file), line, message },
             GeomError::NoFaces { .. } => GeomError::NoFaces { path: Some(file) },
+            GeomError::NoSurface { why, .. } => GeomError::NoSurface { path: Some(file), why },
             other => other,
         }
     }
@@ -46,6 +50,12 @@ impl fmt::Display for GeomError {
             GeomError::Format { path, message } => write!(f, "{}: {}", path.display(), message),
             GeomError::NoFaces { path } => {
                 write!(f, "{}: the mesh has no faces (a triangle mesh is needed)", name(path))
+            }
+            GeomError::NoSurface { path, why } => {
+                if let Some(p) = path {
+                    write!(f, "{}: ", p.display())?;
+                }
+                write!(f, "the mesh has no surface ({why}): it has no model space and nothing to sample")
             }
             GeomError::ConnectivityMismatch { message } => write!(f, "meshes do not share connectivity: {message}"),
             GeomError::Solver(message) => write!(f, "geometry solver: {message}"),
