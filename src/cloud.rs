@@ -4,7 +4,15 @@
 use nsdp_geom::{farthest_point_order, interpolate, sample_surface, Mesh, Point3, SurfaceSample, Welding};
 
 use crate::handles::VertexHandles;
-use crate::pipeline::CloudSource;
+
+/// What the encoders see of the source mesh.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CloudSource {
+    /// This many area-weighted surface samples (plus the handle vertices, SPEC 5).
+    Samples(usize),
+    /// Exactly the mesh vertices (as the release does for user handles).
+    Vertices,
+}
 
 /// The points of a source's encoder clouds, chosen once when it is canonicalised (SPEC 5): surface samples,
 /// or the mesh vertices (one per position where seams split vertices).

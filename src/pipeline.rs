@@ -10,19 +10,11 @@ use ndarray::Array2;
 use nsdp_geom::{model_space, Mesh, Point3, Similarity, Surface, UpAxis};
 use nsdp_nn::{Model, TdNet};
 
+pub use crate::cloud::CloudSource;
 use crate::cloud::{CloudPoints, EncoderCloud};
 use crate::error::Error;
 use crate::handles::{HandleFile, HandleMiss, VertexHandles};
 use crate::refine::{self, Baseline, Refine};
-
-/// What the encoders see of the source mesh.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum CloudSource {
-    /// This many area-weighted surface samples (plus the handle vertices, SPEC 5).
-    Samples(usize),
-    /// Exactly the mesh vertices (as the release does for user handles).
-    Vertices,
-}
 
 /// Most surface samples an encoder cloud may have ([`CloudSource::Samples`]). The networks are trained on a few
 /// thousand, and each sample holds about 1 KB through the encoders (200,000 samples: 0.2 GB peak with the

@@ -21,12 +21,12 @@ pub use arap::{harmonic_deform, Arap};
 pub use error::GeomError;
 pub use formats::{
     carry_normals, encode_plain, grouped_normals, parse_mesh, read_mesh, vertex_normal_groups, write_atomic,
-    write_mesh, write_morph_animation, Format, MeshSource,
+    write_mesh, write_morph_animation, write_obj, Format, MeshSource,
 };
 pub use fps::{farthest_point_order, farthest_point_sampling};
 pub use knn::{knn, knn_with, KnnIndex, KnnMethod, BRUTE_FORCE_MAX_REFERENCE};
 pub use laplacian::{Surface, WEIGHT_FLOOR};
-pub use mesh::{bounding_box, write_obj, Mesh, MIN_RELATIVE_AREA};
+pub use mesh::{bounding_box, Mesh, MIN_RELATIVE_AREA};
 pub use metrics::{metrics, Metrics, CD_SAMPLES};
 pub use normalize::{model_space, surface_moments, Similarity, UpAxis, MODEL_SPACE_EXTENT};
 pub use rng::{splitmix64, Rng};

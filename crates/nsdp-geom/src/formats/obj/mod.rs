@@ -10,8 +10,12 @@ use std::fs;
 use std::io::{self, BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 
+mod text;
+
+pub use text::write_obj;
+use text::{is_obj_space, ObjParser};
+
 use super::normals::carry_normals;
-use crate::mesh::{is_obj_space, ObjParser};
 use crate::{GeomError, Mesh, Point3};
 
 /// The input OBJ (its bytes, or where to read them again), the `vn` index of every triangle corner and the
@@ -41,6 +45,14 @@ pub(crate) fn read(path: &Path) -> Result<(Mesh, ObjSource), GeomError> {
         parser.finish_with_normals().map_err(|e| e.with_path(path.to_path_buf()))?;
     let text = Text::File { path: path.to_path_buf(), len, hash };
     Ok((mesh, ObjSource { text, corner_normals, normals }))
+}
+
+impl Mesh {
+    /// Read an OBJ file; see [`Mesh::parse_obj`] for what is accepted. Errors name the file and line. The file is
+    /// parsed as it streams in, so memory holds the mesh, not its text.
+    pub fn read_obj(path: &Path) -> Result<Mesh, GeomError> {
+        read(path).map(|(mesh, _)| mesh)
+    }
 }
 
 /// Streams the file at `path` into `each` a line at a time (each with its `\n`, so memory holds one line), and
