@@ -129,8 +129,9 @@ fn brute_force(reference: &[Point3], q: Point3, best: &mut TopK) {
         let mut worst = best.worst();
         for (j, &dj) in d[..block.len()].iter().enumerate() {
             // Indices arrive in increasing order, so an equal distance never displaces the current k-th.
-            // `dj < worst`, or NaN (offered, and ranked as +inf there).
-            if dj < worst || dj.is_nan() {
+            // `dj < worst`, or NaN (offered, and ranked as +inf there), or any distance while fewer than k are
+            // held: an overflowed +inf (a point ~1e19 away) must still fill the row.
+            if dj < worst || dj.is_nan() || !best.is_full() {
                 best.offer(dj, (b * BLOCK + j) as u32);
                 worst = best.worst();
             }
@@ -184,6 +185,12 @@ impl TopK {
         TopK { k, items: Vec::with_capacity(k + 1) }
     }
 
+    /// Whether k candidates are held.
+    #[inline]
+    fn is_full(&self) -> bool {
+        self.items.len() == self.k
+    }
+
     /// The k-th best distance so far, +inf until k candidates are held.
     #[inline]
     fn worst(&self) -> f32 {
@@ -228,6 +235,16 @@ impl TopK {
 mod tests {
     use super::*;
     use crate::Rng;
+
+    #[test]
+    fn points_whose_distances_overflow_are_still_neighbours() {
+        // Squared distances of 1e20 overflow f32 to +inf: every row is still filled, nearest first.
+        let reference = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [3.0e19, 0.0, 0.0]];
+        let queries = [[0.0, 1.0e20, 0.0], [0.5, 0.0, 0.0]];
+        for method in [KnnMethod::BruteForce, KnnMethod::KdTree] {
+            assert_eq!(knn_with(&reference, &queries, 2, method), vec![0, 1, 0, 1], "{method:?}");
+        }
+    }
 
     /// Sort every index by (distance, index): the definition itself.
     fn knn_reference(reference: &[Point3], queries: &[Point3], k: usize) -> Vec<u32> {

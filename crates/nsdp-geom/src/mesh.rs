@@ -63,7 +63,7 @@ impl Mesh {
         let corners: Vec<Point3> = self.faces.iter().flatten().map(|&i| self.vertices[i as usize]).collect();
         let (min, max) = bounding_box(&corners);
         let diagonal2: f64 = (0..3).map(|k| (max[k] as f64 - min[k] as f64).powi(2)).sum();
-        if !(area > MIN_RELATIVE_AREA * diagonal2) {
+        if area.is_nan() || area <= MIN_RELATIVE_AREA * diagonal2 {
             return no_surface(format!(
                 "its faces total an area of {area:.3e}, negligible for a bounding box of diagonal {:.3e}",
                 diagonal2.sqrt()
@@ -91,7 +91,7 @@ pub(crate) fn is_degenerate_face(a: Point3, b: Point3, c: Point3) -> bool {
     let edge = |p: Point3| norm([0, 1, 2].map(|k| p[k] as f64 - a[k] as f64));
     let largest = [a, b, c].iter().flatten().fold(0.0f64, |m, &x| m.max((x as f64).abs()));
     let rounding = 8.0 * f32::EPSILON as f64 * largest * (edge(b) + edge(c));
-    !(cross > rounding)
+    cross.is_nan() || cross <= rounding
 }
 
 /// The axis-aligned bounding box (min, max) of `points`; (+∞, −∞) for none.
@@ -125,7 +125,6 @@ pub(crate) fn norm(v: [f64; 3]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::fs;
 
     #[test]
     fn face_areas_and_normals_of_a_right_triangle() {
