@@ -10,19 +10,11 @@ use ndarray::Array2;
 use nsdp_geom::{model_space, Mesh, Point3, Similarity, Surface, UpAxis};
 use nsdp_nn::{Model, TdNet};
 
+pub use crate::cloud::CloudSource;
 use crate::cloud::{CloudPoints, EncoderCloud};
 use crate::error::Error;
 use crate::handles::{HandleFile, HandleMiss, VertexHandles};
 use crate::refine::{self, Baseline, Energy, Refine, FALLBACK_ITERATIONS, FALLBACK_LAMBDA};
-
-/// What the encoders see of the source mesh.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum CloudSource {
-    /// This many area-weighted surface samples (plus the handle vertices, SPEC 5).
-    Samples(usize),
-    /// Exactly the mesh vertices (as the release does for user handles).
-    Vertices,
-}
 
 /// Most surface samples an encoder cloud may have ([`CloudSource::Samples`]). The networks are trained on a few
 /// thousand, and each sample holds about 1 KB through the encoders (200,000 samples: 0.2 GB peak with the
@@ -196,7 +188,7 @@ impl Deformer {
     /// Normalises the source, samples the encoder cloud, runs the backward encoder and canonicalises the cloud
     /// and every vertex. The mesh is kept in the result ([`Canonical::source`]).
     pub fn canonicalize(&self, mesh: Mesh, options: &Options) -> Result<Canonical, Error> {
-        check_finite(&mesh)?;
+        check_source(&mesh)?;
         options.check()?;
         let to_model = options.to_model(&mesh);
         let model_mesh = Mesh { vertices: to_model.apply_all(&mesh.vertices), faces: mesh.faces.clone() };
@@ -364,7 +356,7 @@ pub struct GeometricSource {
 impl GeometricSource {
     /// `mesh` checked and mapped to model space by `options`.
     pub fn new(mesh: &Mesh, options: &Options) -> Result<GeometricSource, Error> {
-        check_finite(mesh)?;
+        check_source(mesh)?;
         let to_model = options.to_model(mesh);
         Ok(GeometricSource {
             model_mesh: Mesh { vertices: to_model.apply_all(&mesh.vertices), faces: mesh.faces.clone() },
@@ -405,7 +397,7 @@ pub fn refine_prediction(
     prediction: &[Point3],
     refine: Refine,
 ) -> Result<Deformation, Error> {
-    check_finite(mesh)?;
+    check_source(mesh)?;
     if prediction.len() != mesh.vertices.len() || prediction.iter().flatten().any(|c| !c.is_finite()) {
         return Err(Error::Input(format!(
             "the prediction must have the mesh's {} vertices, all finite (it has {})",
@@ -431,11 +423,13 @@ fn points_matrix(points: &[Point3]) -> Array2<f32> {
     Array2::from_shape_fn((points.len(), 3), |(i, c)| points[i][c])
 }
 
-fn check_finite(mesh: &Mesh) -> Result<(), Error> {
-    match mesh.vertices.iter().position(|v| v.iter().any(|c| !c.is_finite())) {
-        Some(i) => Err(Error::Input(format!("mesh vertex {i} has a non-finite coordinate"))),
-        None => Ok(()),
+/// Refuses a source mesh no deformation can use: a non-finite vertex, or no surface (no model space, nothing
+/// to sample: [`Mesh::check_surface`]).
+fn check_source(mesh: &Mesh) -> Result<(), Error> {
+    if let Some(i) = mesh.vertices.iter().position(|v| v.iter().any(|c| !c.is_finite())) {
+        return Err(Error::Input(format!("mesh vertex {i} has a non-finite coordinate")));
     }
+    Ok(mesh.check_surface()?)
 }
 
 #[cfg(test)]
