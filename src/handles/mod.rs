@@ -479,6 +479,15 @@ mod tests {
         let sim = Similarity::new([0.0; 3], 1e30, UpAxis::Z);
         let e = resolve(r#"{"handles": [{"vertices": [1], "offset": [0, 1e20, 0]}]}"#, &grid_mesh(), &sim).unwrap_err();
         assert!(e.contains("not finite in model space"), "{e}");
+        // Finite in float32 but far beyond the mesh: the networks would overflow (found by the API fuzzer).
+        let e = err(r#"{"space": "model", "handles": [{"vertices": [3], "target": [0.1, 0.2, -0.31e39]}]}"#);
+        assert!(e.contains("handles[0]: the target of vertex 3 lies 3.100e38 model units"), "{e}");
+        assert!(resolve(
+            r#"{"space": "model", "handles": [{"vertices": [3], "target": [0, 0, 9999]}]}"#,
+            &grid_mesh(),
+            &Similarity::identity()
+        )
+        .is_ok());
     }
 
     #[test]

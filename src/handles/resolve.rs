@@ -4,6 +4,11 @@ use nsdp_geom::{bounding_box, Mesh, Point3, Similarity, Welding};
 
 use super::{HandleFile, Motion, Rotation, Selection, Space, VertexHandles};
 
+/// How far from the centre of model space (SPEC 4, where the mesh is about 1 across) a handle target may lie:
+/// farther, the networks and the solver overflow float32 (the API fuzzer found a target of -3.1e38 that came
+/// back as non-finite positions with status 200).
+pub const MAX_TARGET_REACH: f32 = 1.0e4;
+
 impl HandleFile {
     pub(super) fn resolve_inner(&self, mesh: &Mesh, to_model: &Similarity) -> Result<VertexHandles, String> {
         let model: Vec<Point3> = mesh.vertices.iter().map(|&v| to_model.apply(v)).collect();
@@ -106,6 +111,13 @@ impl HandleFile {
                 };
                 if !t.iter().all(|c| c.is_finite()) {
                     return Err(format!("handles[{e}]: the target of vertex {i} is not finite in model space"));
+                }
+                let reach = t.iter().map(|c| c.abs()).fold(0.0f32, f32::max);
+                if reach > MAX_TARGET_REACH {
+                    return Err(format!(
+                        "handles[{e}]: the target of vertex {i} lies {reach:.3e} model units from the mesh's centre \
+                         (at most {MAX_TARGET_REACH:.0e}; the mesh is about 1 across in model space)"
+                    ));
                 }
                 let turned = rotations.get(i).copied().flatten();
                 match targets[i] {
