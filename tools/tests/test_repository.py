@@ -7,8 +7,10 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[2]
-# The one resume state that may get new versions, and three tracked from before the rule (frozen).
-ALLOWED = {"runs/small-a256/last.pt", "runs/small/last.pt", "runs/small-delta/last.pt", "runs/small-a192/last.pt"}
+# The resume states that may get new versions (runs/real-a256 from issue 25 on), and three tracked from before
+# the rule (frozen).
+ALLOWED = {"runs/small-a256/last.pt", "runs/real-a256/last.pt", "runs/small/last.pt", "runs/small-delta/last.pt",
+           "runs/small-a192/last.pt"}
 BINARY = (".pt", ".pth", ".ckpt", ".pt.tmp", ".npz", ".pkl")
 
 
@@ -33,5 +35,6 @@ def test_gitignore_keeps_new_training_binaries_out():
     paths = ["runs/new-run/last.pt", "runs/small-a256/best.pt", "runs/new-run/stdout.log", "x.pt",
              "runs/small-a256/last.pt.tmp"]
     out = subprocess.run(["git", "check-ignore", "--no-index", *paths, "runs/small-a256/last.pt",
-                          "runs/new-run/log.jsonl"], cwd=REPO, capture_output=True, text=True)
+                          "runs/real-a256/last.pt", "runs/new-run/log.jsonl"], cwd=REPO, capture_output=True,
+                         text=True)
     assert set(out.stdout.split()) == set(paths)
