@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .gltf import Document, node_trs, quat_to_matrix
+from .gltf import Document, node_trs, trs_matrix
 
 # glTF (x, y, z) with y up and +z forward  ->  model axes: x left, -y forward, z up (SPEC 4)
 GLTF_TO_MODEL = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -99,6 +99,7 @@ class Animal:
     _weld: list = field(repr=False, default=None)   # per part: (indices into the part, welded index)
     _n: int = 0
     _parents: dict = field(repr=False, default=None)
+    _rest: np.ndarray = field(repr=False, default=None)   # rest(), skinned once at load
 
     @classmethod
     def load(cls, path: str | Path, name: str | None = None) -> "Animal":
@@ -110,7 +111,9 @@ class Animal:
                      parts, None, 0, parents)
         rest_parts = animal._pose_parts(None, 0.0)
         animal._weld, animal.faces, animal._n = _weld(rest_parts, tris)
-        animal.facing = _facing(animal, doc)
+        unturned = animal._assemble(rest_parts)  # facing is still the identity here
+        animal.facing = _facing(animal, doc, unturned)
+        animal._rest = unturned @ animal.facing.T
         return animal
 
     @property
@@ -119,7 +122,7 @@ class Animal:
 
     def rest(self) -> np.ndarray:
         """The bind (rest) pose in model axes, float64 [V, 3]."""
-        return self._assemble(self._pose_parts(None, 0.0))
+        return self._rest.copy()
 
     def pose(self, clip: int, t: float) -> np.ndarray:
         """Clip `clip` at `t` seconds in model axes, float64 [V, 3] (same vertex order as rest())."""
@@ -212,12 +215,7 @@ def _world_matrices(doc: Document, parents: dict, clip: Clip | None, t: float) -
         slot = {"translation": 0, "rotation": 1, "scale": 2}
         for ch in clip.channels:
             trs[ch.node][slot[ch.path]] = ch.at(t)
-    local = []
-    for t_, r, s in trs:
-        m = np.eye(4)
-        m[:3, :3] = quat_to_matrix(np.asarray(r, float)) * np.asarray(s, float)[None, :]
-        m[:3, 3] = t_
-        local.append(m)
+    local = [trs_matrix(*node) for node in trs]
     world = [None] * len(nodes)
 
     def resolve(i):
@@ -263,10 +261,10 @@ def _weld(posed: list, tris: list):
     return weld, remap[faces], len(used)
 
 
-def _facing(animal: Animal, doc: Document) -> np.ndarray:
+def _facing(animal: Animal, doc: Document, rest: np.ndarray) -> np.ndarray:
     """The turn about z (model up) that puts the head at -y: the rest pose's joint whose name contains
-    'head' (else the end of the longest horizontal extent that is higher) decides."""
-    rest = animal._assemble(animal._pose_parts(None, 0.0))  # facing is still the identity here
+    'head' (else the end of the longest horizontal extent that is higher) decides. `rest`: the rest pose in
+    model axes, not yet turned."""
     centre = rest.mean(axis=0)
     world = _world_matrices(doc, animal._parents, None, 0.0)
     heads = [i for i, n in enumerate(doc.json["nodes"]) if any(h in n.get("name", "").lower() for h in HEAD_NAMES)]

@@ -162,7 +162,7 @@ def test_real_pairs_are_deterministic_and_in_model_space(root):
 def test_val_real_pairs_are_unaugmented_animals_at_their_own_density(root):
     val = RealAnimals("val-real", root)
     rng = np.random.default_rng(0)
-    counts = {f: Animal.load(root / f).n_vertices for f in val.files}
+    counts = {name: Animal.load(root / f).n_vertices for name, f in zip(val.identities, val.files)}
     for _ in range(5):
         p = val.sample_pair(rng)
-        assert len(p.source) == counts[p.identity + next(s for s in (".glb", ".gltf") if (root / (p.identity + s)).exists())]
+        assert len(p.source) == counts[p.identity]
