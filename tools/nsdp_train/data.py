@@ -45,7 +45,6 @@ class Mixed:
 
     def __init__(self, synthetic, real, share):
         self.synthetic, self.real, self.share = synthetic, real, float(share)
-        self.split = "train"
         self.identities = list(synthetic.identities) + list(real.identities)
 
     def sample_pair(self, rng):
