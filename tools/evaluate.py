@@ -14,11 +14,11 @@ Methods on the same pairs and handles (SPEC 8):
   model    nsdp deform --model M --refine none: the network's field alone (SPEC 1)
   refine   the field refined by ARAP with a data term (nsdp deform --refine arap), run as
            nsdp deform --model M --prediction <model's output> (the same result without rerunning the
-           networks); lambda and the iteration count from the model's metadata, or --refine-lambda /
-           --refine-iterations. It needs the model's output of the same pair and handle set: the model jobs
+           networks); lambda, the iteration count and the ARAP energy from the model's metadata, or
+           --refine-lambda / --refine-iterations / --energy. It needs the model's output of the same pair and handle set: the model jobs
            run first (also when only refine is asked for), and a refine job whose model output is missing or
            failed is reported failed
-  arap     nsdp deform --method arap --iterations N (--arap-iterations; no network)
+  arap     nsdp deform --method arap --iterations N (--arap-iterations; --energy; no network)
   arap-igl libigl arap_precomputation / arap_solve, the same N: a cross-check of nsdp's ARAP
   harmonic nsdp deform --method harmonic: the handles' displacements spread harmonically (no network)
   none     no deformation: output = source
@@ -204,11 +204,12 @@ def number_text(x):
     return repr(float(x))
 
 
-def refine_variant(refine_lambda=None, refine_iterations=None):
-    """The part of a refine result's name that says which lambda / iterations were asked for ("" = the
-    model's metadata)."""
+def refine_variant(refine_lambda=None, refine_iterations=None, energy=None):
+    """The part of a refine result's name that says which lambda / iterations / ARAP energy were asked for
+    ("" = the model's metadata)."""
     parts = ([f"l{number_text(refine_lambda)}"] if refine_lambda is not None else []) + \
-            ([f"n{int(refine_iterations)}"] if refine_iterations is not None else [])
+            ([f"n{int(refine_iterations)}"] if refine_iterations is not None else []) + \
+            ([f"e{energy}"] if energy is not None else [])
     return "-".join(parts)
 
 
@@ -223,13 +224,15 @@ def output_stem(method, hset, settings):
     if method == "arap-igl":
         return f"arap{settings['arap_iterations']}_{hset}"
     if method == "arap":
-        return f"nsdp-arap{settings['arap_iterations']}_{hset}"
+        energy = settings.get("energy")
+        return f"nsdp-arap{settings['arap_iterations']}{'-e' + energy if energy else ''}_{hset}"
     if method == "harmonic":
         return f"nsdp-harmonic_{hset}"
     if method == "model":
         return f"{settings['model_tag']}_refine-none_{hset}"
     if method == "refine":
-        variant = refine_variant(settings.get("refine_lambda"), settings.get("refine_iterations"))
+        variant = refine_variant(settings.get("refine_lambda"), settings.get("refine_iterations"),
+                                 settings.get("energy"))
         return f"{settings['model_tag']}_refine-arap{'-' + variant if variant else ''}_{hset}"
     raise ValueError(f"unknown method {method!r}")
 
@@ -258,6 +261,8 @@ def deform_command(job, source, handles, pred):
         cmd += ["--method", "harmonic"]
     else:
         raise ValueError(f"{method!r} does not run nsdp deform")
+    if method in ("refine", "arap") and job.get("energy") is not None:
+        cmd += ["--energy", job["energy"]]
     return cmd + ["--threads", "1", "-q"]
 
 
@@ -317,12 +322,13 @@ def job_settings(args, nsdp, model_tag):
     """What make_jobs needs from the command line."""
     return {"nsdp": nsdp, "model": str(args.model) if args.model else None, "model_tag": model_tag,
             "arap_iterations": args.arap_iterations, "refine_lambda": args.refine_lambda,
-            "refine_iterations": args.refine_iterations, "recompute": args.recompute}
+            "refine_iterations": args.refine_iterations, "energy": args.energy, "recompute": args.recompute}
 
 
 def make_jobs(cases, methods, settings):
     """Interleaved over pairs, so that an interrupted run still covers every split evenly. `settings`:
-    job_settings (nsdp, model, model_tag, arap_iterations, refine_lambda, refine_iterations, recompute).
+    job_settings (nsdp, model, model_tag, arap_iterations, refine_lambda, refine_iterations, energy,
+    recompute).
     refine implies the model jobs (the output it refines; aggregate shows them only when asked for); a refine
     job names that output ("prediction", the mesh; "requires", its result) and run_jobs runs it after them."""
     implied = "refine" in methods and "model" not in methods  # not recomputed: --recompute names methods
@@ -342,6 +348,8 @@ def make_jobs(cases, methods, settings):
                 job = {**base, "method": method, "handles": hset, "stem": stem, "result": f"result_{stem}.json"}
                 if method in ("arap", "arap-igl"):
                     job["arap_iterations"] = settings["arap_iterations"]
+                if method in ("arap", "refine"):
+                    job["energy"] = settings.get("energy")
                 if method in NETWORK_METHODS:
                     job["model"] = settings["model"]
                 if method == "model" and implied:
@@ -396,13 +404,17 @@ FNC_TOLERANCE = 0.01  # "FNC within 1 point of ARAP's": at most 0.01 (1 percenta
 
 def method_label(method, settings):
     """The table's name of a method under these settings (job_settings)."""
+    energy = settings.get("energy")
     if method == "refine":
         lam, its = settings.get("refine_lambda"), settings.get("refine_iterations")
-        if lam is None and its is None:
+        if lam is None and its is None and energy is None:
             return f"{METHOD_NAMES[method]} (model's λ, iterations)"
         shown = [f"λ = {number_text(lam)}" if lam is not None else "model's λ",
                  f"{int(its)} iterations" if its is not None else "model's iterations"]
+        shown += [f"{energy} energy"] if energy is not None else []
         return f"{METHOD_NAMES[method]} ({', '.join(shown)})"
+    if method == "arap" and energy is not None:
+        return f"ARAP (nsdp, {settings['arap_iterations']} iterations, {energy} energy)"
     if method in ("arap", "arap-igl"):
         return f"ARAP ({'nsdp' if method == 'arap' else 'libigl'}, {settings['arap_iterations']} iterations)"
     return METHOD_NAMES[method]
@@ -660,6 +672,9 @@ def parse_args(argv=None):
                    help="refine: nsdp deform --lambda L (default: the model's nsdp.refine)")
     p.add_argument("--refine-iterations", type=int, metavar="N",
                    help="refine: nsdp deform --iterations N (default: the model's nsdp.refine)")
+    p.add_argument("--energy", choices=["spokes", "spokes-and-rims"],
+                   help="ARAP energy of refine and of nsdp's arap: nsdp deform --energy (default: the model's "
+                        "for refine, spokes for arap; SPEC 8)")
     p.add_argument("--note", help="a closing paragraph for the report (e.g. what the numbers mean, next lever)")
     p.add_argument("--update-doc", nargs="?", const=str(REPO / "docs" / "MODEL.md"), metavar="MD",
                    help="replace the evaluation section of this markdown file (default docs/MODEL.md)")

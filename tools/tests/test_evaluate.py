@@ -202,10 +202,27 @@ SETTINGS = {"nsdp": "/x/nsdp", "model": "/m/M.safetensors", "model_tag": "model-
     ("refine", {}, "model-abcdef012345_refine-arap_free"),
     ("refine", {"refine_lambda": 1e-4, "refine_iterations": 10}, "model-abcdef012345_refine-arap-l0.0001-n10_free"),
     ("refine", {"refine_lambda": 0}, "model-abcdef012345_refine-arap-l0.0_free"),
-    ("refine", {"refine_iterations": 5}, "model-abcdef012345_refine-arap-n5_free")])
+    ("refine", {"refine_iterations": 5}, "model-abcdef012345_refine-arap-n5_free"),
+    ("refine", {"energy": "spokes-and-rims"}, "model-abcdef012345_refine-arap-espokes-and-rims_free"),
+    ("arap", {"energy": "spokes-and-rims"}, "nsdp-arap50-espokes-and-rims_free")])
 def test_result_names_say_the_method_and_its_parameters(method, extra, stem):
     assert evaluate.output_stem(method, "free", {**SETTINGS, **extra}) == stem
     assert evaluate.result_name(method, "free", {**SETTINGS, **extra}) == f"result_{stem}.json"
+
+
+def test_the_energy_goes_to_refine_and_nsdp_arap_only():
+    cases = [{"folder": "/p/0", "split": "val", "index": 0}]
+    jobs = evaluate.make_jobs(cases, ["refine", "arap", "arap-igl", "harmonic"],
+                              {**SETTINGS, "energy": "spokes-and-rims"})
+    for job in jobs:
+        if job["method"] == "arap-igl":
+            continue
+        cmd = evaluate.deform_command(job, "S.obj", "H.json", "P.obj")
+        has = "--energy" in cmd and cmd[cmd.index("--energy") + 1] == "spokes-and-rims"
+        assert has == (job["method"] in ("refine", "arap")), (job["method"], cmd)
+    default = evaluate.make_jobs(cases, ["refine", "arap"], SETTINGS)
+    assert not any("--energy" in evaluate.deform_command(j, "S", "H", "P") for j in default
+                   if j["method"] != "model")
 
 
 def test_result_names_of_different_settings_differ():
