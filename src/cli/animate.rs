@@ -9,9 +9,10 @@ use nsdp::pipeline::{Deformation, Deformer, GeometricSource};
 use nsdp::refine::Baseline;
 use nsdp::{Error, Mesh, MeshSource};
 
+use super::args::AnimateArgs;
+use super::io::{output_error, read_source};
+use super::options::{check_method_options, describe, refine_option, set_threads};
 use super::progress::Progress;
-use super::AnimateArgs;
-use super::{check_method_options, describe, output_error, read_source, refine_option, set_threads};
 
 /// Most bytes of morph-target positions one GLB animation may hold (frames × vertices × 12); beyond, the
 /// frames go to a folder.

@@ -20,9 +20,10 @@ use nsdp::pipeline::{Canonical, Deformer, GeometricSource};
 use nsdp::{Error, Mesh, MeshSource};
 use serde_json::{json, Value};
 
+use super::args::{BatchArgs, MethodArg, Shard, SharedArgs};
+use super::io::{output_error, read_source};
+use super::options::{check_method_options, refine_option, set_threads};
 use super::progress::Progress;
-use super::{check_method_options, output_error, refine_option, set_threads};
-use super::{BatchArgs, MethodArg, SharedArgs};
 
 /// One manifest line as the command line would have it.
 #[derive(Parser, Debug)]
@@ -46,23 +47,6 @@ struct Job {
     line: usize,
     index: usize,
     args: Result<JobArgs, String>,
-}
-
-/// `I/N` of `--shard`.
-#[derive(Clone, Copy, Debug)]
-pub struct Shard {
-    index: usize,
-    count: usize,
-}
-
-pub fn parse_shard(s: &str) -> Result<Shard, String> {
-    let bad = || format!("`{s}`: a shard is I/N with 0 ≤ I < N, e.g. 0/4");
-    let (i, n) = s.split_once('/').ok_or_else(bad)?;
-    let (index, count) = (i.trim().parse::<usize>().map_err(|_| bad())?, n.trim().parse::<usize>().map_err(|_| bad())?);
-    if count == 0 || index >= count {
-        return Err(bad());
-    }
-    Ok(Shard { index, count })
 }
 
 fn parse_job(value: &str, base: &Path) -> Result<JobArgs, String> {
@@ -221,7 +205,7 @@ fn run_job(job: &Job, deformer: Option<&Deformer>, loaded: &mut Option<Loaded>) 
     let shared = &args.shared;
     check_method_options(shared, None)?;
     if loaded.is_none() {
-        let (mesh, source) = super::read_source(&args.mesh)?;
+        let (mesh, source) = read_source(&args.mesh)?;
         *loaded = Some(Loaded { mesh, source, canonical: None });
     }
     let l = loaded.as_mut().expect("loaded above");
