@@ -3,257 +3,29 @@
 //! A file is parsed and validated on its own ([`HandleFile::parse`]); everything that needs the mesh (index
 //! range, regions, spheres, conflicting motions) is checked by [`HandleFile::resolve`]. Every error names the
 //! entry (`handles[3]`) and the key that is wrong.
+//!
+//! What depends on what (no file uses this one or one above it): parse -> file, error; resolve -> file, error,
+//! rotation. The parsed file's types (file) and the error sit below both the parser and the resolver, which
+//! add their `HandleFile` methods.
 
-use std::fmt;
-use std::path::{Path, PathBuf};
-
-use nsdp_geom::{Mesh, Point3, Similarity};
-
+mod error;
+mod file;
 mod parse;
 mod resolve;
 mod rotation;
 
-use parse::parse_file;
-pub(crate) use parse::{check_keys, kind, parse_handles, parse_space};
+pub use error::HandleError;
+pub use file::{region_names, HandleFile, Region, Space, REGION_RANGE};
+pub(crate) use parse::{check_keys, kind, parse_handles, parse_space, read_json};
+pub use resolve::{HandleMiss, VertexHandles};
 pub use rotation::Rotation;
 pub(crate) use rotation::{slerp, IDENTITY};
 
-/// Partial range of the release's region definitions, in model units (SPEC 5).
-pub const REGION_RANGE: f32 = 0.1;
-
-/// What is wrong with a handle file, in one line.
-#[derive(Debug)]
-pub enum HandleError {
-    /// The file could not be read.
-    Io { path: PathBuf, source: std::io::Error },
-    /// The file is not valid JSON or breaks a rule of SPEC 5.
-    Invalid { path: Option<PathBuf>, message: String },
-}
-
-impl fmt::Display for HandleError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        match self {
-            HandleError::Io { path, source } => write!(f, "{}: {}", path.display(), source),
-            HandleError::Invalid { path: Some(path), message } => write!(f, "{}: {}", path.display(), message),
-            HandleError::Invalid { path: None, message } => write!(f, "handle file: {message}"),
-        }
-    }
-}
-
-impl std::error::Error for HandleError {
-    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
-        match self {
-            HandleError::Io { source, .. } => Some(source),
-            HandleError::Invalid { .. } => None,
-        }
-    }
-}
-
-/// The space the file's `sphere`, `offset` and `target` numbers are given in.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Space {
-    /// Input units of the mesh (the default); mapped with the mesh's model-space transform.
-    Mesh,
-    /// Model space (SPEC 4); used as they are.
-    Model,
-}
-
-/// A named region of the release, evaluated on the normalised source's bounding box.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Region {
-    /// y < y_min + r (the animal faces −y).
-    Head,
-    /// y > y_max − r.
-    Tail,
-    /// z < z_min + r.
-    Feet,
-    /// Feet with x > 0 (left) or x < 0 (right), and y < 0 (front) or y > 0 (back).
-    Foot { left: bool, front: bool },
-}
-
-const REGION_NAMES: [(&str, Region); 7] = [
-    ("head", Region::Head),
-    ("tail", Region::Tail),
-    ("feet", Region::Feet),
-    ("front-left-foot", Region::Foot { left: true, front: true }),
-    ("front-right-foot", Region::Foot { left: false, front: true }),
-    ("back-left-foot", Region::Foot { left: true, front: false }),
-    ("back-right-foot", Region::Foot { left: false, front: false }),
-];
-
-/// The names of the region presets, in SPEC 5 order.
-pub fn region_names() -> impl Iterator<Item = &'static str> {
-    REGION_NAMES.iter().map(|(name, _)| *name)
-}
-
-impl Region {
-    fn contains(self, p: Point3, min: Point3, max: Point3) -> bool {
-        let r = REGION_RANGE;
-        match self {
-            Region::Head => p[1] < min[1] + r,
-            Region::Tail => p[1] > max[1] - r,
-            Region::Feet => p[2] < min[2] + r,
-            Region::Foot { left, front } => {
-                let side = if left { p[0] > 0.0 } else { p[0] < 0.0 };
-                let end = if front { p[1] < 0.0 } else { p[1] > 0.0 };
-                Region::Feet.contains(p, min, max) && side && end
-            }
-        }
-    }
-
-    fn name(self) -> &'static str {
-        REGION_NAMES.iter().find(|(_, r)| *r == self).map(|(n, _)| *n).unwrap_or("?")
-    }
-}
-
-/// How an entry chooses its vertices.
-#[derive(Clone, Debug, PartialEq)]
-enum Selection {
-    /// Indices as given (u64 so that huge values are reported as out of range, not wrapped).
-    Vertices(Vec<u64>),
-    Region(Region),
-    Sphere {
-        center: Point3,
-        radius: f32,
-    },
-}
-
-/// What happens to the selected vertices.
-#[derive(Clone, Copy, Debug, PartialEq)]
-enum Motion {
-    /// Held where they are.
-    Pinned,
-    Offset(Point3),
-    /// Single vertex only.
-    Target(Point3),
-}
-
-/// An entry's `rotate`, as the file gives it (in the file's `space`).
-#[derive(Clone, Copy, Debug, PartialEq)]
-struct Rotate {
-    /// Not zero (checked when parsed); its length does not matter.
-    axis: Point3,
-    degrees: f64,
-    /// `None`: the centroid of the entry's selection.
-    pivot: Option<Point3>,
-}
-
-#[derive(Clone, Debug, PartialEq)]
-struct Entry {
-    selection: Selection,
-    motion: Motion,
-    /// Turns the selection about a pivot before `motion`'s offset (SPEC 5); never with a target.
-    rotate: Option<Rotate>,
-}
-
-/// A parsed, validated handle file (SPEC 5).
-#[derive(Clone, Debug, PartialEq)]
-pub struct HandleFile {
-    space: Space,
-    entries: Vec<Entry>,
-    /// Where it was read from, so that `resolve` errors name the file too.
-    path: Option<PathBuf>,
-}
-
-/// Per mesh vertex, its target in MODEL space; `None` = free (no entry selects it).
-#[derive(Clone, Debug, PartialEq)]
-pub struct VertexHandles {
-    pub targets: Vec<Option<Point3>>,
-    /// Per mesh vertex, the rotation of the handle that moves it (SPEC 5 `rotate`, model space), or empty when
-    /// no handle rotates: the refinement seeds these vertices' rotations with R.
-    pub rotations: Vec<Option<Rotation>>,
-}
-
-impl VertexHandles {
-    /// Handles that only move (no `rotate`).
-    pub fn translations(targets: Vec<Option<Point3>>) -> VertexHandles {
-        VertexHandles { targets, rotations: Vec::new() }
-    }
-
-    /// The rotation of vertex `i`'s handle, if it rotates.
-    pub fn rotation(&self, i: usize) -> Option<Rotation> {
-        self.rotations.get(i).copied().flatten()
-    }
-
-    /// Per vertex the quaternion (w, x, y, z) its rotation fit starts from (`Arap::solve_with_rotations`), or
-    /// empty.
-    pub fn rotation_seeds(&self) -> Vec<Option<[f64; 4]>> {
-        self.rotations.iter().map(|r| r.map(|r| r.quaternion)).collect()
-    }
-
-    /// Number of handle vertices (pinned ones included).
-    pub fn count(&self) -> usize {
-        self.targets.iter().filter(|t| t.is_some()).count()
-    }
-
-    /// How far `vertices` (model space, one per mesh vertex) are from the handle targets.
-    pub fn miss(&self, vertices: &[Point3]) -> HandleMiss {
-        let (mut sum, mut max, mut count) = (0.0f64, 0.0f32, 0usize);
-        for (t, v) in self.targets.iter().zip(vertices) {
-            if let Some(t) = t {
-                let d2 = nsdp_geom::squared_distance(*t, *v);
-                sum += d2 as f64;
-                max = max.max(d2);
-                count += 1;
-            }
-        }
-        let rms = if count == 0 { 0.0 } else { (sum / count as f64).sqrt() as f32 };
-        HandleMiss { count, rms, max: max.sqrt() }
-    }
-}
-
-/// Distances of a deformation's handle vertices to their targets, in model units ([`VertexHandles::miss`]).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct HandleMiss {
-    /// Handle vertices (pinned ones included).
-    pub count: usize,
-    /// Root mean square over the handle vertices.
-    pub rms: f32,
-    /// The largest.
-    pub max: f32,
-}
-
-/// Reads the JSON file at `path` and parses it with `parse`; errors (reading or parsing) name the file.
-pub(crate) fn read_json<T>(path: &Path, parse: impl FnOnce(&str) -> Result<T, String>) -> Result<T, HandleError> {
-    let text = std::fs::read_to_string(path).map_err(|source| HandleError::Io { path: path.to_path_buf(), source })?;
-    parse(&text).map_err(|message| HandleError::Invalid { path: Some(path.to_path_buf()), message })
-}
-
-impl HandleFile {
-    /// Parse and validate handle-file JSON (no mesh needed for these checks).
-    pub fn parse(json: &str) -> Result<Self, HandleError> {
-        parse_file(json).map_err(|message| HandleError::Invalid { path: None, message })
-    }
-
-    /// Read and parse a handle file; errors name the file.
-    pub fn read(path: &Path) -> Result<Self, HandleError> {
-        let mut file = read_json(path, parse_file)?;
-        file.path = Some(path.to_path_buf());
-        Ok(file)
-    }
-
-    /// Number of entries in the `handles` list.
-    pub fn entry_count(&self) -> usize {
-        self.entries.len()
-    }
-
-    /// The file's `space`.
-    pub fn space(&self) -> Space {
-        self.space
-    }
-
-    /// Resolve the entries on a mesh. `mesh`: the source mesh in its own units; `to_model`: its model-space
-    /// transform. Regions are evaluated on the normalised source; `"mesh"`-space spheres, offsets and targets
-    /// are mapped with `to_model` (points with `apply`, offsets with `apply_vector`, radii × scale).
-    pub fn resolve(&self, mesh: &Mesh, to_model: &Similarity) -> Result<VertexHandles, HandleError> {
-        self.resolve_inner(mesh, to_model).map_err(|message| HandleError::Invalid { path: self.path.clone(), message })
-    }
-}
-
 #[cfg(test)]
 mod tests {
+    use super::file::Motion;
     use super::*;
-    use nsdp_geom::UpAxis;
+    use nsdp_geom::{Mesh, Point3, Similarity, UpAxis};
 
     #[test]
     fn miss_is_rms_and_max_over_the_handle_vertices_only() {

@@ -1,11 +1,34 @@
 //! Parsing handle files: serde_json values checked by hand so every message can name the entry and key.
 
+use std::path::Path;
+
+use nsdp_geom::Point3;
 use serde_json::{Map, Value};
 
-use super::{Entry, HandleFile, Motion, Rotate, Selection, Space, REGION_NAMES};
-use nsdp_geom::Point3;
+use super::error::HandleError;
+use super::file::{Entry, HandleFile, Motion, Rotate, Selection, Space, REGION_NAMES};
 
-pub(super) fn parse_file(json: &str) -> Result<HandleFile, String> {
+impl HandleFile {
+    /// Parse and validate handle-file JSON (no mesh needed for these checks).
+    pub fn parse(json: &str) -> Result<Self, HandleError> {
+        parse_file(json).map_err(|message| HandleError::Invalid { path: None, message })
+    }
+
+    /// Read and parse a handle file; errors name the file.
+    pub fn read(path: &Path) -> Result<Self, HandleError> {
+        let mut file = read_json(path, parse_file)?;
+        file.path = Some(path.to_path_buf());
+        Ok(file)
+    }
+}
+
+/// Reads the JSON file at `path` and parses it with `parse`; errors (reading or parsing) name the file.
+pub(crate) fn read_json<T>(path: &Path, parse: impl FnOnce(&str) -> Result<T, String>) -> Result<T, HandleError> {
+    let text = std::fs::read_to_string(path).map_err(|source| HandleError::Io { path: path.to_path_buf(), source })?;
+    parse(&text).map_err(|message| HandleError::Invalid { path: Some(path.to_path_buf()), message })
+}
+
+fn parse_file(json: &str) -> Result<HandleFile, String> {
     let root: Value = serde_json::from_str(json).map_err(|e| format!("invalid JSON: {e}"))?;
     let obj = root.as_object().ok_or("the top level must be a JSON object with a \"handles\" list")?;
     check_keys(obj, &["space", "handles"], "top level")?;

@@ -2,7 +2,9 @@
 
 use nsdp_geom::{bounding_box, Mesh, Point3, Similarity, Welding};
 
-use super::{HandleFile, Motion, Rotation, Selection, Space, VertexHandles};
+use super::error::HandleError;
+use super::file::{HandleFile, Motion, Selection, Space};
+use super::rotation::Rotation;
 
 /// How far from the centre of model space (SPEC 4, where the mesh is about 1 across) a handle target may lie:
 /// farther, the networks and the solver overflow float32 (the API fuzzer found a target of -3.1e38 that came
@@ -10,7 +12,14 @@ use super::{HandleFile, Motion, Rotation, Selection, Space, VertexHandles};
 pub const MAX_TARGET_REACH: f32 = 1.0e4;
 
 impl HandleFile {
-    pub(super) fn resolve_inner(&self, mesh: &Mesh, to_model: &Similarity) -> Result<VertexHandles, String> {
+    /// Resolve the entries on a mesh. `mesh`: the source mesh in its own units; `to_model`: its model-space
+    /// transform. Regions are evaluated on the normalised source; `"mesh"`-space spheres, offsets and targets
+    /// are mapped with `to_model` (points with `apply`, offsets with `apply_vector`, radii × scale).
+    pub fn resolve(&self, mesh: &Mesh, to_model: &Similarity) -> Result<VertexHandles, HandleError> {
+        self.resolve_inner(mesh, to_model).map_err(|message| HandleError::Invalid { path: self.path.clone(), message })
+    }
+
+    fn resolve_inner(&self, mesh: &Mesh, to_model: &Similarity) -> Result<VertexHandles, String> {
         let model: Vec<Point3> = mesh.vertices.iter().map(|&v| to_model.apply(v)).collect();
         let (min, max) = bounding_box(&model);
         let to_point = |p: Point3| if self.space == Space::Mesh { to_model.apply(p) } else { p };
@@ -152,4 +161,62 @@ fn centroid(points: impl Iterator<Item = Point3>) -> Point3 {
         n += 1;
     }
     sum.map(|c| (c / n.max(1) as f64) as f32)
+}
+
+/// Per mesh vertex, its target in MODEL space; `None` = free (no entry selects it).
+#[derive(Clone, Debug, PartialEq)]
+pub struct VertexHandles {
+    pub targets: Vec<Option<Point3>>,
+    /// Per mesh vertex, the rotation of the handle that moves it (SPEC 5 `rotate`, model space), or empty when
+    /// no handle rotates: the refinement seeds these vertices' rotations with R.
+    pub rotations: Vec<Option<Rotation>>,
+}
+
+impl VertexHandles {
+    /// Handles that only move (no `rotate`).
+    pub fn translations(targets: Vec<Option<Point3>>) -> VertexHandles {
+        VertexHandles { targets, rotations: Vec::new() }
+    }
+
+    /// The rotation of vertex `i`'s handle, if it rotates.
+    pub fn rotation(&self, i: usize) -> Option<Rotation> {
+        self.rotations.get(i).copied().flatten()
+    }
+
+    /// Per vertex the quaternion (w, x, y, z) its rotation fit starts from (`Arap::solve_with_rotations`), or
+    /// empty.
+    pub fn rotation_seeds(&self) -> Vec<Option<[f64; 4]>> {
+        self.rotations.iter().map(|r| r.map(|r| r.quaternion)).collect()
+    }
+
+    /// Number of handle vertices (pinned ones included).
+    pub fn count(&self) -> usize {
+        self.targets.iter().filter(|t| t.is_some()).count()
+    }
+
+    /// How far `vertices` (model space, one per mesh vertex) are from the handle targets.
+    pub fn miss(&self, vertices: &[Point3]) -> HandleMiss {
+        let (mut sum, mut max, mut count) = (0.0f64, 0.0f32, 0usize);
+        for (t, v) in self.targets.iter().zip(vertices) {
+            if let Some(t) = t {
+                let d2 = nsdp_geom::squared_distance(*t, *v);
+                sum += d2 as f64;
+                max = max.max(d2);
+                count += 1;
+            }
+        }
+        let rms = if count == 0 { 0.0 } else { (sum / count as f64).sqrt() as f32 };
+        HandleMiss { count, rms, max: max.sqrt() }
+    }
+}
+
+/// Distances of a deformation's handle vertices to their targets, in model units ([`VertexHandles::miss`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HandleMiss {
+    /// Handle vertices (pinned ones included).
+    pub count: usize,
+    /// Root mean square over the handle vertices.
+    pub rms: f32,
+    /// The largest.
+    pub max: f32,
 }
