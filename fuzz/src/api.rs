@@ -19,7 +19,8 @@ use nsdp_geom::{encode_plain, parse_mesh, Format};
 use nsdp_nn::Model;
 use serde_json::{json, Value};
 
-use crate::{class, targets};
+use crate::outcome::class;
+use crate::targets;
 
 /// The two servers and the sessions opened on the first.
 struct State {

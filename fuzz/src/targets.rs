@@ -9,7 +9,7 @@ use nsdp::refine::Refine;
 use nsdp_geom::{parse_mesh, Format, Mesh, Similarity, UpAxis};
 use nsdp_nn::{Config, Model};
 
-use crate::class;
+use crate::outcome::class;
 
 /// Runs one input; the returned string names the outcome class. Panics (the parser's, or a broken property's)
 /// are what the fuzzer looks for.
