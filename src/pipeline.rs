@@ -14,7 +14,7 @@ pub use crate::cloud::CloudSource;
 use crate::cloud::{CloudPoints, EncoderCloud};
 use crate::error::Error;
 use crate::handles::{HandleFile, HandleMiss, VertexHandles};
-use crate::refine::{self, Baseline, Energy, Refine, FALLBACK_ITERATIONS, FALLBACK_LAMBDA};
+use crate::refine::{self, Baseline, Energy, Refine, ARAP_ITERATIONS, FALLBACK_ITERATIONS, FALLBACK_LAMBDA};
 
 /// Most surface samples an encoder cloud may have ([`CloudSource::Samples`]). The networks are trained on a few
 /// thousand, and each sample holds about 1 KB through the encoders (200,000 samples: 0.2 GB peak with the
@@ -305,6 +305,101 @@ impl Deformer {
     }
 }
 
+/// What a deformation runs (`--method`, SPEC 8): the networks (then their refinement), or a geometric baseline.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Method {
+    #[default]
+    Nsdp,
+    Arap,
+    Harmonic,
+}
+
+/// The method options of one deformation as a front end was given them, before any default: the CLI's
+/// `--method`, `--refine`, `--lambda`, `--iterations` and `--energy`, the Python package's `method=`,
+/// `refine=`, `lambda_=`, `iterations=` and `energy=`. [`MethodOptions::check`] holds the one rule on which of
+/// them go together, for both.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct MethodOptions {
+    pub method: Method,
+    /// `Some(true)`: `arap`, `Some(false)`: `none` (the network's field), `None`: the model's choice.
+    pub refine: Option<bool>,
+    pub lambda: Option<f64>,
+    pub iterations: Option<usize>,
+    pub energy: Option<Energy>,
+}
+
+/// How a front end writes its options in error messages ([`MethodOptions::check`]).
+#[derive(Clone, Copy)]
+pub struct Spelling {
+    /// An option by its command-line long name (`lambda`): `--lambda` on the command line.
+    pub option: fn(&str) -> String,
+    /// An option set to a value (`method`, `nsdp`): `--method nsdp` on the command line.
+    pub setting: fn(&str, &str) -> String,
+    /// Between two settings (`--method nsdp --refine arap`).
+    pub and: &'static str,
+}
+
+impl Spelling {
+    /// The command line's: `--lambda`, `--method nsdp`.
+    pub const CLI: Spelling =
+        Spelling { option: |name| format!("--{name}"), setting: |name, value| format!("--{name} {value}"), and: " " };
+}
+
+impl MethodOptions {
+    /// Refuses options that mean nothing with the others (`--lambda` with a baseline, `--iterations` with the
+    /// harmonic one, ...) and a baseline's iteration count out of range, in `spelling`. `network_only`: other
+    /// options given that only the networks use (the CLI's `model`, `points`), by their long names.
+    pub fn check(&self, spelling: Spelling, network_only: &[&str]) -> Result<(), Error> {
+        let Spelling { option, setting, and } = spelling;
+        let refuse = |message: String| Err(Error::Input(message));
+        if self.method != Method::Nsdp {
+            if let Some(name) = self.refine.map(|_| "refine").into_iter().chain(network_only.iter().copied()).next() {
+                let nsdp = setting("method", "nsdp");
+                return refuse(format!("{} goes with {nsdp} only (the baselines use no network)", option(name)));
+            }
+            if self.lambda.is_some() {
+                let (nsdp, arap) = (setting("method", "nsdp"), setting("refine", "arap"));
+                return refuse(format!("{} goes with {nsdp}{and}{arap} only", option("lambda")));
+            }
+        }
+        if self.method == Method::Harmonic && self.iterations.is_some() {
+            return refuse(format!("{}: the harmonic baseline is one solve", option("iterations")));
+        }
+        if self.method == Method::Harmonic && self.energy.is_some() {
+            let arap = setting("method", "arap");
+            return refuse(format!("{} goes with {arap} or the ARAP refinement", option("energy")));
+        }
+        if self.refine == Some(false) && (self.lambda.is_some() || self.iterations.is_some() || self.energy.is_some()) {
+            let (lambda, iterations, energy) = (option("lambda"), option("iterations"), option("energy"));
+            let (arap, none) = (setting("refine", "arap"), setting("refine", "none"));
+            return refuse(format!("{lambda} / {iterations} / {energy} go with {arap}, not {none}"));
+        }
+        if let Some(Baseline::Arap { iterations, energy }) = self.baseline() {
+            let refine = Refine::Arap { lambda: 0.0, iterations, energy };
+            refine.check().or_else(|why| refuse(format!("{}: {why}", option("iterations"))))?;
+        }
+        Ok(())
+    }
+
+    /// The geometric baseline `--method arap|harmonic` asks for (ARAP: [`ARAP_ITERATIONS`] unless
+    /// `iterations`); `None` for the networks.
+    pub fn baseline(&self) -> Option<Baseline> {
+        match self.method {
+            Method::Nsdp => None,
+            Method::Harmonic => Some(Baseline::Harmonic),
+            Method::Arap => Some(Baseline::Arap {
+                iterations: self.iterations.unwrap_or(ARAP_ITERATIONS),
+                energy: self.energy.unwrap_or_default(),
+            }),
+        }
+    }
+
+    /// The networks' refinement with `model` ([`refinement`]).
+    pub fn refinement(&self, model: &Model) -> Result<Refine, Error> {
+        refinement(model, self.refine, self.lambda, self.iterations, self.energy)
+    }
+}
+
 /// The refinement a deformation with the networks runs (`--refine`, `--lambda`, `--iterations`; SPEC 8): the
 /// model's `nsdp.refine` with `lambda`, `iterations` and `energy` overriding its values. `arap`: `Some(false)` asks for the
 /// network's field (`--refine none`), `Some(true)` for a refinement even where the model says `none`, `None`
@@ -435,6 +530,59 @@ fn check_source(mesh: &Mesh) -> Result<(), Error> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn method_options_that_do_not_go_together_are_refused_in_the_front_ends_spelling() {
+        let keywords = Spelling {
+            option: |name| if name == "lambda" { "lambda_".into() } else { name.into() },
+            setting: |name, value| format!("{name}=\"{value}\""),
+            and: ", ",
+        };
+        let arap = MethodOptions { method: Method::Arap, ..MethodOptions::default() };
+        let harmonic = MethodOptions { method: Method::Harmonic, ..MethodOptions::default() };
+        let field = MethodOptions { refine: Some(false), ..MethodOptions::default() };
+        let no_network = "only (the baselines use no network)";
+        let cases = [
+            (MethodOptions { refine: Some(true), ..arap }, format!("--refine goes with --method nsdp {no_network}")),
+            (MethodOptions { lambda: Some(0.1), ..arap }, "--lambda goes with --method nsdp --refine arap only".into()),
+            (
+                MethodOptions { iterations: Some(3), ..harmonic },
+                "--iterations: the harmonic baseline is one solve".into(),
+            ),
+            (
+                MethodOptions { energy: Some(Energy::Spokes), ..harmonic },
+                "--energy goes with --method arap or the ARAP refinement".into(),
+            ),
+            (
+                MethodOptions { iterations: Some(3), ..field },
+                "--lambda / --iterations / --energy go with --refine arap, not --refine none".into(),
+            ),
+            (
+                MethodOptions { iterations: Some(10_001), ..arap },
+                "--iterations: 10001 iterations: at most 10000".into(),
+            ),
+        ];
+        for (options, message) in &cases {
+            assert_eq!(options.check(Spelling::CLI, &[]).unwrap_err().to_string(), *message);
+        }
+        let in_keywords = |options: MethodOptions| options.check(keywords, &[]).unwrap_err().to_string();
+        assert_eq!(in_keywords(cases[0].0), format!("refine goes with method=\"nsdp\" {no_network}"));
+        assert_eq!(in_keywords(cases[1].0), "lambda_ goes with method=\"nsdp\", refine=\"arap\" only");
+        assert_eq!(
+            in_keywords(cases[4].0),
+            "lambda_ / iterations / energy go with refine=\"arap\", not refine=\"none\""
+        );
+        // Other network-only options, after --refine.
+        assert_eq!(
+            arap.check(Spelling::CLI, &["model", "points"]).unwrap_err().to_string(),
+            format!("--model goes with --method nsdp {no_network}")
+        );
+        for fine in [MethodOptions::default(), MethodOptions { iterations: Some(10_000), ..arap }, harmonic, field] {
+            assert!(fine.check(Spelling::CLI, &[]).is_ok(), "{fine:?}");
+        }
+        assert_eq!(arap.baseline(), Some(Baseline::Arap { iterations: ARAP_ITERATIONS, energy: Energy::Spokes }));
+        assert_eq!(MethodOptions::default().baseline(), None);
+    }
 
     fn tetrahedron(scale: f32) -> Mesh {
         let v = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0]];

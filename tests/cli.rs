@@ -411,6 +411,7 @@ fn method_options_that_do_not_fit_are_refused() {
         (&["--method", "harmonic", "--model", "x.safetensors"][..], "--model goes with --method nsdp only"),
         (&["--method", "arap", "--lambda", "0.1"][..], "--lambda goes with"),
         (&["--method", "harmonic", "--iterations", "3"][..], "one solve"),
+        (&["--method", "arap", "--iterations", "100000000"][..], "--iterations: 100000000 iterations: at most 10000"),
         (&["--refine", "none", "--lambda", "0.1"][..], "not --refine none"),
         (&["--lambda=-1"][..], "must be a finite number"),
         (&["--method", "laplace"][..], "laplace"),

@@ -8,8 +8,8 @@ use std::sync::Arc;
 
 use ndarray::Array2;
 use nsdp_lib::handles::{HandleFile, HandleMiss, VertexHandles};
-use nsdp_lib::pipeline::{self, CloudSource, GeometricSource, Normalize, Options};
-use nsdp_lib::refine::{Baseline, Energy, Refine, ARAP_ITERATIONS};
+use nsdp_lib::pipeline::{self, CloudSource, GeometricSource, MethodOptions, Normalize, Options, Spelling};
+use nsdp_lib::refine::{Baseline, Energy, Refine};
 use nsdp_lib::{Error, Mesh, UpAxis};
 use numpy::{IntoPyArray, PyArray2, PyReadonlyArray2, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyOSError, PyRuntimeError, PyValueError};
@@ -209,8 +209,8 @@ enum Method {
 }
 
 impl Method {
-    /// The CLI's `--method`, `--refine`, `--lambda`, `--iterations` and `--energy`, with its rules on which go
-    /// together.
+    /// The CLI's `--method`, `--refine`, `--lambda`, `--iterations` and `--energy` as keywords, with its rules
+    /// on which go together ([`MethodOptions::check`], the messages in the keywords' names).
     fn parse(
         engine: &Engine,
         method: &str,
@@ -225,43 +225,33 @@ impl Method {
                     .ok_or_else(|| bad(format!("energy={name:?}: must be \"spokes\" or \"spokes-and-rims\"")))
             })
             .transpose()?;
-        if method == "harmonic" && energy.is_some() {
-            return Err(bad("energy goes with method=\"nsdp\" or \"arap\" (the harmonic baseline has none)"));
-        }
-        if refine == Some("none") && energy.is_some() {
-            return Err(bad("energy goes with refine=\"arap\", not refine=\"none\""));
-        }
-        let arap = match refine {
+        let refine = match refine {
             None => None,
             Some("arap") => Some(true),
             Some("none") => Some(false),
             Some(other) => return Err(bad(format!("refine={other:?}: must be \"arap\", \"none\" or None"))),
         };
-        if method != "nsdp" && refine.is_some() {
-            return Err(bad("refine goes with method=\"nsdp\" only (the baselines use no network)"));
-        }
-        if method != "nsdp" && lambda.is_some() {
-            return Err(bad("lambda_ goes with method=\"nsdp\" only"));
-        }
-        if arap == Some(false) && (lambda.is_some() || iterations.is_some()) {
-            return Err(bad("lambda_ / iterations go with refine=\"arap\", not refine=\"none\""));
-        }
-        match method {
-            "nsdp" => pipeline::refinement(engine.deformer.model(), arap, lambda, iterations, energy)
-                .map(Method::Network)
-                .map_err(py_error),
-            "arap" => {
-                let (iterations, energy) = (iterations.unwrap_or(ARAP_ITERATIONS), energy.unwrap_or(Energy::Spokes));
-                let refine = Refine::Arap { lambda: 0.0, iterations, energy };
-                refine.check().map_err(|why| bad(format!("iterations: {why}")))?;
-                Ok(Method::Baseline(Baseline::Arap { iterations, energy }))
-            }
-            "harmonic" if iterations.is_some() => Err(bad("iterations: the harmonic baseline is one solve")),
-            "harmonic" => Ok(Method::Baseline(Baseline::Harmonic)),
-            other => Err(bad(format!("method={other:?}: must be \"nsdp\", \"arap\" or \"harmonic\""))),
+        let method = match method {
+            "nsdp" => pipeline::Method::Nsdp,
+            "arap" => pipeline::Method::Arap,
+            "harmonic" => pipeline::Method::Harmonic,
+            other => return Err(bad(format!("method={other:?}: must be \"nsdp\", \"arap\" or \"harmonic\""))),
+        };
+        let options = MethodOptions { method, refine, lambda, iterations, energy };
+        options.check(KEYWORDS, &[]).map_err(py_error)?;
+        match options.baseline() {
+            Some(baseline) => Ok(Method::Baseline(baseline)),
+            None => options.refinement(engine.deformer.model()).map(Method::Network).map_err(py_error),
         }
     }
 }
+
+/// How the rule's messages name the keywords: `lambda_`, `method="nsdp"`.
+const KEYWORDS: Spelling = Spelling {
+    option: |name| if name == "lambda" { "lambda_".into() } else { name.into() },
+    setting: |name, value| format!("{name}=\"{value}\""),
+    and: ", ",
+};
 
 /// One deformation's result: `vertices` (N, 3) float64 in the source's units and order, `faces` (the
 /// source's), and by how much the handle vertices miss their targets (model units).

@@ -6,6 +6,7 @@ the repository's `target/release/nsdp` (or `$NSDP_BIN`) and skip, saying so, whe
 
 import json
 import os
+import re
 import subprocess
 import threading
 import time
@@ -116,6 +117,30 @@ def test_option_errors_are_the_cli_messages(tmp_path, canonical):
     with pytest.raises(ValueError) as raised:
         nsdp.deform_file(FOX, LIFT, tmp_path / "nowhere" / "o.obj")
     assert str(raised.value) == done.stderr.strip().removeprefix("nsdp: ")
+
+
+@needs_cli
+@pytest.mark.parametrize(
+    "flags, keywords",
+    [
+        (["--method", "arap", "--refine", "arap"], {"method": "arap", "refine": "arap"}),
+        (["--method", "arap", "--lambda", "0.1"], {"method": "arap", "lambda_": 0.1}),
+        (["--method", "harmonic", "--iterations", "3"], {"method": "harmonic", "iterations": 3}),
+        (["--method", "harmonic", "--energy", "spokes"], {"method": "harmonic", "energy": "spokes"}),
+        (["--refine", "none", "--iterations", "3"], {"refine": "none", "iterations": 3}),
+        (["--method", "arap", "--iterations", "20000"], {"method": "arap", "iterations": 20000}),
+    ],
+)
+def test_method_options_follow_the_cli_rule_in_keyword_names(tmp_path, canonical, flags, keywords):
+    done = cli("deform", "--mesh", FOX, "--handles", LIFT, "-o", tmp_path / "o.obj", *flags)
+    assert done.returncode == 2 and not (tmp_path / "o.obj").exists()
+    message = done.stderr.strip().removeprefix("nsdp: ")
+    # --method nsdp -> method="nsdp", two settings joined by ", ", --lambda -> lambda_, --iterations -> iterations
+    message = re.sub(r"--(method|refine) (nsdp|arap|harmonic|none)\b", r'\1="\2"', message).replace('" refine=', '", refine=')
+    message = re.sub(r"--(\w+)", lambda m: "lambda_" if m[1] == "lambda" else m[1], message)
+    with pytest.raises(ValueError) as raised:
+        canonical.deform(LIFT, **keywords)
+    assert str(raised.value) == message
 
 
 def test_bad_arrays_and_options_raise_value_error(fox):

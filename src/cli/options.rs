@@ -3,8 +3,8 @@
 
 use std::path::Path;
 
-use nsdp::pipeline::{Deformer, Normalize, Options};
-use nsdp::refine::{Baseline, Energy, Refine, ARAP_ITERATIONS};
+use nsdp::pipeline::{Deformer, Method, MethodOptions, Normalize, Options, Spelling};
+use nsdp::refine::{Baseline, Energy, Refine};
 use nsdp::{Error, Format, UpAxis};
 
 use super::args::{MethodArg, NormalizeArg, RefineArg, SharedArgs, UpArg};
@@ -32,55 +32,38 @@ impl SharedArgs {
         Ok(Options { points: self.points, normalize: normalize_option(self, format)?, seed: self.seed })
     }
 
+    /// `--method`, `--refine`, `--lambda`, `--iterations` and `--energy` for the library's rule and defaults.
+    pub(super) fn method_options(&self) -> MethodOptions {
+        let method = match self.method {
+            MethodArg::Nsdp => Method::Nsdp,
+            MethodArg::Arap => Method::Arap,
+            MethodArg::Harmonic => Method::Harmonic,
+        };
+        let refine = self.refine.map(|r| r == RefineArg::Arap);
+        MethodOptions { method, refine, lambda: self.lambda, iterations: self.iterations, energy: self.energy }
+    }
+
     /// The geometric baseline `--method arap|harmonic` asks for; `None` for the networks.
     pub(super) fn baseline(&self) -> Option<Baseline> {
-        match self.method {
-            MethodArg::Nsdp => None,
-            MethodArg::Harmonic => Some(Baseline::Harmonic),
-            MethodArg::Arap => Some(Baseline::Arap {
-                iterations: self.iterations.unwrap_or(ARAP_ITERATIONS),
-                energy: self.energy.unwrap_or_default(),
-            }),
-        }
+        self.method_options().baseline()
     }
 }
 
-/// `--refine`, `--lambda` and `--iterations` only where they mean something.
+/// The method options only where they mean something ([`MethodOptions::check`], which the Python package
+/// runs too), `--model` and `--points` with the networks only, and `--prediction` refined.
 pub(super) fn check_method_options(shared: &SharedArgs, prediction: Option<&Path>) -> Result<(), Error> {
-    let network_only = [
-        (shared.refine.is_some(), "--refine"),
-        (shared.model.is_some(), "--model"),
-        (shared.points.is_some(), "--points"),
-    ];
-    if shared.method != MethodArg::Nsdp {
-        if let Some((_, flag)) = network_only.iter().find(|(given, _)| *given) {
-            return Err(Error::Input(format!("{flag} goes with --method nsdp only (the baselines use no network)")));
-        }
-        if shared.lambda.is_some() {
-            return Err(Error::Input("--lambda goes with --method nsdp --refine arap only".into()));
-        }
-    }
-    if shared.method == MethodArg::Harmonic && shared.iterations.is_some() {
-        return Err(Error::Input("--iterations: the harmonic baseline is one solve".into()));
-    }
-    if shared.method == MethodArg::Harmonic && shared.energy.is_some() {
-        return Err(Error::Input("--energy goes with --method arap or the ARAP refinement".into()));
-    }
+    let network_only = [(shared.model.is_some(), "model"), (shared.points.is_some(), "points")];
+    let given: Vec<&str> = network_only.iter().filter(|(given, _)| *given).map(|(_, name)| *name).collect();
+    shared.method_options().check(Spelling::CLI, &given)?;
     if prediction.is_some() && shared.refine == Some(RefineArg::None) {
         return Err(Error::Input("--prediction is refined: it cannot go with --refine none".into()));
-    }
-    if shared.refine == Some(RefineArg::None)
-        && (shared.lambda.is_some() || shared.iterations.is_some() || shared.energy.is_some())
-    {
-        return Err(Error::Input("--lambda / --iterations / --energy go with --refine arap, not --refine none".into()));
     }
     Ok(())
 }
 
 /// The refinement: the model's (`nsdp.refine`), with the command line's overrides.
 pub(super) fn refine_option(shared: &SharedArgs, deformer: &Deformer) -> Result<Refine, Error> {
-    let arap = shared.refine.map(|r| r == RefineArg::Arap);
-    nsdp::pipeline::refinement(deformer.model(), arap, shared.lambda, shared.iterations, shared.energy)
+    shared.method_options().refinement(deformer.model())
 }
 
 /// The refinement as the log line names it.
