@@ -7,9 +7,13 @@
 //! the sign-corrected SVD solution, found without an SVD by rotating a unit quaternion from the previous
 //! iteration's rotation (Newton steps on SO(3), with the gradient step of Müller, Bender, Chentanez, Macklin
 //! 2016, "A robust method to extract the rotational part of deformations", where the Hessian is not
-//! positive): always a proper rotation, two or three cheap steps per node once warm. Global step:
-//! (L + λ·d̄·I) x_f = b over the free nodes, one Cholesky factorisation per mesh, handle set and λ, reused by
-//! every iteration and every new set of targets.
+//! positive): always a proper rotation, two or three cheap steps per node once warm. Global step: E's minimum
+//! over x for these rotations. The edge sum meets every edge from both ends, so ∂E/∂x_k is
+//! 4 Σ_j w_kj (x_k − x_j) − 2 Σ_j w_kj (R_k + R_j)(p_k − p_j) + 2λd̄ (x_k − y_k), a quarter of which is zero at
+//! (L + ½λd̄·I) x_f = b + ½λd̄·y with L the Laplacian of the w_ij (whose mean diagonal is d̄) and
+//! b_k = ½ Σ_j w_kj (R_k + R_j)(p_k − p_j) (the known nodes' terms moved to b): one Cholesky factorisation
+//! per mesh, handle set and λ, reused by every iteration and every new set of targets. (SPEC 8's global
+//! step, "L + λ·d̄·I", minimises its energy only with the data weight doubled; this follows the energy.)
 
 use rayon::prelude::*;
 
@@ -106,7 +110,7 @@ impl<'a> Arap<'a> {
         let unknown: Vec<bool> = (0..surface.node_count())
             .map(|i| !handle[i] && surface.in_face(i) && (lambda > 0.0 || anchored[i]))
             .collect();
-        let system = FreeSystem::new(surface, &unknown, lambda * surface.mean_diagonal(), options.solver)
+        let system = FreeSystem::new(surface, &unknown, data_shift(surface, lambda), options.solver)
             .map_err(GeomError::Solver)?;
         let rims = (options.energy == Energy::SpokesAndRims).then(|| Rims::new(surface));
         Ok(Arap { surface, lambda, handle, system, rims })
@@ -195,7 +199,7 @@ impl<'a> Arap<'a> {
                 x[i] = t;
             }
         }
-        let shift = self.lambda * s.mean_diagonal();
+        let shift = data_shift(s, self.lambda);
         let unknowns = &self.system.unknowns;
         // Buffers kept across iterations, allocated once.
         let mut rotations: Vec<Quat> = vec![[1.0, 0.0, 0.0, 0.0]; s.node_count()];
@@ -249,9 +253,7 @@ impl<'a> Arap<'a> {
     }
 
     /// The energy E(x, R) this solver minimises at node positions `x` and rotations `rotations` (one per
-    /// node): the edge sum of [`Energy`] plus the data term 2λd̄ Σ‖x_i − y_i‖² over the free nodes — twice
-    /// SPEC 8's written λ·d̄, since the spokes sum meets every edge from both ends and the global step solves
-    /// (L + λd̄ I) x = … for it.
+    /// node): the edge sum of [`Energy`] plus SPEC 8's data term λd̄ Σ‖x_i − y_i‖² over the free nodes.
     #[cfg(test)]
     fn total_energy(&self, x: &[Vec3], rotations: &[Quat], y: Option<&[Vec3]>) -> f64 {
         let s = self.surface;
@@ -280,10 +282,10 @@ impl<'a> Arap<'a> {
             }
         }
         if let Some(y) = y {
-            let shift = self.lambda * s.mean_diagonal();
+            let weight = self.lambda * s.mean_diagonal();
             for &i in &self.system.unknowns {
                 let d = sub(x[i], y[i]);
-                e += 2.0 * shift * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
+                e += weight * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
             }
         }
         e
@@ -446,6 +448,11 @@ fn spokes_right_side(
             }
         }
     }
+}
+
+/// The global step's shift for data weight λ: ½λd̄ (the module's derivation; SPEC 8's energy has λd̄).
+fn data_shift(surface: &Surface, lambda: f64) -> f64 {
+    0.5 * lambda * surface.mean_diagonal()
 }
 
 /// a += w · u vᵀ.
@@ -821,5 +828,68 @@ mod tests {
         // Ten iterations from the rest pose: the multilevel solve (relative residual 1e-6) stays with the
         // exact one.
         assert!(max_distance(&outputs[0], &outputs[1]) < 1e-4, "{}", max_distance(&outputs[0], &outputs[1]));
+    }
+
+    /// SPEC 8's energy written out from the mesh alone (w_ij = ½(cot α + cot β) per edge, d̄ the mean of
+    /// Σ_j w_ij, the data term λ·d̄·Σ‖x_i − y_i‖²), not from the solver's Laplacian: for the rotations of the
+    /// last local step, the global step's x minimises it over the free nodes, so its gradient there is zero.
+    /// With the data weight the solver had before (2λd̄ in this energy) ∂E/∂x_2[0] was 0.305.
+    #[test]
+    fn the_global_step_minimises_spec_8s_energy() {
+        // A regular octahedron: every face equilateral, every weight cot 60° (none clamped).
+        let vertices = vec![[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, 1.0]];
+        let faces = vec![[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]];
+        let mesh = Mesh { vertices: [vertices, vec![[0.0, 0.0, -1.0]]].concat(), faces };
+        let p: Vec<Vec3> = mesh.vertices.iter().map(|v| v.map(f64::from)).collect();
+        let n = p.len();
+        let mut w = vec![vec![0.0f64; n]; n];
+        for f in &mesh.faces {
+            for k in 0..3 {
+                let (a, b, c) = (f[k] as usize, f[(k + 1) % 3] as usize, f[(k + 2) % 3] as usize);
+                let (u, v) = (sub(p[a], p[c]), sub(p[b], p[c]));
+                let cross = [u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]];
+                let half_cot = 0.5 * crate::mesh::dot(u, v) / crate::mesh::norm(cross);
+                w[a][b] += half_cot;
+                w[b][a] += half_cot;
+            }
+        }
+        let d_bar = w.iter().map(|row| row.iter().sum::<f64>()).sum::<f64>() / n as f64;
+        let lambda = 0.5;
+        // Vertex 0 held, vertex 1 (opposite) pulled; the prediction y a smooth distortion of the source.
+        let handles: Vec<bool> = (0..n).map(|i| i < 2).collect();
+        let targets = [Some(mesh.vertices[0]), Some([-1.4, 0.3, 0.2]), None, None, None, None];
+        let y: Vec<Point3> =
+            mesh.vertices.iter().map(|&[a, b, c]| [a + 0.2 * b, b - 0.1 * c * c, c + 0.15 * a]).collect();
+        let surface = Surface::new(&mesh);
+        assert!((surface.mean_diagonal() - d_bar).abs() < 1e-9 && surface.node_count() == n);
+        let arap = Arap::new(&surface, &handles, lambda).unwrap();
+        let (x, rotations) = arap.solve_nodes(&targets, Some(&y), 3, &[]).unwrap();
+        let y: Vec<Vec3> = y.iter().map(|v| v.map(f64::from)).collect();
+        let energy = |x: &[Vec3]| {
+            let mut e = 0.0;
+            for i in 0..n {
+                let r = quaternion_matrix(rotations[i]);
+                for j in (0..n).filter(|&j| w[i][j] != 0.0) {
+                    let d = sub(sub(x[i], x[j]), mul(&r, sub(p[i], p[j])));
+                    e += w[i][j] * crate::mesh::dot(d, d);
+                }
+                let d = sub(x[i], y[i]);
+                e += lambda * d_bar * crate::mesh::dot(d, d);
+            }
+            e
+        };
+        let h = 1e-5;
+        for i in 2..n {
+            for c in 0..3 {
+                let moved = |by: f64| {
+                    let mut x = x.clone();
+                    x[i][c] += by;
+                    energy(&x)
+                };
+                let gradient = (moved(h) - moved(-h)) / (2.0 * h);
+                assert!(gradient.abs() < 1e-6, "∂E/∂x_{i}[{c}] = {gradient}");
+            }
+        }
+        assert!(rotations.iter().any(|q| q[0] < 0.999), "the rotations are not all the identity");
     }
 }
