@@ -375,3 +375,65 @@ fn a_rotating_handle_previews_and_exports_what_nsdp_deform_writes() {
     assert_eq!(status, 200);
     assert!(exported == std::fs::read(&out).unwrap(), "export.obj of a rotating handle differs from nsdp deform's");
 }
+
+/// Deformations sent at once to one session of the socket-free API (serve::Api, the server's own handlers and
+/// scheduler), each from a thread of its own: every one is answered 200; one that ran is the deformation of its
+/// own handles (as a lone request computes it), one that waited while a newer one arrived is that newer one's
+/// deformation, flagged `superseded` (SPEC 10, src/serve/schedule.rs).
+#[test]
+fn concurrent_deformations_are_answered_alone_or_with_a_newer_request_of_their_session() {
+    let api = || {
+        let deformer = Deformer::new(nsdp::load_model(Some(&model_path())).unwrap());
+        let refine = nsdp::refine::Refine::of_model(deformer.model()).unwrap();
+        nsdp::serve::Api::new(deformer, Config::new(refine))
+    };
+    let open = |api: &nsdp::serve::Api| {
+        let reply = api.handle("POST", "/api/mesh", golden_obj().as_bytes());
+        assert_eq!(reply.status(), 200, "{}", String::from_utf8_lossy(reply.body()));
+        let info: Value = serde_json::from_slice(reply.body()).unwrap();
+        info["session"].as_str().unwrap().to_string()
+    };
+    let request = |session: &str, i: usize| {
+        let mut handles = golden_handles();
+        handles["handles"][0]["offset"][1] = json!(-0.05 * (1.0 + i as f64 / 10.0));
+        json!({"session": session, "method": "nsdp", "handles": handles}).to_string()
+    };
+    let deformed = |reply: &nsdp::serve::Reply| {
+        assert_eq!(reply.status(), 200, "{}", String::from_utf8_lossy(reply.body()));
+        DeformReply::decode(reply.body()).unwrap()
+    };
+    const N: usize = 8;
+    let (alone, alone_session) = {
+        let api = api();
+        let session = open(&api);
+        (api, session)
+    };
+    let expected: Vec<_> = (0..N)
+        .map(|i| deformed(&alone.handle("POST", "/api/deform", request(&alone_session, i).as_bytes())).vertices)
+        .collect();
+    let together = api();
+    let session = open(&together);
+    let replies: Vec<_> = std::thread::scope(|scope| {
+        let sent: Vec<_> = (0..N)
+            .map(|i| {
+                let body = request(&session, i);
+                let api = &together;
+                scope.spawn(move || api.handle("POST", "/api/deform", body.as_bytes()))
+            })
+            .collect();
+        sent.into_iter().map(|t| t.join().unwrap()).collect()
+    });
+    let mut ran = 0;
+    for (i, reply) in replies.iter().enumerate() {
+        let reply = deformed(reply);
+        if reply.info["superseded"] == json!(false) {
+            assert_eq!(reply.vertices, expected[i], "request {i} ran: its own handles' deformation");
+            ran += 1;
+        } else {
+            assert_eq!(reply.info["superseded"], json!(true));
+            let by = expected.iter().position(|e| *e == reply.vertices);
+            assert!(by.is_some_and(|j| j != i), "request {i} was superseded: another request's deformation");
+        }
+    }
+    assert!(ran >= 1, "the newest request of the session runs");
+}

@@ -22,6 +22,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+PINNED = ["front-right-foot", "back-left-foot", "back-right-foot", "head", "tail"]
+LIFT = [0.0, -0.0816, 0.1259]
 
 
 def parse_args():
@@ -43,6 +45,33 @@ def parse_args():
     return p.parse_args()
 
 
+def start_server(nsdp, threads, model=None):
+    """Starts `nsdp serve` on a free port: the process and its "host:port"."""
+    cmd = [nsdp, "serve", "--port", "0", "--threads", str(threads)]
+    if model:
+        cmd += ["--model", model]
+    server = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    line = server.stdout.readline()
+    if "http://" not in line:
+        server.kill()
+        sys.exit(f"nsdp serve did not start: {line!r}")
+    return server, line[line.index("http://") + 7 :].split("/")[0]
+
+
+def drag_handles(regions, s, lift=LIFT):
+    """The handle file the page sends at fraction `s` of the drag: the front-left foot moved by s·lift (mesh
+    units), the other feet, the head and the tail pinned."""
+    handles = [{"vertices": regions["front-left-foot"], "offset": [c * s for c in lift]}]
+    handles += [{"vertices": regions[r]} for r in PINNED]
+    return {"handles": handles}
+
+
+def decode_deform(data):
+    """A `POST /api/deform` reply (SPEC 10, serve::DeformReply): its JSON part and its f32 positions' bytes."""
+    n = struct.unpack_from("<I", data)[0]
+    return json.loads(data[4 : 4 + n]), data[4 + (n + 3) // 4 * 4 :]
+
+
 def percentile(values, q):
     ordered = sorted(values)
     return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
@@ -50,13 +79,8 @@ def percentile(values, q):
 
 def main():
     args = parse_args()
-    cmd = [args.nsdp, "serve", "--port", "0", "--threads", str(args.threads)]
-    if args.model:
-        cmd += ["--model", args.model]
-    server = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
+    server, hostport = start_server(args.nsdp, args.threads, args.model)
     try:
-        line = server.stdout.readline()
-        hostport = line[line.index("http://") + 7 :].split("/")[0]
         conn = http.client.HTTPConnection(hostport, timeout=600)
 
         def post(path, body, content_type):
@@ -70,15 +94,10 @@ def main():
         t = time.perf_counter()
         opened = json.loads(post("/api/mesh", Path(args.mesh).read_bytes(), "text/plain"))
         open_ms = (time.perf_counter() - t) * 1e3
-        regions = opened["regions"]
-        pinned = ["front-right-foot", "back-left-foot", "back-right-foot", "head", "tail"]
-        lift = [0.0, -0.0816, 0.1259]
 
         def request(k):
-            s = (k + 1) / (args.frames + args.warmup)
-            handles = [{"vertices": regions["front-left-foot"], "offset": [c * s for c in lift]}]
-            handles += [{"vertices": regions[r]} for r in pinned]
-            body = {"session": opened["session"], "method": args.method, "handles": {"handles": handles}}
+            handles = drag_handles(opened["regions"], (k + 1) / (args.frames + args.warmup))
+            body = {"session": opened["session"], "method": args.method, "handles": handles}
             body["preview"] = args.preview and k >= args.warmup
             return json.dumps(body)
 
@@ -88,8 +107,7 @@ def main():
             t = time.perf_counter()
             data = post("/api/deform", body, "application/json")
             elapsed = (time.perf_counter() - t) * 1e3
-            n = struct.unpack_from("<I", data)[0]
-            info = json.loads(data[4 : 4 + n])
+            info, _ = decode_deform(data)
             if k >= args.warmup:
                 server_ms.append(info["ms"])
                 round_ms.append(elapsed)

@@ -23,11 +23,13 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Instant, SystemTime, UNIX_EPOCH};
 
-use nsdp_geom::{parse_mesh, splitmix64, Format, MeshSource, Point3, UpAxis};
+use nsdp_geom::{parse_mesh, splitmix64, Format, Mesh, MeshSource, Point3, UpAxis};
 use serde_json::{json, Value};
 
+use super::config::{Config, Limits};
 use super::preview::Previewer;
-use super::{Config, Limits, Reply};
+use super::reply::Reply;
+use super::schedule::{Scheduler, Turn};
 use crate::error::Error;
 use crate::handles::{region_names, HandleFile, HandleMiss};
 use crate::pipeline::{deform_geometric, Canonical, Deformation, Deformer, Normalize, Options};
@@ -49,6 +51,19 @@ pub(crate) struct Session {
     previewer: Previewer,
 }
 
+/// A deformation request that passed its checks: what it asks of which session.
+struct DeformRequest {
+    session: Arc<Session>,
+    /// The method's name, as the reply says it.
+    name: &'static str,
+    method: Method,
+    handles: HandleFile,
+    preview: bool,
+}
+
+/// The scheduler's key of uploads (a session id is 16 hex digits, so no session shares it).
+const UPLOADS: &str = "uploads";
+
 /// The server's state: the model, the options every session uses, the sessions (least recently used first).
 pub(crate) struct App {
     deformer: Deformer,
@@ -58,6 +73,8 @@ pub(crate) struct App {
     mesh: Option<(String, Vec<u8>)>,
     sessions: Mutex<VecDeque<Arc<Session>>>,
     counter: AtomicU64,
+    /// The order requests compute in (schedule.rs).
+    scheduler: Scheduler<Reply>,
 }
 
 /// How a deformation request is answered.
@@ -129,6 +146,7 @@ impl App {
             mesh: config.mesh,
             sessions: Mutex::new(VecDeque::new()),
             counter: AtomicU64::new(0),
+            scheduler: Scheduler::new(Reply::error(500, INTERNAL)),
         }
     }
 
@@ -172,7 +190,7 @@ impl App {
         }
     }
 
-    /// `POST /api/mesh`: parse, check the limits, canonicalise, keep the session.
+    /// `POST /api/mesh`: parse, check the limits, canonicalise (in the uploads' turn), keep the session.
     pub(crate) fn open_mesh(&self, body: &[u8]) -> Reply {
         let format = Format::sniff(body);
         let (mesh, file) = match parse_mesh(body, format, Path::new(&format!("mesh.{}", format.extension()))) {
@@ -193,6 +211,13 @@ impl App {
                 ),
             );
         }
+        let queued = Instant::now();
+        // Uploads take their turns as one key: however many arrive, the sessions' drags go on in between.
+        self.scheduler.run(UPLOADS, false, || self.canonicalize(mesh, file, options, queued)).into_inner()
+    }
+
+    /// The canonicalisation of an upload, its session kept: the reply of `POST /api/mesh`.
+    fn canonicalize(&self, mesh: Mesh, file: MeshSource, options: Options, queued: Instant) -> Reply {
         let start = Instant::now();
         let canonical = match self.deformer.canonicalize(mesh, &options) {
             Ok(c) => c,
@@ -209,62 +234,82 @@ impl App {
             _ => "z",
         };
         let mut reply = json!({
-            "format": format.extension(),
+            "format": file.format.extension(),
             "up": up,
             "vertices": source.vertices.iter().flatten().collect::<Vec<_>>(),
             "faces": source.faces.iter().flatten().collect::<Vec<_>>(),
             "regions": regions,
             "cloud": canonical.cloud_len(),
             "ms": ms,
+            "queued_ms": (start - queued).as_secs_f64() * 1e3,
         });
         reply["session"] = json!(self.keep(canonical, file, options));
         Reply::json(&reply)
     }
 
-    /// `POST /api/deform`.
+    /// `POST /api/deform`: in its session's turn; a request still waiting when a newer one of its session
+    /// arrives is answered with the newer one's deformation, `"superseded": true` in its JSON part.
     pub(crate) fn deform(&self, body: &[u8]) -> Reply {
-        match self.deformation(body) {
-            Ok((deformation, _, method, ms, preview)) => {
+        let request = match self.parse_deformation(body) {
+            Ok(r) => r,
+            Err(reply) => return reply,
+        };
+        let queued = Instant::now();
+        let deformed = || match self.deformation(&request) {
+            Ok((deformation, ms, preview)) => {
                 let info = json!({
                     "vertices": deformation.vertices.len(),
-                    "method": method,
+                    "method": request.name,
                     "preview": preview,
+                    "superseded": false,
                     "before": miss_json(&deformation.before),
                     "after": miss_json(&deformation.after),
                     "ms": ms,
+                    "queued_ms": queued.elapsed().as_secs_f64() * 1e3 - ms,
                 });
-                let reply = DeformReply { info, vertices: deformation.vertices };
-                Reply::bytes("application/octet-stream", reply.encode())
+                Reply::bytes("application/octet-stream", DeformReply { info, vertices: deformation.vertices }.encode())
             }
             Err(reply) => reply,
+        };
+        match self.scheduler.run(&request.session.id, true, deformed) {
+            Turn::Ran(reply) => reply,
+            Turn::Superseded(reply) => superseded(reply),
         }
     }
 
-    /// `POST /api/export` (`as_obj`: false, the upload's format) and `POST /api/export.obj` (true).
+    /// `POST /api/export` (`as_obj`: false, the upload's format) and `POST /api/export.obj` (true), in the
+    /// session's turn (never superseded: an export is the file of its own handles).
     pub(crate) fn export(&self, body: &[u8], as_obj: bool) -> Reply {
-        match self.deformation(body) {
-            Ok((deformation, session, _, _, _)) => {
-                let format = if as_obj { Format::Obj } else { session.file.format };
-                let name = format!("deformed.{}", format.extension());
-                let content_type = match format {
-                    Format::Obj => "text/plain; charset=utf-8",
-                    Format::Ply => "application/octet-stream",
-                    Format::Gltf => "model/gltf+json",
-                    Format::Glb => "model/gltf-binary",
-                };
-                match session.file.encode(Path::new(&name), session.canonical.source(), &deformation.vertices) {
-                    Ok(bytes) => Reply::bytes(content_type, bytes)
-                        .with_header("Content-Disposition", format!("attachment; filename=\"{name}\"")),
-                    Err(e) => Reply::error(500, e.to_string()),
-                }
+        let request = match self.parse_deformation(body) {
+            Ok(r) => r,
+            Err(reply) => return reply,
+        };
+        let exported = || {
+            let deformation = match self.deformation(&request) {
+                Ok((deformation, _, _)) => deformation,
+                Err(reply) => return reply,
+            };
+            let session = &request.session;
+            let format = if as_obj { Format::Obj } else { session.file.format };
+            let name = format!("deformed.{}", format.extension());
+            let content_type = match format {
+                Format::Obj => "text/plain; charset=utf-8",
+                Format::Ply => "application/octet-stream",
+                Format::Gltf => "model/gltf+json",
+                Format::Glb => "model/gltf-binary",
+            };
+            match session.file.encode(Path::new(&name), session.canonical.source(), &deformation.vertices) {
+                Ok(bytes) => Reply::bytes(content_type, bytes)
+                    .with_header("Content-Disposition", format!("attachment; filename=\"{name}\"")),
+                Err(e) => Reply::error(500, e.to_string()),
             }
-            Err(reply) => reply,
-        }
+        };
+        self.scheduler.run(&request.session.id, false, exported).into_inner()
     }
 
-    /// Parses a deformation request and runs it: the deformation, its session, method name, milliseconds,
-    /// and whether it was a preview.
-    fn deformation(&self, body: &[u8]) -> Result<(Deformation, Arc<Session>, &'static str, f64, bool), Reply> {
+    /// A deformation request checked against its session (its handles resolve on the mesh), so that what
+    /// waits for a turn can only fail inside the server.
+    fn parse_deformation(&self, body: &[u8]) -> Result<DeformRequest, Reply> {
         let request: Value = serde_json::from_slice(body)
             .map_err(|e| Reply::error(400, format!("the request is not valid JSON: {e}")))?;
         let object = request.as_object().ok_or_else(|| Reply::error(400, "the request must be a JSON object"))?;
@@ -298,19 +343,26 @@ impl App {
                 format!("unknown session `{id}` (it may have been closed for a newer one: open the mesh again)"),
             )
         })?;
+        session.canonical.resolve(&handles).map_err(|e| error_reply(&e))?;
+        Ok(DeformRequest { session, name, method, handles, preview })
+    }
+
+    /// Runs a deformation request: the deformation, milliseconds, and whether it was a preview.
+    fn deformation(&self, request: &DeformRequest) -> Result<(Deformation, f64, bool), Reply> {
+        let DeformRequest { session, method, handles, .. } = request;
         let start = Instant::now();
         let canonical = &session.canonical;
-        let cached = match (method, preview) {
+        let cached = match (method, request.preview) {
             (Method::Nsdp, true) => session.prediction.lock().unwrap_or_else(|p| p.into_inner()).clone(),
             _ => None,
         };
         let preview = cached.is_some();
         let deformation = match (method, cached) {
             (Method::Nsdp, Some(y)) => {
-                canonical.resolve(&handles).and_then(|vertex_handles| session.previewer.finish(&vertex_handles, y))
+                canonical.resolve(handles).and_then(|vertex_handles| session.previewer.finish(&vertex_handles, y))
             }
             (Method::Nsdp | Method::Raw, _) => {
-                self.deformer.predict(canonical, &handles).and_then(|(vertex_handles, y)| {
+                self.deformer.predict(canonical, handles).and_then(|(vertex_handles, y)| {
                     *session.prediction.lock().unwrap_or_else(|p| p.into_inner()) = Some(y.clone());
                     match method {
                         // The kept factorisation serves the release too (the same bytes as a fresh one).
@@ -321,17 +373,16 @@ impl App {
             }
             (Method::Arap, _) => deform_geometric(
                 canonical.source(),
-                &handles,
+                handles,
                 &session.options,
                 Baseline::Arap { iterations: ARAP_ITERATIONS, energy: self.arap_energy() },
             ),
             (Method::Harmonic, _) => {
-                deform_geometric(canonical.source(), &handles, &session.options, Baseline::Harmonic)
+                deform_geometric(canonical.source(), handles, &session.options, Baseline::Harmonic)
             }
         }
         .map_err(|e| error_reply(&e))?;
-        let ms = start.elapsed().as_secs_f64() * 1e3;
-        Ok((deformation, session, name, ms, preview))
+        Ok((deformation, start.elapsed().as_secs_f64() * 1e3, preview))
     }
 
     /// Keeps `canonical` as a new session, closing the least recently used beyond the limit; its id.
@@ -371,6 +422,20 @@ fn region_vertices(canonical: &Canonical, name: &str) -> Vec<u32> {
 
 fn miss_json(miss: &HandleMiss) -> Value {
     json!({"count": miss.count, "rms": miss.rms, "max": miss.max})
+}
+
+/// The answer of a request that panicked (the server log has the panic).
+pub(crate) const INTERNAL: &str = "internal error while handling the request (see the server log)";
+
+/// A deformation reply as the answer of a request it superseded: `"superseded": true` in its JSON part.
+fn superseded(reply: Reply) -> Reply {
+    match DeformReply::decode(reply.body()) {
+        Ok(mut decoded) if reply.status() == 200 => {
+            decoded.info["superseded"] = json!(true);
+            Reply::bytes("application/octet-stream", decoded.encode())
+        }
+        _ => reply,
+    }
 }
 
 /// Bad input → 400 with the library's message; anything else → 500.

@@ -8,80 +8,31 @@
 //! and the only mesh the server reads from disk is the one given on its command line.
 
 mod api;
+mod config;
 mod preview;
+mod reply;
+mod schedule;
 
 use std::io::Read;
 use std::net::{IpAddr, SocketAddr};
 use std::panic::{catch_unwind, AssertUnwindSafe};
-use std::sync::Arc;
+use std::sync::{Arc, Condvar, Mutex};
 
-use tiny_http::{Header, Method, Request, Response};
+use tiny_http::{Header, Method, Request};
 
 use crate::error::Error;
-use crate::pipeline::{Deformer, Options};
-use crate::refine::Refine;
+use crate::pipeline::Deformer;
 
 pub use api::DeformReply;
-
-/// Size limits of the server: requests, meshes and sessions.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Limits {
-    /// Largest request body, bytes (an OBJ upload is the largest).
-    pub max_body: usize,
-    /// Most vertices of an uploaded mesh.
-    pub max_vertices: usize,
-    /// Most triangles of an uploaded mesh (after triangulation).
-    pub max_faces: usize,
-    /// Canonicalised meshes kept; the least recently used goes first.
-    pub max_sessions: usize,
-}
-
-impl Default for Limits {
-    fn default() -> Self {
-        Limits { max_body: 64 << 20, max_vertices: 500_000, max_faces: 1_000_000, max_sessions: 8 }
-    }
-}
-
-/// What a server serves besides its model.
-#[derive(Debug, Clone)]
-pub struct Config {
-    /// Address to bind (default 127.0.0.1: only this machine can connect).
-    pub host: String,
-    /// Port; 0 picks a free one ([`Server::addr`] tells which).
-    pub port: u16,
-    /// The mesh the page opens first: its file name and bytes (OBJ, PLY, GLB, or glTF with embedded buffers).
-    pub mesh: Option<(String, Vec<u8>)>,
-    /// How meshes are brought to model space and sampled (as `nsdp deform`'s defaults, so that an exported
-    /// handle file replays exactly); with `Normalize::Auto`, the up axis is each upload's format convention.
-    pub options: Options,
-    /// The refinement of `method: "nsdp"`.
-    pub refine: Refine,
-    /// Request, mesh and session limits.
-    pub limits: Limits,
-    /// Threads taking requests.
-    pub workers: usize,
-}
-
-impl Config {
-    /// The defaults of `nsdp serve`: 127.0.0.1:8321, no mesh, `nsdp deform`'s options, `refine`.
-    pub fn new(refine: Refine) -> Config {
-        Config {
-            host: "127.0.0.1".into(),
-            port: 8321,
-            mesh: None,
-            options: Options::default(),
-            refine,
-            limits: Limits::default(),
-            workers: 4,
-        }
-    }
-}
+pub use config::{Config, Limits};
+pub use reply::Reply;
 
 /// A bound editor server; [`Server::run`] serves until the process ends.
 pub struct Server {
     http: Arc<tiny_http::Server>,
     app: Arc<api::App>,
     guard: Arc<HostGuard>,
+    bodies: Arc<BodyBudget>,
     addr: SocketAddr,
     workers: usize,
 }
@@ -103,10 +54,12 @@ impl Server {
             .to_ip()
             .ok_or_else(|| Error::Internal("the server is not bound to an IP address".into()))?;
         let workers = config.workers.max(1);
+        let bodies = Arc::new(BodyBudget::new(2 * config.limits.max_body));
         Ok(Server {
             http: Arc::new(http),
             app: Arc::new(api::App::new(deformer, config)),
             guard: Arc::new(HostGuard { addr }),
+            bodies,
             addr,
             workers,
         })
@@ -128,91 +81,20 @@ impl Server {
         let threads: Vec<_> = (1..self.workers)
             .map(|_| {
                 let (http, app, guard) = (self.http.clone(), self.app.clone(), self.guard.clone());
-                std::thread::spawn(move || serve_loop(&http, &app, &guard))
+                let bodies = self.bodies.clone();
+                std::thread::spawn(move || serve_loop(&http, &app, &guard, &bodies))
             })
             .collect();
-        serve_loop(&self.http, &self.app, &self.guard);
+        serve_loop(&self.http, &self.app, &self.guard, &self.bodies);
         for t in threads {
             let _ = t.join();
         }
     }
 }
 
-fn serve_loop(http: &tiny_http::Server, app: &api::App, guard: &HostGuard) {
+fn serve_loop(http: &tiny_http::Server, app: &api::App, guard: &HostGuard, bodies: &BodyBudget) {
     while let Ok(request) = http.recv() {
-        handle(app, guard, request);
-    }
-}
-
-/// An HTTP answer before it is written: status, content type, body, extra headers.
-#[derive(Debug)]
-pub struct Reply {
-    status: u16,
-    content_type: &'static str,
-    body: Vec<u8>,
-    headers: Vec<(&'static str, String)>,
-}
-
-impl Reply {
-    fn new(status: u16, content_type: &'static str, body: impl Into<Vec<u8>>) -> Reply {
-        Reply { status, content_type, body: body.into(), headers: Vec::new() }
-    }
-
-    /// `{"error": message}` with `status`.
-    pub(crate) fn error(status: u16, message: impl Into<String>) -> Reply {
-        let body = serde_json::json!({ "error": message.into() }).to_string();
-        Reply::new(status, "application/json", body)
-    }
-
-    pub(crate) fn json(value: &serde_json::Value) -> Reply {
-        Reply::new(200, "application/json", value.to_string())
-    }
-
-    pub(crate) fn bytes(content_type: &'static str, body: Vec<u8>) -> Reply {
-        Reply::new(200, content_type, body)
-    }
-
-    pub(crate) fn with_header(mut self, name: &'static str, value: String) -> Reply {
-        self.headers.push((name, value));
-        self
-    }
-
-    /// The HTTP status.
-    pub fn status(&self) -> u16 {
-        self.status
-    }
-
-    /// The Content-Type.
-    pub fn content_type(&self) -> &'static str {
-        self.content_type
-    }
-
-    /// The body.
-    pub fn body(&self) -> &[u8] {
-        &self.body
-    }
-
-    fn into_response(self) -> Response<std::io::Cursor<Vec<u8>>> {
-        let mut response = Response::from_data(self.body).with_status_code(self.status);
-        let mut add = |name: &str, value: &str| {
-            if let Ok(h) = Header::from_bytes(name.as_bytes(), value.as_bytes()) {
-                response.add_header(h);
-            }
-        };
-        add("Content-Type", self.content_type);
-        add("Cache-Control", "no-store");
-        add("X-Content-Type-Options", "nosniff");
-        add("Referrer-Policy", "no-referrer");
-        if self.content_type.starts_with("text/html") {
-            add(
-                "Content-Security-Policy",
-                "default-src 'self'; img-src 'self' blob: data:; object-src 'none'; frame-ancestors 'none'",
-            );
-        }
-        for (name, value) in &self.headers {
-            add(name, value);
-        }
-        response
+        handle(app, guard, bodies, request);
     }
 }
 
@@ -274,17 +156,27 @@ fn host_name(ip: IpAddr) -> String {
     }
 }
 
-fn handle(app: &api::App, guard: &HostGuard, mut request: Request) {
-    let reply = match guard.check(&request).and_then(|()| read_body(&mut request, app.limits().max_body)) {
+fn handle(app: &api::App, guard: &HostGuard, bodies: &BodyBudget, mut request: Request) {
+    let max = app.limits().max_body;
+    let reply = match guard.check(&request) {
         Err(reply) => reply,
-        Ok(body) => respond(app, request.method(), request.url(), &body),
-    };
-    let close = reply.status == 413;
-    let mut response = reply.into_response();
-    if close {
-        if let Ok(h) = Header::from_bytes(&b"Connection"[..], &b"close"[..]) {
-            response.add_header(h);
+        Ok(()) => {
+            // Held until the answer is computed: the body lives that long. A declared length above the limit
+            // is refused unread, so it holds nothing.
+            let _held = bodies.reserve(request.body_length().map_or(max, |n| if n > max { 0 } else { n }));
+            match read_body(&mut request, max) {
+                Err(reply) => reply,
+                Ok(body) => respond(app, request.method(), request.url(), &body),
+            }
         }
+    };
+    let mut response = reply.into_response();
+    // Every answer closes its connection. tiny_http 0.12 serves each open connection on a thread of a pool of
+    // its own, and two connections accepted before an idle thread of that pool wakes are both handed to it: the
+    // second is read only when another connection closes, which with keep-alive may be never (an editor
+    // stalled while the others drag). Closed after each answer, a connection waits at most for one answer.
+    if let Ok(h) = Header::from_bytes(&b"Connection"[..], &b"close"[..]) {
+        response.add_header(h);
     }
     let _ = request.respond(response);
 }
@@ -293,7 +185,7 @@ fn handle(app: &api::App, guard: &HostGuard, mut request: Request) {
 fn respond(app: &api::App, method: &Method, url: &str, body: &[u8]) -> Reply {
     let path = url.split('?').next().unwrap_or("");
     catch_unwind(AssertUnwindSafe(|| route(app, method, path, body)))
-        .unwrap_or_else(|_| Reply::error(500, "internal error while handling the request (see the server log)"))
+        .unwrap_or_else(|_| Reply::error(500, api::INTERNAL))
 }
 
 /// The server's request handling without sockets, for tests and the fuzzer: the same body limit, routing and
@@ -333,7 +225,8 @@ fn read_body(request: &mut Request, max: usize) -> Result<Vec<u8>, Reply> {
             return Err(too_large(n.to_string()));
         }
     }
-    let mut body = Vec::new();
+    // As much room as the body can need, at once: a Vec grown by doubling could hold twice the limit.
+    let mut body = Vec::with_capacity(request.body_length().unwrap_or(max + 1).min(max + 1));
     request
         .as_reader()
         .take(max as u64 + 1)
@@ -343,6 +236,53 @@ fn read_body(request: &mut Request, max: usize) -> Result<Vec<u8>, Reply> {
         return Err(too_large(format!("more than {max}")));
     }
     Ok(body)
+}
+
+/// Bodies above this size count against a [`BodyBudget`] (smaller ones, deformation requests among them,
+/// never wait: they are bounded by the worker threads times this).
+const SMALL_BODY: usize = 1 << 20;
+
+/// The bytes of large request bodies in memory, bounded: a body that does not fit waits until the bodies
+/// before it are answered (one always fits when none is held), so that uploads arriving at once hold at most
+/// the budget (twice [`Limits::max_body`]) instead of one body per worker thread.
+struct BodyBudget {
+    held: Mutex<usize>,
+    freed: Condvar,
+    capacity: usize,
+}
+
+/// A reservation of [`BodyBudget`] bytes, given back when dropped.
+struct Held<'a> {
+    budget: &'a BodyBudget,
+    bytes: usize,
+}
+
+impl BodyBudget {
+    fn new(capacity: usize) -> BodyBudget {
+        BodyBudget { held: Mutex::new(0), freed: Condvar::new(), capacity }
+    }
+
+    /// Room for a body of at most `bytes`, once there is.
+    fn reserve(&self, bytes: usize) -> Held<'_> {
+        if bytes <= SMALL_BODY {
+            return Held { budget: self, bytes: 0 };
+        }
+        let mut held = self.held.lock().unwrap_or_else(|p| p.into_inner());
+        while *held > 0 && *held + bytes > self.capacity {
+            held = self.freed.wait(held).unwrap_or_else(|p| p.into_inner());
+        }
+        *held += bytes;
+        Held { budget: self, bytes }
+    }
+}
+
+impl Drop for Held<'_> {
+    fn drop(&mut self) {
+        if self.bytes > 0 {
+            *self.budget.held.lock().unwrap_or_else(|p| p.into_inner()) -= self.bytes;
+            self.budget.freed.notify_all();
+        }
+    }
 }
 
 /// The page's files, embedded at build time.
