@@ -10,14 +10,17 @@ drags for `--frames` frames as the page does: one request in flight, three previ
 release, are full), the front-left foot lifted a little further each frame (editor i lifts it by 1 − 0.08·i of
 tools/bench_serve.py's lift, so that no two sessions ask the same). While the N editors drag, one more client
 sends bad JSON, deformations of unknown sessions, a request with a foreign Host header, and 70 MB bodies (one
-declaring its length, one chunked), and expects 400, 404, 403 and 413.
+declaring its length, one chunked), and expects 400, 404, 403 and 413. Last, untimed, an API client that does
+not wait for answers sends 8 full updates of one session at once: each must be answered 200, those that
+waited while a newer one arrived with the newer one's deformation (`"superseded": true`).
 
 It prints: the wall time of the lone editor and of the N editors (from the first upload's request to the last
 answer: every editor's upload and drags), the efficiency N × lone / together (1: overlapping requests cost what they cost alone), the
 round-trip median and p95 of the drags, every status seen, whether every editor's final frame is the
 `nsdp deform` output of its handles (f32 positions compared exactly), and the server's peak RSS (VmHWM).
 Exit 0 when all checks hold (--min-efficiency, --max-p95-ratio, --max-rss-mb, no error status on the editors'
-requests, the hostile client's statuses as expected, final frames correct), 1 otherwise. Bounded: N × frames
+requests and none superseded, the hostile client's statuses as expected, the impatient client's all 200, final
+frames correct), 1 otherwise. Bounded: N × frames
 drags, a few dozen hostile requests, `--timeout` seconds in all (the server is killed then).
 """
 
@@ -41,6 +44,8 @@ from bench_serve import ROOT, decode_deform, drag_handles, percentile, start_ser
 
 # Hostile requests between two checks of whether the editors are done, and the pause after each.
 HOSTILE_PAUSE_S = 0.05
+# Requests the impatient client sends at once.
+IMPATIENT_REQUESTS = 8
 # The size of the oversized bodies (the server's limit is 64 MiB).
 BIG_BODY = 70 * 1000 * 1000
 
@@ -71,7 +76,7 @@ class Editor(threading.Thread):
         self.index, self.hostport, self.mesh, self.frames = index, hostport, mesh, frames
         self.start_at, self.timeout = start_at, timeout
         self.lift = [c * (1 - 0.08 * index) for c in LIFT]
-        self.round_ms, self.statuses, self.previews = [], Counter(), 0
+        self.round_ms, self.statuses, self.previews, self.superseded = [], Counter(), 0, 0
         self.final, self.handles, self.error, self.began, self.end = None, None, None, None, None
 
     def run(self):
@@ -95,6 +100,7 @@ class Editor(threading.Thread):
                 if status == 200:
                     info, positions = decode_deform(data)
                     self.previews += bool(info["preview"])
+                    self.superseded += bool(info.get("superseded"))
                     if release:
                         self.final, self.handles = positions, handles
             self.end = time.perf_counter()
@@ -207,6 +213,39 @@ def cpu_seconds(pid):
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def impatient(hostport, mesh, requests, timeout):
+    """An API client that does not wait for answers: one session, `requests` full updates sent at once on
+    connections of their own (the drag's last frames, in order): the statuses, how many answers were
+    superseded (answered with a newer request's deformation) and how many ran."""
+    conn = http.client.HTTPConnection(hostport, timeout=timeout)
+    status, data = send(conn, "/api/mesh", mesh, "text/plain")
+    if status != 200:
+        return {"upload": status}
+    opened = json.loads(data)
+    answers = [None] * requests
+
+    def deform(k):
+        handles = drag_handles(opened["regions"], 0.5 + 0.5 * (k + 1) / requests)
+        body = json.dumps({"session": opened["session"], "method": "nsdp", "handles": handles})
+        c = http.client.HTTPConnection(hostport, timeout=timeout)
+        answers[k] = send(c, "/api/deform", body.encode(), "application/json")
+
+    threads = []
+    for k in range(requests):
+        threads.append(threading.Thread(target=deform, args=(k,), daemon=True))
+        threads[-1].start()
+        time.sleep(0.002)  # sent in order, each before the previous is answered
+    for t in threads:
+        t.join(timeout)
+    statuses = Counter(a[0] if a else "none" for a in answers)
+    decoded = [decode_deform(a[1]) for a in answers if a and a[0] == 200]
+    return {
+        "statuses": {str(k): v for k, v in statuses.items()},
+        "superseded": sum(bool(info.get("superseded")) for info, _ in decoded),
+        "ran": sum(not info.get("superseded") for info, _ in decoded),
+    }
+
+
 def peak_rss_mb(pid):
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmHWM:"):
@@ -243,6 +282,7 @@ def summary(group, wall):
         "editors": len(group),
         "drags": len(rounds),
         "previews": sum(e.previews for e in group),
+        "superseded": sum(e.superseded for e in group),
         "wall_s": round(wall, 3),
         "round_trip_ms": {
             "median": round(statistics.median(rounds), 1) if rounds else None,
@@ -268,6 +308,7 @@ def main():
             hostport, mesh, args.editors, args.frames, args.stagger, args.timeout, not args.no_hostile
         )
         cpu.append(cpu_seconds(server.pid))
+        coalesced = impatient(hostport, mesh, IMPATIENT_REQUESTS, args.timeout)
         rss = peak_rss_mb(server.pid)
     finally:
         watchdog.cancel()
@@ -296,6 +337,7 @@ def main():
         "hostile": {name: {str(k): v for k, v in c.items()} for name, c in hostile_statuses.items()},
         "final_frames_max_difference": finals,
         "peak_rss_mb": round(rss, 1),
+        "impatient_client": coalesced,
     }
     together = result["together"]
     median, p95 = together["round_trip_ms"]["median"], together["round_trip_ms"]["p95"]
@@ -303,6 +345,8 @@ def main():
         "efficiency": result["efficiency"] >= args.min_efficiency,
         "p95 / median": median is not None and p95 <= args.max_p95_ratio * median,
         "statuses": not errors and set(together["statuses"]) == {"200"} and set(result["lone"]["statuses"]) == {"200"},
+        "page clients never superseded": together["superseded"] == 0 and result["lone"]["superseded"] == 0,
+        "impatient client answered": coalesced.get("statuses") == {"200": IMPATIENT_REQUESTS},
         "hostile": not unexpected,
         "final frames": all(d == 0.0 for d in finals),
         "peak RSS": rss <= args.max_rss_mb,

@@ -4,7 +4,7 @@
 //! - `GET /api/info`: the model's refinement, the methods, the limits, the name of the `--mesh` if any.
 //! - `GET /api/initial`: the `--mesh` file's bytes (404 without one).
 //! - `POST /api/mesh`, a mesh file's bytes (OBJ, PLY, glTF with embedded buffers, GLB: told apart by their
-//!   content, [`Format::sniff`]) → `{session, format, up, vertices, faces, regions, cloud, ms}` (flat arrays;
+//!   content, [`Format::sniff`]) → `{session, format, up, vertices, faces, regions, cloud, ms, queued_ms}` (flat arrays;
 //!   `regions`: the vertex indices of each SPEC 5 region preset). The model-space up axis is the format's
 //!   convention, as for `nsdp deform` without `--up`, so an exported handle file replays on the same file.
 //! - `POST /api/deform`, `{session, method, handles}` (`method`: `nsdp` = network + the model's refinement,
@@ -16,6 +16,18 @@
 //!   `preview` says whether that happened.
 //! - `POST /api/export`, the same request → the deformed mesh in the uploaded file's format, the bytes
 //!   `nsdp deform --mesh FILE -o OUT.<same extension>` writes; `POST /api/export.obj` → as OBJ.
+//!
+//! Concurrent requests (schedule.rs): every request is checked first (JSON, keys, session, handles that
+//! resolve on the mesh), and one that fails a check is answered at once. What passes computes one request at
+//! a time, in turns: a session's deformations and exports in its queue, all uploads in one queue, the queues
+//! served round robin, one request each, so that each request costs what it costs alone (`ms`; `queued_ms` is
+//! the wait for its turn) and no editor's requests hold back the others' for longer than one round.
+//! A deformation still waiting for its turn when a newer deformation of the same session arrives is
+//! **superseded**: it does not compute, and is answered when the newer one is, 200 with the newer one's
+//! [`DeformReply`], `"superseded": true` in its JSON part (`false` in the newer one's own answer): positions for
+//! the newest handles its client sent, which is what a client that sends without waiting asks for. Every
+//! well-formed request is answered; the page keeps one request in flight, so it is never superseded.
+//! Exports are never superseded (an export is the file of its own handles) and keep the requests before them.
 
 use std::collections::VecDeque;
 use std::path::Path;
@@ -94,8 +106,9 @@ const METHODS: [(&str, Method); 4] =
     [("nsdp", Method::Nsdp), ("raw", Method::Raw), ("arap", Method::Arap), ("harmonic", Method::Harmonic)];
 
 /// The answer to `POST /api/deform`, little-endian: a u32 byte length `n`, `n` bytes of JSON
-/// (`{vertices, method, before, after, ms}`: `before`/`after` = [`HandleMiss`] before and after the
-/// refinement, model units), zero padding to a multiple of 4 bytes, then `3·vertices` f32 positions in the
+/// (`{vertices, method, preview, superseded, before, after, ms, queued_ms}`: `before`/`after` = [`HandleMiss`]
+/// before and after the refinement, model units; `superseded`: this answers an older request, see the module
+/// doc), zero padding to a multiple of 4 bytes, then `3·vertices` f32 positions in the
 /// mesh's units. Binary because a drag sends one per frame: 70 KB for the 5.8k-vertex fox, no parsing.
 #[derive(Debug, Clone, PartialEq)]
 pub struct DeformReply {

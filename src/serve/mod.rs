@@ -1,6 +1,9 @@
 //! `nsdp serve` (SPEC 10): the editor page and the HTTP API behind it, on tiny_http (blocking, a handful of
 //! small dependencies, no async runtime: a request is one deformation on the rayon pool, so a thread per
-//! in-flight request is all the concurrency the server needs).
+//! in-flight request is all the concurrency the server needs). Those threads wait for their turn to compute:
+//! one request at a time, sessions in turn, a session's waiting deformations coalesced (schedule.rs; what a
+//! client sees: api.rs). Memory is bounded by the limits: [`Limits::max_sessions`] meshes, and large request
+//! bodies within twice [`Limits::max_body`] however many arrive at once.
 //!
 //! Every request passes the same gate before any work: the Host header must name this server (DNS
 //! rebinding), an Origin, when sent, must be this server's, and the body must fit [`Limits::max_body`]. A
