@@ -77,6 +77,8 @@ class Editor(threading.Thread):
         self.start_at, self.timeout = start_at, timeout
         self.lift = [c * (1 - 0.08 * index) for c in LIFT]
         self.round_ms, self.statuses, self.previews, self.superseded = [], Counter(), 0, 0
+        # The server's own time of each answer ("ms"), by kind: "preview" or "full".
+        self.server_ms = {"preview": [], "full": []}
         self.final, self.handles, self.error, self.began, self.end = None, None, None, None, None
 
     def run(self):
@@ -101,6 +103,7 @@ class Editor(threading.Thread):
                     info, positions = decode_deform(data)
                     self.previews += bool(info["preview"])
                     self.superseded += bool(info.get("superseded"))
+                    self.server_ms["preview" if info["preview"] else "full"].append(info["ms"])
                     if release:
                         self.final, self.handles = positions, handles
             self.end = time.perf_counter()
@@ -290,6 +293,12 @@ def summary(group, wall):
             "max": round(max(rounds), 1) if rounds else None,
         },
         "statuses": {str(k): v for k, v in sorted(statuses.items())},
+        # What an answer cost the server, median by kind: alone and together should be alike.
+        "server_ms_median": {
+            kind: round(statistics.median(ms), 1) if ms else None
+            for kind in ["preview", "full"]
+            for ms in [[m for e in group for m in e.server_ms[kind]]]
+        },
     }
 
 

@@ -328,6 +328,24 @@ mod tests {
     use super::*;
 
     #[test]
+    fn large_bodies_wait_for_room_and_small_ones_never_do() {
+        let budget = BodyBudget::new(4 * SMALL_BODY);
+        let first = budget.reserve(3 * SMALL_BODY);
+        let small = budget.reserve(SMALL_BODY);
+        std::thread::scope(|scope| {
+            let second = scope.spawn(|| drop(budget.reserve(2 * SMALL_BODY)));
+            std::thread::sleep(std::time::Duration::from_millis(100));
+            assert!(!second.is_finished(), "no room for it: it waits");
+            drop(first);
+            second.join().unwrap();
+        });
+        drop(small);
+        assert_eq!(*budget.held.lock().unwrap(), 0);
+        // One body fits when none is held, even one larger than the budget.
+        drop(budget.reserve(10 * SMALL_BODY));
+    }
+
+    #[test]
     fn host_guard_accepts_only_this_servers_names() {
         let local = HostGuard { addr: "127.0.0.1:8321".parse().unwrap() };
         for ok in ["127.0.0.1:8321", "localhost:8321", "LOCALHOST:8321"] {

@@ -164,8 +164,10 @@ mod tests {
 
     type Log = Arc<Mutex<Vec<String>>>;
 
-    /// `scheduler` busy with a job that runs until the returned sender is dropped.
-    fn occupy(scheduler: &Arc<Scheduler<String>>) -> (std::sync::mpsc::Sender<()>, JoinHandle<Turn<String>>) {
+    /// A scheduler, an empty log, and the sender and thread of a job that keeps the scheduler busy until that
+    /// sender is dropped.
+    fn occupied() -> (Arc<Scheduler<String>>, Log, std::sync::mpsc::Sender<()>, JoinHandle<Turn<String>>) {
+        let scheduler = Arc::new(Scheduler::new("panicked".to_string()));
         let (release, wait) = channel::<()>();
         let s = scheduler.clone();
         let holder = thread::spawn(move || {
@@ -179,7 +181,7 @@ mod tests {
             assert!(start.elapsed() < Duration::from_secs(10), "the holder never ran");
             thread::yield_now();
         }
-        (release, holder)
+        (scheduler, Log::default(), release, holder)
     }
 
     /// Sends request `name` of `key` from a thread of its own, returning once it waits in the scheduler.
@@ -209,9 +211,7 @@ mod tests {
 
     #[test]
     fn sessions_are_served_in_turn() {
-        let scheduler = Arc::new(Scheduler::new("panicked".to_string()));
-        let log = Log::default();
-        let (release, holder) = occupy(&scheduler);
+        let (scheduler, log, release, holder) = occupied();
         let requests: Vec<_> = [("a", "a1"), ("a", "a2"), ("a", "a3"), ("b", "b1"), ("c", "c1"), ("b", "b2")]
             .iter()
             .map(|(key, name)| send(&scheduler, &log, key, name, false))
@@ -226,9 +226,7 @@ mod tests {
 
     #[test]
     fn waiting_deformations_of_a_session_are_answered_with_the_newest() {
-        let scheduler = Arc::new(Scheduler::new("panicked".to_string()));
-        let log = Log::default();
-        let (release, holder) = occupy(&scheduler);
+        let (scheduler, log, release, holder) = occupied();
         let a1 = send(&scheduler, &log, "a", "a1", true);
         let b1 = send(&scheduler, &log, "b", "b1", true);
         let a2 = send(&scheduler, &log, "a", "a2", true);
@@ -256,9 +254,7 @@ mod tests {
 
     #[test]
     fn a_panicking_job_frees_the_turn_and_answers_what_it_superseded() {
-        let scheduler = Arc::new(Scheduler::new("panicked".to_string()));
-        let log = Log::default();
-        let (release, holder) = occupy(&scheduler);
+        let (scheduler, log, release, holder) = occupied();
         let a1 = send(&scheduler, &log, "a", "a1", true);
         let s = scheduler.clone();
         let before = scheduler.waiting();
