@@ -2,26 +2,29 @@
 """Load test of the `nsdp serve` editor server (issue 28): concurrent editors and a hostile client on loopback.
 
     python3 tools/load_serve.py [--nsdp target/release/nsdp] [--mesh examples/fox_pose.obj] [--threads 2]
-        [--editors 6] [--frames 20] [--no-hostile] [--timeout 300] [--json OUT]
+        [--editors 6] [--frames 20] [--stagger 0.1] [--no-hostile] [--timeout 300] [--json OUT]
 
-One server (`nsdp serve --port 0 --threads T`). First one editor alone, then N editors at once (editor i
-starts `--stagger`·i seconds after the first, as pages opened by people do); an editor uploads the mesh, then
-drags for `--frames` frames as the page does: one request in flight, three previews (`"preview": true`) to one full update (frames 0, 4, 8, ... and the last, the
-release, are full), the front-left foot lifted a little further each frame (editor i lifts it by 1 − 0.08·i of
-tools/bench_serve.py's lift, so that no two sessions ask the same). While the N editors drag, one more client
-sends bad JSON, deformations of unknown sessions, a request with a foreign Host header, and 70 MB bodies (one
-declaring its length, one chunked), and expects 400, 404, 403 and 413. Last, untimed, an API client that does
-not wait for answers sends 8 full updates of one session at once: each must be answered 200, those that
-waited while a newer one arrived with the newer one's deformation (`"superseded": true`).
+One server (`nsdp serve --port 0 --threads T`). One editor alone, then N editors at once (editor i starts
+`--stagger`·i seconds after the first, as pages opened by people do), then one editor alone again. An editor
+uploads the mesh, then drags for `--frames` frames as the page does: one request in flight, three previews
+(`"preview": true`) to one full update (frames 0, 4, 8, ... and the last, the release, are full), the
+front-left foot lifted a little further each frame (editor i lifts it by 1 − 0.08·i of tools/bench_serve.py's
+lift, so that no two sessions ask the same). While the N editors drag, one more client sends bad JSON,
+deformations of unknown sessions, a request with a foreign Host header, and 70 MB bodies (one declaring its
+length, one chunked), and expects 400, 404, 403 and 413. Last, untimed, an API client that does not wait for
+answers sends 8 full updates of one session at once: each must be answered 200, those that waited while a
+newer one arrived with the newer one's deformation (`"superseded": true`).
 
-It prints: the wall time of the lone editor and of the N editors (from the first upload's request to the last
-answer: every editor's upload and drags), the efficiency N × lone / together (1: overlapping requests cost what they cost alone), the
-round-trip median and p95 of the drags, every status seen, whether every editor's final frame is the
-`nsdp deform` output of its handles (f32 positions compared exactly), and the server's peak RSS (VmHWM).
-Exit 0 when all checks hold (--min-efficiency, --max-p95-ratio, --max-rss-mb, no error status on the editors'
-requests and none superseded, the hostile client's statuses as expected, the impatient client's all 200, final
-frames correct), 1 otherwise. Bounded: N × frames
-drags, a few dozen hostile requests, `--timeout` seconds in all (the server is killed then).
+It prints: the wall time of a lone editor (the mean of the run before the others and the one after) and of
+the N editors (from the first upload's request to the last answer: every editor's upload and drags), the
+efficiency N × lone / together (1: overlapping requests cost what they cost alone), the round-trip median and
+p95 of the drags, the server's own time per answer (median, previews and full updates) and its CPU seconds,
+alone and together, every status seen, whether every editor's final frame is the `nsdp deform` output of its
+handles (f32 positions compared exactly), and the server's peak RSS (VmHWM). Exit 0 when all checks hold
+(--min-efficiency, --max-p95-ratio, --max-rss-mb, no error status on the editors' requests and none
+superseded, the hostile client's statuses as expected, the impatient client's all 200, final frames correct),
+1 otherwise. Bounded: (N + 2) × frames drags, a few dozen hostile requests, `--timeout` seconds in all (the
+server is killed then).
 """
 
 import argparse
@@ -310,6 +313,8 @@ def main():
     watchdog.daemon = True
     watchdog.start()
     try:
+        # The lone editor before and after the others (their mean is the reference, so that a change of the
+        # machine's load during the test biases the efficiency less).
         cpu = [cpu_seconds(server.pid)]
         lone, lone_wall, _, _ = drags(hostport, mesh, 1, args.frames, 0.0, args.timeout, False)
         cpu.append(cpu_seconds(server.pid))
@@ -317,6 +322,10 @@ def main():
             hostport, mesh, args.editors, args.frames, args.stagger, args.timeout, not args.no_hostile
         )
         cpu.append(cpu_seconds(server.pid))
+        again, again_wall, _, _ = drags(hostport, mesh, 1, args.frames, 0.0, args.timeout, False)
+        cpu.append(cpu_seconds(server.pid))
+        lone, lone_walls = lone + again, [lone_wall, again_wall]
+        lone_wall = statistics.mean(lone_walls)
         coalesced = impatient(hostport, mesh, IMPATIENT_REQUESTS, args.timeout)
         rss = peak_rss_mb(server.pid)
     finally:
@@ -337,12 +346,13 @@ def main():
         "frames": args.frames,
         "load": os.getloadavg()[0],
         "lone": summary(lone, lone_wall),
+        "lone_walls_s": [round(w, 3) for w in lone_walls],
         "together": summary(group, wall),
         "efficiency": round(args.editors * lone_wall / wall, 3),
         # The server's CPU seconds in each phase, and together / (N × lone): above 1, overlapping requests
         # cost more work than the same requests alone (the hostile client's share included).
-        "server_cpu_s": {"lone": round(cpu[1] - cpu[0], 2), "together": round(cpu[2] - cpu[1], 2)},
-        "cpu_ratio": round((cpu[2] - cpu[1]) / (args.editors * (cpu[1] - cpu[0])), 3),
+        "server_cpu_s": {"lone": round((cpu[1] - cpu[0] + cpu[3] - cpu[2]) / 2, 2), "together": round(cpu[2] - cpu[1], 2)},
+        "cpu_ratio": round(2 * (cpu[2] - cpu[1]) / (args.editors * (cpu[1] - cpu[0] + cpu[3] - cpu[2])), 3),
         "hostile": {name: {str(k): v for k, v in c.items()} for name, c in hostile_statuses.items()},
         "final_frames_max_difference": finals,
         "peak_rss_mb": round(rss, 1),
