@@ -164,9 +164,15 @@ mod tests {
 
     type Log = Arc<Mutex<Vec<String>>>;
 
-    /// A scheduler, an empty log, and the sender and thread of a job that keeps the scheduler busy until that
-    /// sender is dropped.
-    fn occupied() -> (Arc<Scheduler<String>>, Log, std::sync::mpsc::Sender<()>, JoinHandle<Turn<String>>) {
+    /// A scheduler kept busy by a job until `release` is dropped, and an empty log.
+    struct Occupied {
+        scheduler: Arc<Scheduler<String>>,
+        log: Log,
+        release: std::sync::mpsc::Sender<()>,
+        holder: JoinHandle<Turn<String>>,
+    }
+
+    fn occupied() -> Occupied {
         let scheduler = Arc::new(Scheduler::new("panicked".to_string()));
         let (release, wait) = channel::<()>();
         let s = scheduler.clone();
@@ -181,7 +187,7 @@ mod tests {
             assert!(start.elapsed() < Duration::from_secs(10), "the holder never ran");
             thread::yield_now();
         }
-        (scheduler, Log::default(), release, holder)
+        Occupied { scheduler, log: Log::default(), release, holder }
     }
 
     /// Sends request `name` of `key` from a thread of its own, returning once it waits in the scheduler.
@@ -211,7 +217,7 @@ mod tests {
 
     #[test]
     fn sessions_are_served_in_turn() {
-        let (scheduler, log, release, holder) = occupied();
+        let Occupied { scheduler, log, release, holder } = occupied();
         let requests: Vec<_> = [("a", "a1"), ("a", "a2"), ("a", "a3"), ("b", "b1"), ("c", "c1"), ("b", "b2")]
             .iter()
             .map(|(key, name)| send(&scheduler, &log, key, name, false))
@@ -226,7 +232,7 @@ mod tests {
 
     #[test]
     fn waiting_deformations_of_a_session_are_answered_with_the_newest() {
-        let (scheduler, log, release, holder) = occupied();
+        let Occupied { scheduler, log, release, holder } = occupied();
         let a1 = send(&scheduler, &log, "a", "a1", true);
         let b1 = send(&scheduler, &log, "b", "b1", true);
         let a2 = send(&scheduler, &log, "a", "a2", true);
@@ -254,7 +260,7 @@ mod tests {
 
     #[test]
     fn a_panicking_job_frees_the_turn_and_answers_what_it_superseded() {
-        let (scheduler, log, release, holder) = occupied();
+        let Occupied { scheduler, log, release, holder } = occupied();
         let a1 = send(&scheduler, &log, "a", "a1", true);
         let s = scheduler.clone();
         let before = scheduler.waiting();
