@@ -27,7 +27,7 @@ impl Default for Limits {
 pub struct Config {
     /// Address to bind (default 127.0.0.1: only this machine can connect).
     pub host: String,
-    /// Port; 0 picks a free one ([`Server::addr`] tells which).
+    /// Port; 0 picks a free one (the bound server's `addr` tells which).
     pub port: u16,
     /// The mesh the page opens first: its file name and bytes (OBJ, PLY, GLB, or glTF with embedded buffers).
     pub mesh: Option<(String, Vec<u8>)>,
