@@ -315,15 +315,18 @@ def main():
     try:
         # The lone editor before and after the others (their mean is the reference, so that a change of the
         # machine's load during the test biases the efficiency less).
-        cpu = [cpu_seconds(server.pid)]
+        cpu, clock = [cpu_seconds(server.pid)], [time.monotonic()]
         lone, lone_wall, _, _ = drags(hostport, mesh, 1, args.frames, 0.0, args.timeout, False)
         cpu.append(cpu_seconds(server.pid))
+        clock.append(time.monotonic())
         group, wall, hostile_statuses, unexpected = drags(
             hostport, mesh, args.editors, args.frames, args.stagger, args.timeout, not args.no_hostile
         )
         cpu.append(cpu_seconds(server.pid))
+        clock.append(time.monotonic())
         again, again_wall, _, _ = drags(hostport, mesh, 1, args.frames, 0.0, args.timeout, False)
         cpu.append(cpu_seconds(server.pid))
+        clock.append(time.monotonic())
         lone, lone_walls = lone + again, [lone_wall, again_wall]
         lone_wall = statistics.mean(lone_walls)
         coalesced = impatient(hostport, mesh, IMPATIENT_REQUESTS, args.timeout)
@@ -357,6 +360,9 @@ def main():
         "final_frames_max_difference": finals,
         "peak_rss_mb": round(rss, 1),
         "impatient_client": coalesced,
+        # CLOCK_MONOTONIC seconds where the phases begin and end (lone, together, lone), for `perf report --time`
+        # of a `perf record -k CLOCK_MONOTONIC -p SERVER`.
+        "phase_clock_s": [round(c, 6) for c in clock],
     }
     together = result["together"]
     median, p95 = together["round_trip_ms"]["median"], together["round_trip_ms"]["p95"]
