@@ -2,9 +2,10 @@
 //! deformations coalesced to its newest.
 //!
 //! Why one at a time: a request is already parallel inside (the networks and the refinement run on the rayon
-//! pool), so two requests computing at once share the same cores, each with half of them, and pay for it in
-//! cache misses, oversubscribed threads (the preview solvers are threads of their own) and one request's work
-//! interleaved with another's. In turn, each costs what it costs alone.
+//! pool), so requests computing at once only share the same cores, side by side in the caches and with more
+//! runnable threads than cores (the preview solvers are threads of their own): each takes about as long as all
+//! of them (3–6× its time alone with six editors, benches/README.md). In turn, each costs what it costs alone,
+//! and the wait of the others is a queue whose order this module decides.
 //!
 //! Why in turn: requests wait in one queue per key (a session, or all uploads together), and the keys are
 //! served round robin, one request each, so an editor that sends more cannot push the others back.
