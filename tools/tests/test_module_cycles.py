@@ -25,12 +25,8 @@ def project():
     return graph(REPO)
 
 
-# src/serve/ (mod.rs <-> api.rs) is being split on its own branch (issue 29): delete this exception when it lands.
-BEING_SPLIT = "src/serve/"
-
-
 def test_the_project_has_no_import_cycle(project):
-    found = [c for c in cycles(project) if not all(f.startswith(BEING_SPLIT) for f in c)]
+    found = cycles(project)
     assert found == [], "import cycles between files: " + "; ".join(" <-> ".join(c) for c in found)
 
 
