@@ -652,3 +652,90 @@ fn squared_norm<T: Real>(a: &[[T; 3]]) -> f64 {
     let d = dots(a, a);
     d[0] + d[1] + d[2]
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The 5-point Laplacian of a `side` × `side` grid with the nodes outside it held at 0 (diagonal 4 everywhere),
+    /// node k of the grid numbered `order(k)`.
+    fn grid(side: usize, order: impl Fn(usize) -> usize) -> Matrix {
+        let n = side * side;
+        let mut inverse = vec![0; n];
+        for k in 0..n {
+            inverse[order(k)] = k;
+        }
+        let mut m = Matrix { diag: vec![4.0; n], start: vec![0], col: Vec::new(), val: Vec::new() };
+        for &k in &inverse {
+            let (r, c) = (k / side, k % side);
+            let mut row: Vec<u32> =
+                [(r > 0, k.wrapping_sub(side)), (r + 1 < side, k + side), (c > 0, k.wrapping_sub(1))]
+                    .into_iter()
+                    .chain([(c + 1 < side, k + 1)])
+                    .filter(|&(inside, _)| inside)
+                    .map(|(_, j)| order(j) as u32)
+                    .collect();
+            row.sort_unstable();
+            m.val.extend(row.iter().map(|_| -1.0f32));
+            m.col.extend(row);
+            m.start.push(m.col.len() as u32);
+        }
+        m
+    }
+
+    /// A numbering of `n` nodes that scatters neighbours over the whole range.
+    fn scrambled(n: usize) -> impl Fn(usize) -> usize {
+        move |k| (k * 7_919) % n
+    }
+
+    #[test]
+    fn coloured_chunks_share_no_coupling() {
+        let side = 130; // 16,900 nodes: five chunks
+        for (m, banded) in [(grid(side, |k| k), true), (grid(side, scrambled(side * side)), false)] {
+            let colouring = Colouring::new(&m);
+            for i in 0..m.len() {
+                m.row(i, |j, _| {
+                    let (a, b) = (i / CHUNK, j / CHUNK);
+                    assert!(a == b || colouring.colour[a] != colouring.colour[b], "rows {i} and {j}");
+                });
+            }
+            let chunks = m.len().div_ceil(CHUNK);
+            assert_eq!(colouring.chunks.iter().map(Vec::len).sum::<usize>(), chunks);
+            // Row order: neighbours are at most a grid row apart, so chunks alternate between two colours;
+            // scrambled, every chunk couples every other one.
+            assert_eq!(colouring.chunks.len(), if banded { 2 } else { chunks });
+        }
+    }
+
+    #[test]
+    fn solves_to_the_tolerance_with_the_same_bits_for_any_thread_count() {
+        let side = 150;
+        for m in [grid(side, |k| k), grid(side, scrambled(side * side))] {
+            let hierarchy = Multilevel::new(&m).unwrap();
+            assert!(hierarchy.depth() >= 3);
+            let b: Vec<Vec3> =
+                (0..m.len()).map(|i| [1.0, (i % 7) as f64 - 3.0, ((i * 31) % 101) as f64 / 50.0 - 1.0]).collect();
+            let solve = |threads: usize| {
+                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                let (mut rhs, mut x) = (b.clone(), vec![[0.0; 3]; m.len()]);
+                pool.install(|| hierarchy.solve(&m, &mut rhs, &mut x));
+                x
+            };
+            let x = solve(1);
+            assert!(x.iter().zip(&solve(2)).all(|(a, b)| a.map(f64::to_bits) == b.map(f64::to_bits)));
+            let mut ax = vec![[0.0; 3]; m.len()];
+            apply(&m, &x, &mut ax);
+            let residual: f64 =
+                ax.iter().zip(&b).map(|(a, b)| (0..3).map(|c| (a[c] - b[c]).powi(2)).sum::<f64>()).sum();
+            assert!(residual <= TOLERANCE * TOLERANCE * squared_norm(&b), "{residual}");
+        }
+    }
+
+    #[test]
+    fn coarse_entries_round_toward_zero() {
+        for v in [-1.0, -0.1, -1.0 / 3.0, -2.0f64.sqrt(), -1e-30, 0.0, 1e-3 / 7.0] {
+            let f = toward_zero(v) as f64;
+            assert!(f.abs() <= v.abs() && (f - v).abs() <= v.abs() * 1.2e-7, "{v} → {f}");
+        }
+    }
+}
