@@ -209,6 +209,7 @@ impl Surface {
     }
 
     /// Neighbours of node `i` and their weights, sorted by node.
+    #[inline]
     pub(crate) fn neighbours(&self, i: usize) -> impl Iterator<Item = (u32, f64)> + '_ {
         let range = self.start[i]..self.start[i + 1];
         self.neighbour[range.clone()].iter().copied().zip(self.weight[range].iter().copied())

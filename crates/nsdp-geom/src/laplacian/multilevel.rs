@@ -107,22 +107,35 @@ impl Rows for Matrix {
     }
 }
 
-/// `out = A x`.
-fn apply<T: Real>(a: &impl Rows, x: &[[T; 3]], out: &mut [[T; 3]]) {
-    out.par_chunks_mut(CHUNK).enumerate().for_each(|(chunk, out)| {
-        for (k, o) in out.iter_mut().enumerate() {
-            let i = chunk * CHUNK + k;
-            let mut s = [0.0; 3];
-            let d = a.row(i, |j, v| {
-                let xj = load(x[j]);
+/// `out = A x`; returns xᵀ A x per column (per-chunk sums added in chunk order), which the conjugate-gradient
+/// steps need next (one pass less over both vectors).
+fn apply<T: Real>(a: &impl Rows, x: &[[T; 3]], out: &mut [[T; 3]]) -> Vec3 {
+    let partial: Vec<Vec3> = out
+        .par_chunks_mut(CHUNK)
+        .enumerate()
+        .map(|(chunk, out)| {
+            let mut dot = [0.0; 3];
+            for (k, o) in out.iter_mut().enumerate() {
+                let i = chunk * CHUNK + k;
+                let mut s = [0.0; 3];
+                let d = a.row(i, |j, v| {
+                    let xj = load(x[j]);
+                    for c in 0..3 {
+                        s[c] += v * xj[c];
+                    }
+                });
+                let xi = load(x[i]);
+                let ax: Vec3 = [0, 1, 2].map(|c| s[c] + d * xi[c]);
+                *o = store(ax);
+                let stored = load(*o);
                 for c in 0..3 {
-                    s[c] += v * xj[c];
+                    dot[c] += xi[c] * stored[c];
                 }
-            });
-            let xi = load(x[i]);
-            *o = store([0, 1, 2].map(|c| s[c] + d * xi[c]));
-        }
-    });
+            }
+            dot
+        })
+        .collect();
+    add_up(&partial)
 }
 
 /// A colouring of a level's row chunks (chunk k = rows k·CHUNK..): two chunks of one colour share no
@@ -465,8 +478,7 @@ impl Multilevel {
         let mut done = 0;
         for _ in 0..MAX_ITERATIONS {
             done += 1;
-            apply(a, &p, &mut q);
-            let pq = dots(&p, &q);
+            let pq = apply(a, &p, &mut q);
             let alpha = [0, 1, 2].map(|c| if pq[c] > 0.0 { rz[c] / pq[c] } else { 0.0 });
             // x += α p and r −= α q, with ‖r‖² in the same pass.
             let partial: Vec<f64> = x
@@ -555,8 +567,7 @@ impl Multilevel {
         let a = &self.levels[l - 1].matrix;
         let LevelScratch { b, x, c, v } = work;
         self.cycle(l, b, c, scratch);
-        apply(a, c, v);
-        let (rho1, alpha1) = (dots(c, v), dots(c, b));
+        let (rho1, alpha1) = (apply(a, c, v), dots(c, b));
         let s1 = [0, 1, 2].map(|k| if rho1[k] > 0.0 { alpha1[k] / rho1[k] } else { 0.0 });
         let start = squared_norm(b);
         axpy(b, s1.map(|s| -s), v);
@@ -573,8 +584,7 @@ impl Multilevel {
         self.cycle(l, b, d, scratch);
         let (gamma, alpha2) = (dots(d, v), dots(d, b));
         // A d into v's buffer (v is spent).
-        apply(a, d, v);
-        let beta = dots(d, v);
+        let beta = apply(a, d, v);
         let (mut ca, mut cb) = ([0.0; 3], [0.0; 3]);
         for k in 0..3 {
             let rho2 = if rho1[k] > 0.0 { beta[k] - gamma[k] * gamma[k] / rho1[k] } else { 0.0 };
@@ -645,6 +655,11 @@ fn dots<T: Real>(a: &[[T; 3]], b: &[[T; 3]]) -> Vec3 {
             s
         })
         .collect();
+    add_up(&partial)
+}
+
+/// Per-chunk partial sums added in chunk order.
+fn add_up(partial: &[Vec3]) -> Vec3 {
     partial.iter().fold([0.0; 3], |s, p| [s[0] + p[0], s[1] + p[1], s[2] + p[2]])
 }
 
