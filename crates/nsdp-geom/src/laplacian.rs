@@ -294,8 +294,9 @@ pub enum Solver {
     Auto,
     /// A sparse Cholesky factorisation, exact (its fill grows faster than the node count).
     Direct,
-    /// Conjugate gradients preconditioned by an aggregation multigrid V-cycle, from the last iterate, to a
-    /// relative residual of 1e-9: memory in proportion to the node count.
+    /// Conjugate gradients preconditioned by an aggregation multigrid K-cycle, from the last iterate, to a
+    /// relative residual of 1e-6: memory in proportion to the node count, parallel (the same bits for any
+    /// thread count).
     Multilevel,
 }
 
