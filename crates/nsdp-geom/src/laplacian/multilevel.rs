@@ -155,12 +155,13 @@ impl Colouring {
         let coupled: Vec<Vec<u32>> = (0..count)
             .into_par_iter()
             .map(|k| {
-                let mut other = Vec::new();
+                let (mut other, mut seen) = (Vec::new(), vec![false; count]);
                 for i in k * CHUNK..((k + 1) * CHUNK).min(a.len()) {
                     a.row(i, |j, _| {
-                        let c = (j / CHUNK) as u32;
-                        if c as usize != k && !other.contains(&c) {
-                            other.push(c);
+                        let c = j / CHUNK;
+                        if c != k && !seen[c] {
+                            seen[c] = true;
+                            other.push(c as u32);
                         }
                     });
                 }
