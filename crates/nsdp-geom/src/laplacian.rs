@@ -209,6 +209,7 @@ impl Surface {
     }
 
     /// Neighbours of node `i` and their weights, sorted by node.
+    #[inline]
     pub(crate) fn neighbours(&self, i: usize) -> impl Iterator<Item = (u32, f64)> + '_ {
         let range = self.start[i]..self.start[i + 1];
         self.neighbour[range.clone()].iter().copied().zip(self.weight[range].iter().copied())
@@ -293,8 +294,9 @@ pub enum Solver {
     Auto,
     /// A sparse Cholesky factorisation, exact (its fill grows faster than the node count).
     Direct,
-    /// Conjugate gradients preconditioned by an aggregation multigrid V-cycle, from the last iterate, to a
-    /// relative residual of 1e-9: memory in proportion to the node count.
+    /// Conjugate gradients preconditioned by an aggregation multigrid K-cycle, from the last iterate, to a
+    /// relative residual of 1e-6: memory in proportion to the node count, parallel (the same bits for any
+    /// thread count).
     Multilevel,
 }
 
