@@ -61,6 +61,7 @@ DEFAULT_SPLITS = ("s1", "s2")
 # and cached results stay valid), val has its own, so none of its pairs coincides with an S1 / S2 pair's draw.
 SPLIT_STREAMS = {"s1": 0, "s2": 1, "val": 2, "val-real": 3}
 HANDLE_SETS = ("release", "free")
+ENERGIES = ("spokes", "spokes-and-rims")  # nsdp deform --energy (SPEC 8)
 METHODS = ("model", "refine", "arap", "arap-igl", "harmonic", "none")
 NETWORK_METHODS = ("model", "refine")  # run nsdp deform with the model
 METHOD_NAMES = {"model": "NSDP network (--refine none)", "refine": "NSDP + ARAP refinement",
@@ -617,9 +618,11 @@ def update_doc(path, body):
 # ----------------------------------------------------------------------------------------------------------
 # command line (add_pair_args / check_args / install_nsdp / model_context are shared with tools/tune_refine.py)
 
-def add_pair_args(p, pairs_default):
-    """Options that decide the pairs, the handles, the baselines and where things run and are cached."""
-    p.add_argument("--pairs", type=int, default=pairs_default, help=f"pairs per split (default {pairs_default})")
+def add_pair_args(p, pairs_default, pairs_help=None):
+    """Options that decide the pairs, the handles, the baselines and where things run and are cached. With
+    `pairs_help`, --pairs is left as text for the caller to parse (tools/tune_refine.py: one count per split)."""
+    p.add_argument("--pairs", type=int if pairs_help is None else str, default=pairs_default,
+                   help=pairs_help or f"pairs per split (default {pairs_default})")
     p.add_argument("--model", help="model file (default models/default.safetensors)")
     p.add_argument("--nsdp", default=str(REPO / "target" / "release" / "nsdp"),
                    help="nsdp binary (copied into OUT first, so a rebuild during the run does not change it)")
@@ -672,7 +675,7 @@ def parse_args(argv=None):
                    help="refine: nsdp deform --lambda L (default: the model's nsdp.refine)")
     p.add_argument("--refine-iterations", type=int, metavar="N",
                    help="refine: nsdp deform --iterations N (default: the model's nsdp.refine)")
-    p.add_argument("--energy", choices=["spokes", "spokes-and-rims"],
+    p.add_argument("--energy", choices=ENERGIES,
                    help="ARAP energy of refine and of nsdp's arap: nsdp deform --energy (default: the model's "
                         "for refine, spokes for arap; SPEC 8)")
     p.add_argument("--note", help="a closing paragraph for the report (e.g. what the numbers mean, next lever)")

@@ -342,33 +342,72 @@ def test_verdict_compares_fnc_with_arap_within_one_point(fnc, text):
 # ----------------------------------------------------------------------------------------------------------
 # tools/tune_refine.py: the pick rule
 
-ARAP = {"release": {"l2": 2.0, "cd": 1.0, "fnc": 0.90}, "free": {"l2": 4.0, "cd": 2.0, "fnc": 0.80}}
+# the reference ARAP's means per cell (split, handle set)
+ARAP = {("val", "release"): {"l2": 2.0, "cd": 1.0, "fnc": 0.90}, ("val", "free"): {"l2": 4.0, "cd": 2.0, "fnc": 0.80},
+        ("val-real", "release"): {"l2": 3.0, "cd": 1.5, "fnc": 0.95},
+        ("val-real", "free"): {"l2": 20.0, "cd": 2.5, "fnc": 0.92}}
+CELLS = list(ARAP)
 
 
-def cand(lam, n, l2, cd, fnc):
-    means = {h: {"l2": l2 * ARAP[h]["l2"], "cd": cd * ARAP[h]["cd"], "fnc": ARAP[h]["fnc"] + fnc}
-             for h in ARAP}
-    return {"lambda": lam, "iterations": n, **tune_refine.candidate_score(means, ARAP)}
+def cand(lam, n, l2, cd, fnc, energy="spokes", worst=None):
+    """A candidate at l2 / CD = `l2` / `cd` × the reference's in every cell and FNC `fnc` off it; `worst`
+    (cell, fnc) puts one cell's FNC elsewhere."""
+    means = {k: {"l2": l2 * ARAP[k]["l2"], "cd": cd * ARAP[k]["cd"], "fnc": ARAP[k]["fnc"] + fnc} for k in ARAP}
+    if worst is not None:
+        means[worst[0]]["fnc"] = ARAP[worst[0]]["fnc"] + worst[1]
+    return {"energy": energy, "lambda": lam, "iterations": n, **tune_refine.candidate_score(means, ARAP)}
 
 
-def test_score_is_the_mean_over_handle_sets_of_the_l2_and_cd_ratios_to_arap():
-    means = {"release": {"l2": 1.0, "cd": 1.0, "fnc": 0.9}, "free": {"l2": 4.0, "cd": 3.0, "fnc": 0.785}}
+def test_score_is_the_mean_over_split_and_handle_set_of_the_l2_and_cd_ratios_to_the_reference():
+    means = {k: dict(v) for k, v in ARAP.items()}
+    means[("val", "release")].update(l2=1.0)                   # 0.5 + 1
+    means[("val-real", "free")].update(cd=5.0, fnc=0.905)      # 1 + 2, FNC 1.5 points under
     got = tune_refine.candidate_score(means, ARAP)
-    assert got["score"] == pytest.approx(((0.5 + 1.0) + (1.0 + 1.5)) / 2)
+    assert got["score"] == pytest.approx((1.5 + 2.0 + 2.0 + 3.0) / 4)
     assert not got["fnc_ok"] and got["fnc_margin"] == pytest.approx(-0.015)
     assert tune_refine.candidate_score(ARAP, ARAP) == {"score": 2.0, "fnc_ok": True, "fnc_margin": 0.0}
 
 
-def test_pick_takes_the_lowest_score_among_those_within_one_fnc_point():
-    cands = [cand(0.0, 5, 0.7, 0.7, -0.02),       # best score but FNC 2 points under ARAP: not eligible
-             cand(1e-4, 5, 0.8, 0.8, -0.01),      # exactly 1 point under: eligible
-             cand(1e-4, 10, 0.8, 0.8, 0.0),       # same score, later in grid order
-             cand(1e-3, 5, 0.9, 0.8, 0.01)]
+def test_every_split_weighs_the_same_whatever_its_pair_count():
+    # a val-real gain counts as much as the same val gain: the cells are averaged, not the pairs
+    a = cand(0.0, 10, 1.0, 1.0, 0.0)
+    means_val = {k: dict(v) for k, v in ARAP.items()}
+    means_real = {k: dict(v) for k, v in ARAP.items()}
+    means_val[("val", "free")]["l2"] *= 0.5
+    means_real[("val-real", "free")]["l2"] *= 0.5
+    assert a["score"] == 2.0
+    assert (tune_refine.candidate_score(means_val, ARAP)["score"]
+            == tune_refine.candidate_score(means_real, ARAP)["score"] == pytest.approx(2.0 - 0.5 / 4))
+
+
+def test_pick_takes_the_lowest_score_among_those_within_one_fnc_point_in_every_cell():
+    cands = [cand(0.0, 10, 0.7, 0.7, 0.0, worst=(("val-real", "free"), -0.02)),  # best, one cell 2 points under
+             cand(1e-4, 10, 0.8, 0.8, -0.01),                                   # exactly 1 point under: eligible
+             cand(1e-4, 20, 0.8, 0.8, 0.0),                                     # same score, later in grid order
+             cand(0.0, 10, 0.9, 0.8, 0.01, energy="spokes-and-rims")]
     chosen, met = tune_refine.pick(cands)
     assert met and chosen is cands[1]
-    assert tune_refine.choice_json(chosen) == '{"lambda": 0.0001, "iterations": 5}'
-    chosen, met = tune_refine.pick([cands[0], cand(1e-2, 50, 0.9, 0.9, -0.03)])
-    assert not met and chosen["lambda"] == 0.0
+    assert tune_refine.choice_json(chosen) == '{"energy": "spokes", "lambda": 0.0001, "iterations": 10}'
+    chosen, met = tune_refine.pick([cands[0], cand(2e-3, 50, 0.9, 0.9, -0.03)])
+    assert not met and chosen is not None and chosen["lambda"] == 0.0 and chosen["iterations"] == 10
+    with pytest.raises(ValueError):
+        tune_refine.pick([])
+
+
+def test_scores_of_both_energies_divide_by_the_same_reference():
+    # a spokes-and-rims candidate that is better than spokes ARAP by the same ratios scores the same as a spokes
+    # one: the reference does not change with the candidate's energy
+    a, b = cand(0.0, 20, 0.8, 0.9, 0.0), cand(0.0, 20, 0.8, 0.9, 0.0, energy="spokes-and-rims")
+    assert a["score"] == b["score"] == pytest.approx(1.7)
+    chosen, _ = tune_refine.pick([a, b])
+    assert chosen is a                                         # the tie goes to the first energy listed
+
+
+def test_grid_order_is_energy_then_lambda_then_iterations():
+    got = tune_refine.grid(["spokes-and-rims", "spokes"], [5e-4, 0.0], [20, 10])
+    assert got[:3] == [("spokes-and-rims", 0.0, 10), ("spokes-and-rims", 0.0, 20), ("spokes-and-rims", 5e-4, 10)]
+    assert len(got) == 8 and got[4] == ("spokes", 0.0, 10)
+    assert len(tune_refine.grid(evaluate.ENERGIES, tune_refine.DEFAULT_LAMBDAS, tune_refine.DEFAULT_ITERATIONS)) == 24
 
 
 def test_paired_means_use_the_pairs_where_both_succeeded():
@@ -378,22 +417,48 @@ def test_paired_means_use_the_pairs_where_both_succeeded():
     assert (a["l2"], b["l2"], a["pairs"], failed) == (1.0, 2.0, 1, 1)
 
 
-def test_tune_table_marks_the_pick():
-    rows = [{"name": "ARAP (nsdp, 50 iterations)", "lambda": None, "iterations": None, "failed": 0,
-             "means": {h: {**ARAP[h], "pairs": 60} for h in ARAP}, **tune_refine.candidate_score(ARAP, ARAP)}]
-    cands = [{**cand(lam, 5, 0.8, 0.9, 0.0), "failed": 0, "means": {h: {**ARAP[h], "pairs": 60} for h in ARAP}}
-             for lam in (0.0, 1e-4)]
+def test_summarise_pairs_each_cell_with_the_reference_of_the_same_split_and_handles():
+    jobs = [{"split": s, "handles": h, "index": 0} for s, h in CELLS]
+    ref = [dict(ARAP[k]) for k in CELLS]
+    mine = [{**ARAP[k], "l2": ARAP[k]["l2"] / 2} for k in CELLS]
+    row = tune_refine.summarise("x", CELLS, (jobs, mine), (jobs, ref), "spokes", 0.0, 10)
+    assert row["score"] == pytest.approx(1.5) and row["fnc_ok"] and row["failed"] == 0
+    broken = tune_refine.summarise("x", CELLS, (jobs, [{"error": "e"}] * 4), (jobs, ref))
+    assert broken["score"] == float("inf") and not broken["fnc_ok"] and broken["failed"] == 4
+
+
+def test_tune_table_marks_the_pick_and_the_baselines_show_their_means_over_the_cells():
+    full = lambda: {k: {**ARAP[k], "pairs": 40 if k[0] == "val" else 60} for k in ARAP}
+    rows = [{"name": "ARAP (nsdp, 50 iterations, spokes)", "energy": "spokes", "lambda": None, "iterations": None,
+             "failed": 0, "means": full(), **tune_refine.candidate_score(ARAP, ARAP)}]
+    cands = [{**cand(lam, 10, 0.8, 0.9, 0.0), "failed": 0, "means": full()} for lam in (0.0, 1e-4)]
     chosen, _ = tune_refine.pick(cands)
-    table = tune_refine.format_tune_table(rows + cands, chosen)
-    lines = table.splitlines()
-    assert len(lines) == 2 + 3 and lines[2].startswith("| ARAP (nsdp, 50 iterations) | – | 2000.000 | 100.000 | 90.00 |")
-    assert "← pick" in lines[3] and "← pick" not in lines[4] and lines[4].startswith("| 0.0001 | 5 |")
+    lines = tune_refine.format_tune_table(rows + cands, CELLS, chosen).splitlines()
+    assert len(lines) == 2 + 3
+    assert lines[2].startswith("| ARAP (nsdp, 50 iterations, spokes) | – | – | 2000.000 | 100.000 | 90.00 |")
+    assert lines[2].endswith("| 2.0000 | yes | 40/40/60/60 |")
+    assert "← pick" in lines[3] and "← pick" not in lines[4] and lines[4].startswith("| spokes | 0.0001 | 10 |")
+    overall = tune_refine.format_tune_table(rows, CELLS, rows[0], overall=True).splitlines()
+    assert "mean l2" in overall[0]
+    assert overall[2].endswith("| 92.00 | 7250.000 | 175.000 | 89.25 | 2.0000 ← pick | yes | 40/40/60/60 |")
+
+
+def test_split_pairs_one_count_or_one_per_split():
+    import argparse
+    p = argparse.ArgumentParser()
+    assert tune_refine.split_pairs(p, None, ["val", "val-real"]) == {"val": 40, "val-real": 60}
+    assert tune_refine.split_pairs(p, "7", ["val", "val-real"]) == {"val": 7, "val-real": 7}
+    assert tune_refine.split_pairs(p, "3,5", ["val", "val-real"]) == {"val": 3, "val-real": 5}
+    for bad in ("3,5,6", "0", "x"):
+        with pytest.raises(SystemExit):
+            tune_refine.split_pairs(p, bad, ["val", "val-real"])
 
 
 def test_tune_help_and_bad_arguments():
     script = str(TOOLS / "tune_refine.py")
     help_text = subprocess.run([sys.executable, script, "--help"], capture_output=True, text=True)
-    assert help_text.returncode == 0 and "l2_c(h) / l2_A(h) + CD_c(h) / CD_A(h)" in help_text.stdout
-    for option, value in (("--lambdas", "0,x"), ("--iterations", "5,-1"), ("--lambdas", "1e-3,1e-3")):
+    assert help_text.returncode == 0 and "l2_c(k) / l2_R(k) + CD_c(k) / CD_R(k)" in help_text.stdout
+    for option, value in (("--lambdas", "0,x"), ("--iterations", "5,-1"), ("--lambdas", "1e-3,1e-3"),
+                          ("--energies", "spokes,rims"), ("--splits", "val,s1"), ("--pairs", "4,5,6")):
         bad = subprocess.run([sys.executable, script, option, value], capture_output=True, text=True)
-        assert bad.returncode == 2 and option in bad.stderr
+        assert bad.returncode == 2 and option in bad.stderr, (option, bad.stderr)
