@@ -2,6 +2,7 @@
 """Set a model file's refinement (SPEC 8): the `nsdp.refine` metadata that `nsdp deform --refine arap` uses.
 
   python3 tools/set_refine.py models/default.safetensors --lambda 0.001 --iterations 10
+  python3 tools/set_refine.py model.safetensors --lambda 0.0001 --iterations 50 --energy spokes-and-rims
   python3 tools/set_refine.py model.safetensors --none          # the model's output is its field, unrefined
 
 Only the safetensors header changes (its `__metadata__`); the tensor bytes are copied as they are, so no
@@ -34,9 +35,17 @@ def read_header(data: bytes) -> tuple[dict, int]:
     return header, 8 + size
 
 
-def refine_value(lam: float | None, iterations: int | None, none: bool) -> str:
-    """The metadata value, as nsdp's Refine::to_metadata writes it."""
+ENERGIES = ("spokes", "spokes-and-rims")
+
+
+def refine_value(lam: float | None, iterations: int | None, none: bool, energy: str = "spokes") -> str:
+    """The metadata value, as nsdp's Refine::to_metadata writes it (spokes, the default energy, without an
+    "energy" key)."""
+    if energy not in ENERGIES:
+        raise ValueError(f"energy {energy!r}: one of {', '.join(ENERGIES)}")
     if none:
+        if energy != "spokes":
+            raise ValueError("--energy goes with --lambda and --iterations, not --none")
         return json.dumps({"method": "none"}, separators=(",", ":"))
     if lam is None or iterations is None:
         raise ValueError("give --lambda and --iterations, or --none")
@@ -44,7 +53,10 @@ def refine_value(lam: float | None, iterations: int | None, none: bool) -> str:
         raise ValueError(f"lambda {lam}: must be a finite number >= 0")
     if not 0 <= iterations <= 10_000:
         raise ValueError(f"iterations {iterations}: must be in 0..10000")
-    return json.dumps({"method": "arap", "lambda": lam, "iterations": iterations}, separators=(",", ":"))
+    value = {"method": "arap", "lambda": lam, "iterations": iterations}
+    if energy != "spokes":
+        value["energy"] = energy
+    return json.dumps(value, separators=(",", ":"))
 
 
 def with_metadata(data: bytes, key: str, value: str) -> bytes:
@@ -65,10 +77,11 @@ def main(argv=None) -> int:
     p.add_argument("model", help="safetensors model file, rewritten in place")
     p.add_argument("--lambda", dest="lam", type=float, help="data-term weight λ (SPEC 8)")
     p.add_argument("--iterations", type=int, help="local/global iterations")
+    p.add_argument("--energy", default="spokes", help="ARAP energy kind: spokes (default) or spokes-and-rims (SPEC 8)")
     p.add_argument("--none", action="store_true", help="no refinement by default")
     args = p.parse_args(argv)
     try:
-        value = refine_value(args.lam, args.iterations, args.none)
+        value = refine_value(args.lam, args.iterations, args.none, args.energy)
         path = Path(args.model)
         out = with_metadata(path.read_bytes(), KEY, value)
     except (OSError, ValueError) as err:

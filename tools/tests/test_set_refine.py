@@ -34,6 +34,16 @@ def test_bad_values_are_refused(lam, iterations):
         set_refine.refine_value(lam, iterations, False)
 
 
+def test_the_energy_is_written_as_nsdp_writes_it():
+    # Refine::to_metadata: spokes (the default) without the key, spokes-and-rims with it.
+    assert set_refine.refine_value(0.0, 20, False, "spokes") == '{"method":"arap","lambda":0.0,"iterations":20}'
+    assert set_refine.refine_value(0.0001, 50, False, "spokes-and-rims") == \
+        '{"method":"arap","lambda":0.0001,"iterations":50,"energy":"spokes-and-rims"}'
+    for bad in [("rims", False), ("spokes-and-rims", True)]:
+        with pytest.raises(ValueError):
+            set_refine.refine_value(0.0, 20, bad[1], bad[0])
+
+
 def test_not_safetensors_is_refused(tmp_path):
     bad = tmp_path / "bad.safetensors"
     bad.write_bytes(b"\xff" * 16)
