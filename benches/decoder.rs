@@ -5,7 +5,7 @@ mod common;
 
 use std::hint::black_box;
 
-use common::{forward_matrix, options, pool, Workload, THREADS};
+use common::{options, pool, Workload, THREADS};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use nsdp::pipeline::CloudSource;
 
@@ -14,7 +14,7 @@ fn decoder(c: &mut Criterion) {
     let canonical = w.deformer.canonicalize(w.mesh.clone(), &options(CloudSource::Vertices)).expect("canonicalize");
     let input = w.deformer.forward_input(&canonical, &w.handles).expect("handles");
     let forward = &w.model().forward;
-    let encoded = forward.encode(forward_matrix(&input).view(), None);
+    let encoded = forward.encode(input.matrix().view(), None);
     let queries = canonical.canonical_vertices();
 
     let mut group = c.benchmark_group("decoder");

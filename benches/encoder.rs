@@ -6,7 +6,7 @@ mod common;
 
 use std::hint::black_box;
 
-use common::{forward_matrix, options, points_matrix, pool, Workload, THREADS};
+use common::{options, points_matrix, pool, Workload, THREADS};
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion};
 use nsdp::pipeline::CloudSource;
 
@@ -14,7 +14,7 @@ fn encoders(c: &mut Criterion) {
     let w = Workload::load();
     let backward_input = points_matrix(&w.mesh.vertices);
     let canonical = w.deformer.canonicalize(w.mesh.clone(), &options(CloudSource::Vertices)).expect("canonicalize");
-    let forward_input = forward_matrix(&w.deformer.forward_input(&canonical, &w.handles).expect("handles"));
+    let forward_input = w.deformer.forward_input(&canonical, &w.handles).expect("handles").matrix();
     let model = w.model();
 
     let mut group = c.benchmark_group("encoder");

@@ -24,7 +24,7 @@ fn update(c: &mut Criterion) {
     let deformer = Deformer::new(model);
     let canonical = deformer.canonicalize(mesh, &Options::default()).expect("canonicalize");
     let input = deformer.forward_input(&canonical, &handles).expect("handles resolve");
-    let x = common::forward_matrix(&input);
+    let x = input.matrix();
     let forward = &deformer.model().forward;
     let queries = canonical.canonical_vertices();
     let pool = common::pool(2);

@@ -157,6 +157,18 @@ pub struct ForwardInput {
     pub handles: VertexHandles,
 }
 
+impl ForwardInput {
+    /// The forward encoder's `[N, 7]` input: canonical xyz, target·mask, mask (SPEC 2).
+    pub fn matrix(&self) -> Array2<f32> {
+        let cloud = &self.cloud;
+        Array2::from_shape_fn((self.canonical.len(), 7), |(i, c)| match c {
+            0..=2 => self.canonical[i][c],
+            3..=5 => cloud.targets[i][c - 3] * cloud.mask[i],
+            _ => cloud.mask[i],
+        })
+    }
+}
+
 /// One deformation's result.
 #[derive(Debug, Clone)]
 pub struct Deformation {
@@ -294,13 +306,7 @@ impl Deformer {
     /// Ω_f of `queries` (canonical positions) conditioned on `input`, in model space.
     pub fn deform_model_space(&self, input: &ForwardInput, queries: &[Point3]) -> Vec<Point3> {
         let forward: &TdNet = &self.model.forward;
-        let cloud = &input.cloud;
-        let x = Array2::from_shape_fn((input.canonical.len(), 7), |(i, c)| match c {
-            0..=2 => input.canonical[i][c],
-            3..=5 => cloud.targets[i][c - 3] * cloud.mask[i],
-            _ => cloud.mask[i],
-        });
-        let encoded = forward.encode(x.view(), None);
+        let encoded = forward.encode(input.matrix().view(), None);
         forward.decode(&encoded, queries)
     }
 }

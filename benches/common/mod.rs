@@ -8,7 +8,7 @@ use std::time::Duration;
 use criterion::Criterion;
 use ndarray::Array2;
 use nsdp::handles::HandleFile;
-use nsdp::pipeline::{CloudSource, Deformer, ForwardInput, Normalize, Options};
+use nsdp::pipeline::{CloudSource, Deformer, Normalize, Options};
 use nsdp::{Mesh, Model};
 use nsdp_geom::Point3;
 
@@ -60,16 +60,6 @@ pub fn modes() -> [(&'static str, CloudSource); 2] {
 /// `[N, 3]` rows of points.
 pub fn points_matrix(points: &[Point3]) -> Array2<f32> {
     Array2::from_shape_fn((points.len(), 3), |(i, c)| points[i][c])
-}
-
-/// The forward encoder's `[N, 7]` input (canonical xyz, target·mask, mask), as the pipeline builds it.
-pub fn forward_matrix(input: &ForwardInput) -> Array2<f32> {
-    let cloud = &input.cloud;
-    Array2::from_shape_fn((input.canonical.len(), 7), |(i, c)| match c {
-        0..=2 => input.canonical[i][c],
-        3..=5 => cloud.targets[i][c - 3] * cloud.mask[i],
-        _ => cloud.mask[i],
-    })
 }
 
 /// A rayon pool of `threads` workers (benches run inside `pool.install`).
