@@ -5,7 +5,8 @@
 //!
 //! `python3 benches/dense_mesh.py --vertices 100002 --out target/dense100k`, then
 //! `cargo bench --bench multilevel -- target/dense100k/dense.obj target/dense100k/handles.json [--no-direct]`
-//! (`--no-direct`: the multilevel solve alone, for meshes whose factor does not fit in memory).
+//! (`--no-direct`: the multilevel solve alone, for meshes whose factor does not fit in memory; `--model PATH`:
+//! that model file and its refinement instead of the embedded one).
 
 use std::path::Path;
 use std::time::Instant;
@@ -18,15 +19,16 @@ use nsdp_geom::{Arap, ArapOptions, Solver};
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).filter(|a| a != "--bench").collect();
-    let files: Vec<&String> = args.iter().filter(|a| !a.starts_with("--")).collect();
+    let model = args.iter().position(|a| a == "--model").map(|k| args.get(k + 1).expect("--model PATH").clone());
+    let files: Vec<&String> = args.iter().filter(|a| !a.starts_with("--") && Some(*a) != model.as_ref()).collect();
     let [mesh, handles] = files[..] else {
-        eprintln!("usage: multilevel MESH.obj HANDLES.json [--no-direct]");
+        eprintln!("usage: multilevel MESH.obj HANDLES.json [--no-direct] [--model PATH]");
         std::process::exit(2);
     };
     let direct = !args.iter().any(|a| a == "--no-direct");
     let mesh = Mesh::read_obj(Path::new(mesh)).expect("mesh");
     let handles = HandleFile::read(Path::new(handles)).expect("handles");
-    let deformer = Deformer::new(nsdp::load_model(None).expect("the embedded model"));
+    let deformer = Deformer::new(nsdp::load_model(model.as_deref().map(Path::new)).expect("the model"));
     let Refine::Arap { lambda, iterations, energy } = Refine::of_model(deformer.model()).expect("nsdp.refine") else {
         panic!("the default model refines with ARAP")
     };

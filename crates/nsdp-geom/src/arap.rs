@@ -190,9 +190,13 @@ impl<'a> Arap<'a> {
         if !seeds.is_empty() && seeds.len() != n {
             return Err(GeomError::Solver(format!("the rotation seeds need one entry per vertex ({n})")));
         }
-        // y as nodes is kept only for the data term (λ > 0): at a million nodes it is 24 MB.
         let start = data.map(|y| s.to_nodes(y));
-        let y = if self.lambda > 0.0 { start.clone() } else { None };
+        // The data term's y (λ > 0) is read from the per-vertex prediction, not held as f64 nodes (24 MB at a
+        // million).
+        let y = match (data, &start) {
+            (Some(vertices), Some(nodes)) if self.lambda > 0.0 => Some(NodeData::new(s, vertices, nodes)),
+            _ => None,
+        };
         let mut x = start.unwrap_or_else(|| (0..s.node_count()).map(|i| s.rest(i)).collect());
         for (i, t) in self.node_targets(targets).into_iter().enumerate() {
             if let Some(t) = t {
@@ -221,8 +225,9 @@ impl<'a> Arap<'a> {
                 *q = closest_rotation(&a, *q);
             });
             rhs.par_iter_mut().zip(unknowns).for_each(|(b, &i)| {
+                let i = i as usize;
                 *b = match &y {
-                    Some(y) => y[i].map(|c| shift * c),
+                    Some(y) => y.at(i).map(|c| shift * c),
                     None => [0.0; 3],
                 };
                 let known = |j: usize| self.system.index[j] == u32::MAX;
@@ -242,11 +247,11 @@ impl<'a> Arap<'a> {
                 }
             });
             for (v, &i) in solution.iter_mut().zip(unknowns) {
-                *v = x[i];
+                *v = x[i as usize];
             }
             self.system.solve(s, &mut rhs, &mut solution);
             for (&i, v) in unknowns.iter().zip(&solution) {
-                x[i] = *v;
+                x[i as usize] = *v;
             }
         }
         Ok((x, rotations))
@@ -283,7 +288,7 @@ impl<'a> Arap<'a> {
         }
         if let Some(y) = y {
             let weight = self.lambda * s.mean_diagonal();
-            for &i in &self.system.unknowns {
+            for i in self.system.unknowns.iter().map(|&i| i as usize) {
                 let d = sub(x[i], y[i]);
                 e += weight * (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]);
             }
@@ -303,6 +308,46 @@ impl<'a> Arap<'a> {
         }
         sum.into_iter().map(|e| e.map(|(p, k)| p.map(|c| c / k))).collect()
     }
+}
+
+/// Per-vertex values (the prediction y) read as node values, the mean over each node's vertices as
+/// [`Surface::to_nodes`] computes it, without an f64 copy per node: a node whose vertices all hold the same
+/// value (welded copies of one position, which the network maps alike) reads its first vertex's; the others'
+/// means are kept aside.
+struct NodeData<'a> {
+    vertices: &'a [Point3],
+    /// The first vertex of each node.
+    first: Vec<u32>,
+    /// The nodes whose vertices differ, increasing, with their mean.
+    mixed: Vec<(u32, Vec3)>,
+}
+
+impl<'a> NodeData<'a> {
+    /// `nodes` is `surface.to_nodes(vertices)`.
+    fn new(surface: &Surface, vertices: &'a [Point3], nodes: &[Vec3]) -> NodeData<'a> {
+        let first = surface.first_vertices();
+        let mixed = (0..nodes.len())
+            .filter(|&i| exact(vertices[first[i] as usize]).map(f64::to_bits) != nodes[i].map(f64::to_bits))
+            .map(|i| (i as u32, nodes[i]))
+            .collect();
+        NodeData { vertices, first, mixed }
+    }
+
+    /// The value of node i.
+    fn at(&self, i: usize) -> Vec3 {
+        if !self.mixed.is_empty() {
+            if let Ok(k) = self.mixed.binary_search_by_key(&(i as u32), |&(j, _)| j) {
+                return self.mixed[k].1;
+            }
+        }
+        exact(self.vertices[self.first[i] as usize])
+    }
+}
+
+/// A vertex value as the node mean of equal copies: the f64 sum from 0 (so −0 reads +0 as in
+/// [`Surface::to_nodes`]); k equal f32 copies sum exactly, and the division by k gives the value back.
+fn exact(p: Point3) -> Vec3 {
+    p.map(|c| 0.0 + f64::from(c))
 }
 
 /// The spokes-and-rims energy's weights: every face's ½ cot facing each of its edges, and the faces around
@@ -483,7 +528,7 @@ pub fn harmonic_deform(surface: &Surface, targets: &[Option<Point3>]) -> Result<
         .iter()
         .map(|&i| {
             let mut b = [0.0; 3];
-            for (j, w) in surface.neighbours(i) {
+            for (j, w) in surface.neighbours(i as usize) {
                 if system.index[j as usize] == u32::MAX {
                     for c in 0..3 {
                         b[c] += w * displacement[j as usize][c];
@@ -496,7 +541,7 @@ pub fn harmonic_deform(surface: &Surface, targets: &[Option<Point3>]) -> Result<
     let mut d = vec![[0.0; 3]; rhs.len()];
     system.solve(surface, &mut rhs, &mut d);
     let mut x: Vec<Vec3> = (0..surface.node_count()).map(|i| add(surface.rest(i), displacement[i])).collect();
-    for (&i, d) in system.unknowns.iter().zip(d) {
+    for (i, d) in system.unknowns.iter().map(|&i| i as usize).zip(d) {
         x[i] = add(surface.rest(i), d);
     }
     Ok(surface.to_vertices(&x))

@@ -41,8 +41,6 @@ pub struct Surface {
     /// kept by [`Surface::with_faces`] (24 MB at two million faces).
     faces: Vec<[u32; 3]>,
     keeps_faces: bool,
-    /// Connected component of each node (through non-degenerate faces); isolated nodes have their own.
-    component: Vec<u32>,
     /// Mean of the weighted Laplacian's diagonal over the nodes that lie in a face (SPEC 8's d̄).
     mean_diagonal: f64,
     /// Edge weights raised to the floor, and faces left out as degenerate (for reports and tests).
@@ -153,7 +151,6 @@ impl Surface {
                 }
             }
         }
-        let component = components(n, &start, &neighbour);
         let diagonals: Vec<f64> =
             (0..n).map(|i| weight[start[i]..start[i + 1]].iter().sum::<f64>()).filter(|&d| d > 0.0).collect();
         let mean_diagonal = diagonals.iter().sum::<f64>() / diagonals.len().max(1) as f64;
@@ -166,7 +163,6 @@ impl Surface {
             weight,
             faces,
             keeps_faces: keep_faces,
-            component,
             mean_diagonal,
             clamped,
             degenerate,
@@ -252,18 +248,36 @@ impl Surface {
         mask
     }
 
-    /// Per node, whether its component holds a node of `mask`.
+    /// Per node, whether its connected component (through the faces that carry energy) holds a node of `mask`:
+    /// a flood fill from the marked nodes (no per-node component table is kept: 4 MB at a million nodes).
     pub(crate) fn anchored_by(&self, mask: &[bool]) -> Vec<bool> {
-        let mut anchored_component = vec![false; self.node_count()];
-        for (i, &m) in mask.iter().enumerate() {
-            anchored_component[self.component[i] as usize] |= m;
+        let mut anchored = mask.to_vec();
+        let mut stack: Vec<usize> = (0..self.node_count()).filter(|&i| mask[i]).collect();
+        while let Some(i) = stack.pop() {
+            for &j in &self.neighbour[self.start[i]..self.start[i + 1]] {
+                if !anchored[j as usize] {
+                    anchored[j as usize] = true;
+                    stack.push(j as usize);
+                }
+            }
         }
-        (0..self.node_count()).map(|i| anchored_component[self.component[i] as usize]).collect()
+        anchored
     }
 
     /// Maps node values back to every input vertex, in input order.
     pub(crate) fn to_vertices(&self, nodes: &[[f64; 3]]) -> Vec<Point3> {
         self.node_of.iter().map(|&i| nodes[i as usize].map(|c| c as f32)).collect()
+    }
+
+    /// The first input vertex of each node.
+    pub(crate) fn first_vertices(&self) -> Vec<u32> {
+        let mut first = vec![u32::MAX; self.node_count()];
+        for (v, &i) in self.node_of.iter().enumerate() {
+            if first[i as usize] == u32::MAX {
+                first[i as usize] = v as u32;
+            }
+        }
+        first
     }
 
     /// Node values from per-vertex values: the mean over each node's vertices.
@@ -307,7 +321,7 @@ pub const MULTILEVEL_ABOVE: usize = 250_000;
 /// hierarchy, built once, with the couplings to the known nodes that move to the right-hand side.
 pub(crate) struct FreeSystem {
     /// Node of each unknown, in increasing node order.
-    pub unknowns: Vec<usize>,
+    pub unknowns: Vec<u32>,
     /// Unknown index of each node (`u32::MAX` for known nodes).
     pub index: Vec<u32>,
     method: Method,
@@ -325,7 +339,7 @@ enum Method {
 /// the rows are read: no array of its own).
 struct Fine<'a> {
     surface: &'a Surface,
-    unknowns: &'a [usize],
+    unknowns: &'a [u32],
     index: &'a [u32],
     shift: f64,
 }
@@ -337,7 +351,7 @@ impl multilevel::Rows for Fine<'_> {
 
     fn row(&self, i: usize, mut f: impl FnMut(usize, f64)) -> f64 {
         let mut diagonal = self.shift;
-        for (j, w) in self.surface.neighbours(self.unknowns[i]) {
+        for (j, w) in self.surface.neighbours(self.unknowns[i] as usize) {
             diagonal += w;
             let k = self.index[j as usize];
             if k != u32::MAX {
@@ -352,14 +366,15 @@ impl FreeSystem {
     /// Prepares the system for the nodes where `unknown` is true. Every unknown must lie in a face and, when
     /// `shift` is 0, in a component that holds a known node (otherwise the matrix is singular).
     pub fn new(surface: &Surface, unknown: &[bool], shift: f64, solver: Solver) -> Result<FreeSystem, String> {
-        let unknowns: Vec<usize> = (0..surface.node_count()).filter(|&i| unknown[i]).collect();
+        // Node numbers fit in 32 bits (each vertex's node is a u32).
+        let unknowns: Vec<u32> = (0..surface.node_count()).filter(|&i| unknown[i]).map(|i| i as u32).collect();
         let too_large = || format!("the Laplacian of {} free nodes is too large to factorise", unknowns.len());
         if unknowns.len() >= u32::MAX as usize {
             return Err(too_large());
         }
         let mut index = vec![u32::MAX; surface.node_count()];
         for (k, &i) in unknowns.iter().enumerate() {
-            index[i] = k as u32;
+            index[i as usize] = k as u32;
         }
         let multilevel = match solver {
             Solver::Auto => unknowns.len() > MULTILEVEL_ABOVE,
@@ -391,7 +406,8 @@ impl FreeSystem {
                 }
             }
             Method::Multilevel(m, shift) => {
-                m.solve(&Fine { surface, unknowns: &self.unknowns, index: &self.index, shift: *shift }, rhs, x)
+                let fine = Fine { surface, unknowns: &self.unknowns, index: &self.index, shift: *shift };
+                m.solve(&fine, rhs, x)
             }
         }
     }
@@ -407,19 +423,14 @@ impl FreeSystem {
 }
 
 /// The Cholesky factor of `L_ff + shift·I`; `Err(None)` when an index does not fit in 32 bits.
-fn factorize(
-    surface: &Surface,
-    unknowns: &[usize],
-    index: &[u32],
-    shift: f64,
-) -> Result<Llt<u32, f64>, Option<String>> {
+fn factorize(surface: &Surface, unknowns: &[u32], index: &[u32], shift: f64) -> Result<Llt<u32, f64>, Option<String>> {
     // The lower triangle, column by column: the diagonal, then the unknown neighbours below it (rows sorted,
     // as the neighbours are). 32-bit indices: half the index memory of the factor's structure.
     let mut col_ptr: Vec<u32> = Vec::with_capacity(unknowns.len() + 1);
     let mut row_idx: Vec<u32> = Vec::new();
     let mut values: Vec<f64> = Vec::new();
     col_ptr.push(0);
-    for (k, &i) in unknowns.iter().enumerate() {
+    for (k, i) in unknowns.iter().map(|&i| i as usize).enumerate() {
         let diagonal = surface.neighbours(i).fold(shift, |d, (_, w)| d + w);
         row_idx.push(k as u32);
         values.push(diagonal);
@@ -473,28 +484,6 @@ pub(crate) fn weld(vertices: &[Point3]) -> (Vec<u32>, Vec<[f64; 3]>) {
     (node_of, rest)
 }
 
-/// Connected components of the node graph: the smallest node index of each component labels it.
-fn components(n: usize, start: &[usize], neighbour: &[u32]) -> Vec<u32> {
-    let mut label = vec![u32::MAX; n];
-    let mut stack = Vec::new();
-    for seed in 0..n {
-        if label[seed] != u32::MAX {
-            continue;
-        }
-        label[seed] = seed as u32;
-        stack.push(seed);
-        while let Some(i) = stack.pop() {
-            for &j in &neighbour[start[i]..start[i + 1]] {
-                if label[j as usize] == u32::MAX {
-                    label[j as usize] = seed as u32;
-                    stack.push(j as usize);
-                }
-            }
-        }
-    }
-    label
-}
-
 pub(crate) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
@@ -524,7 +513,9 @@ mod tests {
         let diagonal = s.neighbours(0).find(|&(j, _)| j as usize == s.node_of(2)).unwrap().1;
         assert!((diagonal - WEIGHT_FLOOR * 0.4).abs() < 1e-12, "{diagonal}");
         assert_eq!(s.clamped_weights(), 1);
-        assert_eq!(s.component.iter().collect::<std::collections::HashSet<_>>().len(), 1);
+        // One component: a mark on one node anchors every node.
+        let one: Vec<bool> = (0..s.node_count()).map(|i| i == 0).collect();
+        assert!(s.anchored_by(&one).iter().all(|&a| a));
     }
 
     #[test]

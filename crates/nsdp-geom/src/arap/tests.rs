@@ -298,3 +298,21 @@ fn the_global_step_minimises_spec_8s_energy() {
     }
     assert!(rotations.iter().any(|q| q[0] < 0.999), "the rotations are not all the identity");
 }
+
+/// The data term's node values are the node means of [`Surface::to_nodes`], bit for bit: welded copies that
+/// agree (−0 among them), copies that differ.
+#[test]
+fn node_data_reads_the_node_means() {
+    let v = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]];
+    let mesh = Mesh { vertices: v.to_vec(), faces: vec![[0, 1, 2], [5, 3, 4]] };
+    let s = Surface::new(&mesh);
+    // Vertices 0 and 5 are one node and agree; 2 and 3 are one node and differ.
+    let values =
+        vec![[-0.0, 0.1, 0.7], [0.3, -0.0, 1e-8], [0.2, 0.4, 0.6], [0.25, 0.4, 0.6], [1.0, 2.0, 3.0], [-0.0, 0.1, 0.7]];
+    let nodes = s.to_nodes(&values);
+    let data = NodeData::new(&s, &values, &nodes);
+    assert_eq!(data.mixed.len(), 1);
+    for (i, node) in nodes.iter().enumerate() {
+        assert_eq!(data.at(i).map(f64::to_bits), node.map(f64::to_bits), "node {i}");
+    }
+}
