@@ -412,6 +412,12 @@ impl FreeSystem {
         }
     }
 
+    /// Whether [`FreeSystem::solve`] iterates from the start it is given (the multilevel solve; the direct one
+    /// does not read it).
+    pub fn iterates_from_start(&self) -> bool {
+        matches!(self.method, Method::Multilevel(..))
+    }
+
     /// The multilevel hierarchy's depth and the conjugate-gradient iterations run so far (`None` for a
     /// direct solve).
     pub fn multilevel_stats(&self) -> Option<(usize, usize)> {

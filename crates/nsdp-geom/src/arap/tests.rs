@@ -299,6 +299,37 @@ fn the_global_step_minimises_spec_8s_energy() {
     assert!(rotations.iter().any(|q| q[0] < 0.999), "the rotations are not all the identity");
 }
 
+/// The blob's vertices above a height as one handle region moved rigidly, with a prediction for the rest.
+fn capped_blob() -> (Mesh, Vec<bool>, Vec<Option<Point3>>, Vec<Point3>) {
+    let mesh = blob();
+    let (r, shift) = (rotation([0.3, 1.0, -0.2], 0.6), [0.5, -0.2, 1.0]);
+    let mask: Vec<bool> = mesh.vertices.iter().map(|p| p[1] > 0.2).collect();
+    let targets = mesh.vertices.iter().zip(&mask).map(|(&p, &m)| m.then(|| apply(&r, shift, p))).collect();
+    let y = mesh.vertices.iter().map(|&p| apply(&r, shift, [p[0] * 1.1, p[1], p[2] * 0.9])).collect();
+    (mesh, mask, targets, y)
+}
+
+/// The multilevel refinement (its global step started from x + (x − x_prev) and stopped at a relative
+/// residual of 1e-6) stays with the direct one, and gives the same bits at one and two threads.
+#[test]
+fn multilevel_refinement_follows_the_direct_one_at_any_thread_count() {
+    let (mesh, mask, targets, y) = capped_blob();
+    let s = Surface::new(&mesh);
+    for lambda in [0.0, 1e-4, 0.05] {
+        let data = (lambda > 0.0).then_some(&y[..]);
+        let solve = |solver, threads| {
+            let arap = Arap::with_options(&s, &mask, lambda, ArapOptions { solver, ..ArapOptions::default() }).unwrap();
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| arap.solve(&targets, data, 20).unwrap())
+        };
+        let direct = solve(Solver::Direct, 1);
+        let one = solve(Solver::Multilevel, 1);
+        let two = solve(Solver::Multilevel, 2);
+        assert!(one.iter().zip(&two).all(|(a, b)| a.map(f32::to_bits) == b.map(f32::to_bits)), "λ {lambda}");
+        assert!(max_distance(&one, &direct) < 2e-5, "λ {lambda}: {}", max_distance(&one, &direct));
+    }
+}
+
 /// The data term's node values are the node means of [`Surface::to_nodes`], bit for bit: welded copies that
 /// agree (−0 among them), copies that differ.
 #[test]
