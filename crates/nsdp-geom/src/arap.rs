@@ -220,7 +220,7 @@ impl<'a> Arap<'a> {
         let mut solution: Vec<Vec3> = unknowns.iter().map(|&i| x[i as usize]).collect();
         let extrapolate = self.system.iterates_from_start();
         for _ in 0..iterations {
-            rotations.par_iter_mut().enumerate().filter(|(i, _)| s.in_face(*i)).for_each(|(i, q)| {
+            rotations.par_iter_mut().enumerate().filter(|&(i, _)| self.rotation_used(i)).for_each(|(i, q)| {
                 let a = match &self.rims {
                     None => spokes_covariance(s, &x, i),
                     Some(rims) => rims.covariance(s, &x, i),
@@ -258,6 +258,14 @@ impl<'a> Arap<'a> {
             }
         }
         Ok((x, rotations))
+    }
+
+    /// Whether the global step reads R_i: i is solved for or shares a face with a node that is (every face
+    /// that carries energy has its edges in the neighbour table). The other rotations (inside a handle region,
+    /// or where nothing is solved for) are not fitted: they would change nothing in the output.
+    fn rotation_used(&self, i: usize) -> bool {
+        let unknown = |j: usize| self.system.index[j] != u32::MAX;
+        unknown(i) || self.surface.neighbours(i).any(|(j, _)| unknown(j as usize))
     }
 
     /// The energy E(x, R) this solver minimises at node positions `x` and rotations `rotations` (one per

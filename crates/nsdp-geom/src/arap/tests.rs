@@ -309,6 +309,29 @@ fn capped_blob() -> (Mesh, Vec<bool>, Vec<Option<Point3>>, Vec<Point3>) {
     (mesh, mask, targets, y)
 }
 
+#[test]
+fn rotations_inside_a_handle_region_are_not_fitted_and_change_nothing() {
+    let (mesh, mask, targets, y) = capped_blob();
+    let s = Surface::new(&mesh);
+    for lambda in [0.0, 0.05] {
+        let arap = Arap::new(&s, &mask, lambda).unwrap();
+        let data = (lambda > 0.0).then_some(&y[..]);
+        let (x, rotations) = arap.solve_nodes(&targets, data, 5, &[]).unwrap();
+        let inside: Vec<usize> = (0..s.node_count()).filter(|&i| !arap.rotation_used(i)).collect();
+        assert!(inside.len() > 10 && inside.len() < s.node_count() / 2, "{} nodes inside", inside.len());
+        for &i in &inside {
+            assert!(mask[i] && s.neighbours(i).all(|(j, _)| mask[j as usize]), "node {i}");
+            assert_eq!(rotations[i], [1.0, 0.0, 0.0, 0.0]);
+        }
+        assert!((0..s.node_count()).filter(|&i| !mask[i]).all(|i| rotations[i][0] < 1.0));
+        // Any rotation there gives the same output bits.
+        let seeds: Vec<Option<Quat>> =
+            (0..mesh.vertices.len()).map(|v| inside.contains(&s.node_of(v)).then_some([0.2, 0.9, -0.3, 0.1])).collect();
+        let (seeded, _) = arap.solve_nodes(&targets, data, 5, &seeds).unwrap();
+        assert!(x.iter().zip(&seeded).all(|(a, b)| a.map(f64::to_bits) == b.map(f64::to_bits)));
+    }
+}
+
 /// The multilevel refinement (its global step started from x + (x − x_prev) and stopped at a relative
 /// residual of 1e-6) stays with the direct one, and gives the same bits at one and two threads.
 #[test]
