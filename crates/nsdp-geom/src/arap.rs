@@ -7,7 +7,8 @@
 //! the sign-corrected SVD solution, found without an SVD by rotating a unit quaternion from the previous
 //! iteration's rotation (Newton steps on SO(3), with the gradient step of Müller, Bender, Chentanez, Macklin
 //! 2016, "A robust method to extract the rotational part of deformations", where the Hessian is not
-//! positive): always a proper rotation, two or three cheap steps per node once warm. Global step: E's minimum
+//! positive): always a proper rotation, two or three cheap steps per node once warm (only at the nodes whose
+//! R_i the global step reads: the solved ones and their neighbours). Global step: E's minimum
 //! over x for these rotations. The edge sum meets every edge from both ends, so ∂E/∂x_k is
 //! 4 Σ_j w_kj (x_k − x_j) − 2 Σ_j w_kj (R_k + R_j)(p_k − p_j) + 2λd̄ (x_k − y_k), a quarter of which is zero at
 //! (L + ½λd̄·I) x_f = b + ½λd̄·y with L the Laplacian of the w_ij (whose mean diagonal is d̄) and
@@ -154,8 +155,9 @@ impl<'a> Arap<'a> {
     /// [`Arap::solve`] with rotations seeded: `seeds` is empty or has one entry per input vertex, a unit
     /// quaternion (w, x, y, z) where the rotation R_i is known to be near (a rotating handle's, SPEC 5) and
     /// `None` where it starts at the identity (copies of a welded node: the first copy's; a seed that is not
-    /// a finite non-zero quaternion is ignored). Every rotation is still fitted in every local step; the fit
-    /// only starts from its seed instead of the identity (fewer Newton steps for a large turn).
+    /// a finite non-zero quaternion is ignored). Every rotation the global step reads is still fitted in every
+    /// local step; the fit only starts from its seed instead of the identity (fewer Newton steps for a large
+    /// turn).
     pub fn solve_with_rotations(
         &self,
         targets: &[Option<Point3>],
