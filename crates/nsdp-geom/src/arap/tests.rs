@@ -298,3 +298,75 @@ fn the_global_step_minimises_spec_8s_energy() {
     }
     assert!(rotations.iter().any(|q| q[0] < 0.999), "the rotations are not all the identity");
 }
+
+/// The blob's vertices above a height as one handle region moved rigidly, with a prediction for the rest.
+fn capped_blob() -> (Mesh, Vec<bool>, Vec<Option<Point3>>, Vec<Point3>) {
+    let mesh = blob();
+    let (r, shift) = (rotation([0.3, 1.0, -0.2], 0.6), [0.5, -0.2, 1.0]);
+    let mask: Vec<bool> = mesh.vertices.iter().map(|p| p[1] > 0.2).collect();
+    let targets = mesh.vertices.iter().zip(&mask).map(|(&p, &m)| m.then(|| apply(&r, shift, p))).collect();
+    let y = mesh.vertices.iter().map(|&p| apply(&r, shift, [p[0] * 1.1, p[1], p[2] * 0.9])).collect();
+    (mesh, mask, targets, y)
+}
+
+#[test]
+fn rotations_inside_a_handle_region_are_not_fitted_and_change_nothing() {
+    let (mesh, mask, targets, y) = capped_blob();
+    let s = Surface::new(&mesh);
+    for lambda in [0.0, 0.05] {
+        let arap = Arap::new(&s, &mask, lambda).unwrap();
+        let data = (lambda > 0.0).then_some(&y[..]);
+        let (x, rotations) = arap.solve_nodes(&targets, data, 5, &[]).unwrap();
+        let inside: Vec<usize> = (0..s.node_count()).filter(|&i| !arap.rotation_used(i)).collect();
+        assert!(inside.len() > 10 && inside.len() < s.node_count() / 2, "{} nodes inside", inside.len());
+        for &i in &inside {
+            assert!(mask[i] && s.neighbours(i).all(|(j, _)| mask[j as usize]), "node {i}");
+            assert_eq!(rotations[i], [1.0, 0.0, 0.0, 0.0]);
+        }
+        assert!((0..s.node_count()).filter(|&i| !mask[i]).all(|i| rotations[i][0] < 1.0));
+        // Any rotation there gives the same output bits.
+        let seeds: Vec<Option<Quat>> =
+            (0..mesh.vertices.len()).map(|v| inside.contains(&s.node_of(v)).then_some([0.2, 0.9, -0.3, 0.1])).collect();
+        let (seeded, _) = arap.solve_nodes(&targets, data, 5, &seeds).unwrap();
+        assert!(x.iter().zip(&seeded).all(|(a, b)| a.map(f64::to_bits) == b.map(f64::to_bits)));
+    }
+}
+
+/// The multilevel refinement (its global step started from x + (x − x_prev) and stopped at a relative
+/// residual of 1e-6) stays with the direct one, and gives the same bits at one and two threads.
+#[test]
+fn multilevel_refinement_follows_the_direct_one_at_any_thread_count() {
+    let (mesh, mask, targets, y) = capped_blob();
+    let s = Surface::new(&mesh);
+    for lambda in [0.0, 1e-4, 0.05] {
+        let data = (lambda > 0.0).then_some(&y[..]);
+        let solve = |solver, threads| {
+            let arap = Arap::with_options(&s, &mask, lambda, ArapOptions { solver, ..ArapOptions::default() }).unwrap();
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+            pool.install(|| arap.solve(&targets, data, 20).unwrap())
+        };
+        let direct = solve(Solver::Direct, 1);
+        let one = solve(Solver::Multilevel, 1);
+        let two = solve(Solver::Multilevel, 2);
+        assert!(one.iter().zip(&two).all(|(a, b)| a.map(f32::to_bits) == b.map(f32::to_bits)), "λ {lambda}");
+        assert!(max_distance(&one, &direct) < 2e-5, "λ {lambda}: {}", max_distance(&one, &direct));
+    }
+}
+
+/// The data term's node values are the node means of [`Surface::to_nodes`], bit for bit: welded copies that
+/// agree (−0 among them), copies that differ.
+#[test]
+fn node_data_reads_the_node_means() {
+    let v = [[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 0.0]];
+    let mesh = Mesh { vertices: v.to_vec(), faces: vec![[0, 1, 2], [5, 3, 4]] };
+    let s = Surface::new(&mesh);
+    // Vertices 0 and 5 are one node and agree; 2 and 3 are one node and differ.
+    let values =
+        vec![[-0.0, 0.1, 0.7], [0.3, -0.0, 1e-8], [0.2, 0.4, 0.6], [0.25, 0.4, 0.6], [1.0, 2.0, 3.0], [-0.0, 0.1, 0.7]];
+    let nodes = s.to_nodes(&values);
+    let data = NodeData::new(&s, &values, &nodes);
+    assert_eq!(data.mixed.len(), 1);
+    for (i, node) in nodes.iter().enumerate() {
+        assert_eq!(data.at(i).map(f64::to_bits), node.map(f64::to_bits), "node {i}");
+    }
+}
