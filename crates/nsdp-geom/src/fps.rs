@@ -64,9 +64,41 @@ pub fn farthest_point_order(points: &[Point3], count: usize) -> Vec<u32> {
         if chosen.len() == count {
             return chosen;
         }
-        let best = update_and_max(points, &mut dist, points[last]).unwrap_or(f32::NEG_INFINITY);
-        last = dist.iter().position(|&d| d == best).unwrap_or(0);
+        last = update_and_argmax(points, &mut dist, points[last]);
     }
+}
+
+/// Sets at least this large are updated by chunks in parallel (the appended handle vertices of a
+/// million-vertex mesh are 350,000: one core spent ~0.4 s here).
+const PARALLEL_FROM: usize = 1 << 16;
+/// Points per parallel chunk.
+const CHUNK: usize = 1 << 14;
+
+/// [`update_and_max`] over all of `xyz`, then the first index holding the maximum (0 when empty). Large sets go
+/// by chunks in parallel: each chunk's maximum and its first index, the largest kept, the lower index on ties,
+/// which is the same index as the sequential scan's.
+fn update_and_argmax(xyz: &[Point3], dist: &mut [f32], centre: Point3) -> usize {
+    let first_max = |offset: usize, p: &[Point3], d: &mut [f32]| {
+        update_and_max(p, d, centre).map(|m| (m, offset + d.iter().position(|&x| x == m).unwrap_or(0)))
+    };
+    let best = if xyz.len() < PARALLEL_FROM {
+        first_max(0, xyz, dist)
+    } else {
+        use rayon::prelude::*;
+        xyz.par_chunks(CHUNK)
+            .zip(dist.par_chunks_mut(CHUNK))
+            .enumerate()
+            .map(|(c, (p, d))| first_max(c * CHUNK, p, d))
+            .reduce(
+                || None,
+                |a, b| match (a, b) {
+                    (Some(a), Some(b)) => Some(if b.0 > a.0 || (b.0 == a.0 && b.1 < a.1) { b } else { a }),
+                    (a, None) => a,
+                    (None, b) => b,
+                },
+            )
+    };
+    best.map_or(0, |(_, i)| i)
 }
 
 /// `dist[i] = min(dist[i], |xyz[i] − centre|²)` and the maximum of the new `dist` (None when empty).
@@ -144,6 +176,43 @@ mod tests {
             }
         }
         v
+    }
+
+    /// The plain ordering, one scan a step: the first index of the largest distance.
+    fn order_reference(points: &[Point3], count: usize) -> Vec<u32> {
+        let mut dist = vec![FAR; points.len()];
+        let (mut out, mut last) = (Vec::new(), 0usize);
+        while out.len() < count.min(points.len()) {
+            out.push(last as u32);
+            dist[last] = f32::NEG_INFINITY;
+            let (mut best, mut besti) = (f32::NEG_INFINITY, 0usize);
+            for (k, d) in dist.iter_mut().enumerate() {
+                *d = d.min(squared_distance(points[k], points[last]));
+                if *d > best {
+                    (best, besti) = (*d, k);
+                }
+            }
+            last = besti;
+        }
+        out
+    }
+
+    #[test]
+    fn farthest_point_order_by_chunks_is_the_sequential_order() {
+        // Above PARALLEL_FROM, with exact ties across chunk borders (every point three times, far apart).
+        let base = random_points(PARALLEL_FROM / 2 + 777, 9);
+        let mut p = base.clone();
+        p.extend(base.iter().rev());
+        p.extend(&base[..1000]);
+        assert!(p.len() >= PARALLEL_FROM);
+        let got = farthest_point_order(&p, 64);
+        assert_eq!(got, order_reference(&p, 64));
+        let mut unique = got.clone();
+        unique.sort();
+        unique.dedup();
+        assert_eq!(unique.len(), got.len(), "no index twice");
+        let small = random_points(3000, 10);
+        assert_eq!(farthest_point_order(&small, 3000), order_reference(&small, 3000));
     }
 
     #[test]
