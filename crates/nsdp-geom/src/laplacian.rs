@@ -7,16 +7,21 @@
 //! triangles cannot make a vertex's rotation fit indefinite.
 
 use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
 
 use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
 use faer::sparse::{SparseColMat, SymbolicSparseColMat};
 use faer::{Mat, Side};
+use rayon::prelude::*;
 
 use crate::mesh::{dot, norm, triangle_cross};
 use crate::{Mesh, Point3};
 
 mod multilevel;
+
+/// Nodes of one parallel task when the rows are built (fixed: the rows do not depend on it).
+const ROW_BLOCK: usize = 1_024;
 
 /// Lower bound of an edge weight, relative to the mean edge weight of the mesh (SPEC 8's ε).
 pub const WEIGHT_FLOOR: f64 = 1e-3;
@@ -73,7 +78,7 @@ impl Surface {
         let n = rest.len();
         let nodes = |f: &[u32; 3]| f.map(|i| node_of[i as usize]);
         // The faces that carry energy, and the faces around each node (CSR, increasing face order).
-        let keep: Vec<bool> = mesh.faces.iter().map(|f| energy_triangle(&rest, nodes(f)).is_some()).collect();
+        let keep: Vec<bool> = mesh.faces.par_iter().map(|f| energy_triangle(&rest, nodes(f)).is_some()).collect();
         let degenerate = keep.iter().filter(|&&k| !k).count();
         let mut around_start = vec![0u32; n + 1];
         for (f, _) in mesh.faces.iter().zip(&keep).filter(|(_, &k)| k) {
@@ -97,13 +102,10 @@ impl Surface {
             false => Vec::new(),
         };
         drop((fill, keep));
-        // Rows: ½ cot of the corner facing each edge (i, j), summed over the faces around i in face order.
-        let mut start = Vec::with_capacity(n + 1);
-        let mut neighbour: Vec<u32> = Vec::with_capacity(around.len());
-        let mut weight: Vec<f64> = Vec::with_capacity(around.len());
-        let mut row: Vec<(u32, f64)> = Vec::new();
-        start.push(0);
-        for i in 0..n as u32 {
+        // Rows: ½ cot of the corner facing each edge (i, j), summed over the faces around i in face order. Rows
+        // are independent: built in parallel by blocks of nodes, appended in node order (the same bits as one
+        // pass; a block's rows are held once more only until they are appended).
+        let row_of = |i: u32, row: &mut Vec<(u32, f64)>| {
             row.clear();
             for &face in &around[around_start[i as usize] as usize..around_start[i as usize + 1] as usize] {
                 let v = nodes(&mesh.faces[face as usize]);
@@ -126,9 +128,34 @@ impl Surface {
                 }
             }
             row.sort_unstable_by_key(|&(j, _)| j);
-            neighbour.extend(row.iter().map(|&(j, _)| j));
-            weight.extend(row.iter().map(|&(_, w)| w));
-            start.push(neighbour.len());
+        };
+        let mut start = Vec::with_capacity(n + 1);
+        let mut neighbour: Vec<u32> = Vec::with_capacity(around.len());
+        let mut weight: Vec<f64> = Vec::with_capacity(around.len());
+        start.push(0);
+        for block in (0..n).step_by(ROW_BLOCK * 16) {
+            let parts: Vec<(Vec<usize>, Vec<(u32, f64)>)> = (block..n.min(block + ROW_BLOCK * 16))
+                .step_by(ROW_BLOCK)
+                .collect::<Vec<_>>()
+                .into_par_iter()
+                .map(|first| {
+                    let (mut lengths, mut entries, mut row) = (Vec::with_capacity(ROW_BLOCK), Vec::new(), Vec::new());
+                    for i in first..n.min(first + ROW_BLOCK) {
+                        row_of(i as u32, &mut row);
+                        lengths.push(row.len());
+                        entries.extend_from_slice(&row);
+                    }
+                    (lengths, entries)
+                })
+                .collect();
+            for (lengths, entries) in parts {
+                start.extend(lengths.iter().scan(neighbour.len(), |end, &l| {
+                    *end += l;
+                    Some(*end)
+                }));
+                neighbour.extend(entries.iter().map(|&(j, _)| j));
+                weight.extend(entries.iter().map(|&(_, w)| w));
+            }
         }
         drop((around, around_start));
         // Clamp to the floor, relative to the mean |weight| over the edges (each counted once, from its lower end).
@@ -476,7 +503,8 @@ pub(crate) fn half_cotangent(x: &[[f64; 3]; 3], double_area: f64, k: usize) -> f
 /// One node per distinct position (bitwise, with −0 = +0), numbered in order of first appearance.
 pub(crate) fn weld(vertices: &[Point3]) -> (Vec<u32>, Vec<[f64; 3]>) {
     let key = |p: &Point3| p.map(|c| if c == 0.0 { 0u32 } else { c.to_bits() });
-    let mut seen: HashMap<[u32; 3], u32> = HashMap::with_capacity(vertices.len());
+    let mut seen: HashMap<[u32; 3], u32, BuildHasherDefault<PositionHash>> =
+        HashMap::with_capacity_and_hasher(vertices.len(), Default::default());
     let mut rest = Vec::with_capacity(vertices.len());
     let node_of = vertices
         .iter()
@@ -488,6 +516,37 @@ pub(crate) fn weld(vertices: &[Point3]) -> (Vec<u32>, Vec<[f64; 3]>) {
         })
         .collect();
     (node_of, rest)
+}
+
+/// The welding map's hash of a position's bits: a folded 64 × 64 → 128-bit multiply per word. The map's keys
+/// are coordinates of one mesh, not chosen by an adversary against a secret seed, and the default SipHash was a
+/// third of a second of one core at a million vertices (this: well under a tenth).
+#[derive(Default)]
+pub(crate) struct PositionHash(u64);
+
+impl PositionHash {
+    fn mix(&mut self, word: u64) {
+        let product = ((self.0 ^ word) as u128).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+        self.0 = (product as u64) ^ ((product >> 64) as u64);
+    }
+}
+
+impl Hasher for PositionHash {
+    fn write(&mut self, bytes: &[u8]) {
+        for chunk in bytes.chunks(8) {
+            let mut word = [0u8; 8];
+            word[..chunk.len()].copy_from_slice(chunk);
+            self.mix(u64::from_le_bytes(word));
+        }
+    }
+
+    fn write_usize(&mut self, _length: usize) {
+        // An array key hashes its (fixed) length first: nothing to mix.
+    }
+
+    fn finish(&self) -> u64 {
+        self.0
+    }
 }
 
 pub(crate) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
@@ -534,10 +593,17 @@ mod tests {
     }
 
     /// A bumpy, irregular grid: every edge's weight is the same bits from both of its ends, and equals the sum
-    /// of the half-cotangents of the corners facing it, faces taken in order.
+    /// of the half-cotangents of the corners facing it, faces taken in order. The large grid's rows are built
+    /// by many blocks over several rounds ([`ROW_BLOCK`]).
     #[test]
     fn weights_are_exactly_symmetric_sums_of_half_cotangents() {
-        let (w, h) = (7u32, 5u32);
+        check_weights(7, 5);
+        let (w, h) = (181, 101);
+        assert!(w * h > 16 * ROW_BLOCK as u32 + ROW_BLOCK as u32);
+        check_weights(w, h);
+    }
+
+    fn check_weights(w: u32, h: u32) {
         let mut vertices = Vec::new();
         for y in 0..h {
             for x in 0..w {
@@ -556,8 +622,8 @@ mod tests {
         let mesh = Mesh { vertices, faces };
         let s = Surface::new(&mesh);
         let mut expected: HashMap<(u32, u32), f64> = HashMap::new();
+        let rest: Vec<[f64; 3]> = (0..s.node_count()).map(|i| s.rest(i)).collect();
         for f in &mesh.faces {
-            let rest: Vec<[f64; 3]> = (0..s.node_count()).map(|i| s.rest(i)).collect();
             let (x, double_area) = energy_triangle(&rest, *f).unwrap();
             for k in 0..3 {
                 let (a, b) = (f[(k + 1) % 3], f[(k + 2) % 3]);
