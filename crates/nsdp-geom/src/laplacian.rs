@@ -23,6 +23,9 @@ mod multilevel;
 /// Nodes of one parallel task when the rows are built (fixed: the rows do not depend on it).
 const ROW_BLOCK: usize = 1_024;
 
+/// A block of rows: each row's length, and the rows' (neighbour, weight) entries one after another.
+type RowBlock = (Vec<usize>, Vec<(u32, f64)>);
+
 /// Lower bound of an edge weight, relative to the mean edge weight of the mesh (SPEC 8's ε).
 pub const WEIGHT_FLOOR: f64 = 1e-3;
 
@@ -134,7 +137,7 @@ impl Surface {
         let mut weight: Vec<f64> = Vec::with_capacity(around.len());
         start.push(0);
         for block in (0..n).step_by(ROW_BLOCK * 16) {
-            let parts: Vec<(Vec<usize>, Vec<(u32, f64)>)> = (block..n.min(block + ROW_BLOCK * 16))
+            let parts: Vec<RowBlock> = (block..n.min(block + ROW_BLOCK * 16))
                 .step_by(ROW_BLOCK)
                 .collect::<Vec<_>>()
                 .into_par_iter()
