@@ -25,7 +25,7 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), GeomError> {
 /// [`write_atomic`] for a writer that streams its output.
 pub(crate) fn write_atomic_with(
     path: &Path,
-    body: impl FnOnce(&mut dyn Write) -> std::io::Result<()>,
+    body: impl FnOnce(&mut (dyn Write + Send)) -> std::io::Result<()>,
 ) -> Result<(), GeomError> {
     let temp = temp_path(path);
     let result = (|| {

@@ -7,7 +7,9 @@
 //! mesh writes back as the identical file.
 
 use std::fs;
-use std::io::{self, BufRead, BufReader, Write};
+use std::io::{self, Read, Write};
+
+use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 
 mod text;
@@ -39,8 +41,9 @@ pub(crate) fn read(path: &Path) -> Result<(Mesh, ObjSource), GeomError> {
     let mut parser = ObjParser::default();
     parser.track_normals = true;
     let io_err = |source| GeomError::Io { path: path.to_path_buf(), source };
-    let (len, hash) =
-        stream_lines(path, io_err, |raw| parse_line(&mut parser, raw).map_err(|e| e.with_path(path.to_path_buf())))?;
+    let (len, hash) = stream_blocks(path, io_err, |block| {
+        parse_block(&mut parser, block).map_err(|e| e.with_path(path.to_path_buf()))
+    })?;
     let (mesh, (corner_normals, normals)) =
         parser.finish_with_normals().map_err(|e| e.with_path(path.to_path_buf()))?;
     let text = Text::File { path: path.to_path_buf(), len, hash };
@@ -55,33 +58,118 @@ impl Mesh {
     }
 }
 
-/// Streams the file at `path` into `each` a line at a time (each with its `\n`, so memory holds one line), and
-/// returns the file's length and FNV-1a hash; `io` turns a read error into the caller's error.
-fn stream_lines<E>(
+/// Bytes of the blocks a file is streamed in (whole lines; a longer line makes its block longer). Tests use
+/// small ones, so that their files cross many block and piece borders.
+const BLOCK: usize = if cfg!(test) { 1 << 10 } else { 1 << 23 };
+
+/// Bytes of the pieces a block is split into for parsing or writing in parallel (whole lines).
+const PIECE: usize = if cfg!(test) { 1 << 6 } else { 1 << 18 };
+
+/// Streams the file at `path` into `each` in blocks of whole lines (the last may lack its `\n`), so memory
+/// holds a block, not the file, and returns the file's length and FNV-1a hash (computed beside `each`); `io`
+/// turns a read error into the caller's error.
+fn stream_blocks<E: Send>(
     path: &Path,
     io: impl Fn(io::Error) -> E,
-    mut each: impl FnMut(&[u8]) -> Result<(), E>,
+    mut each: impl FnMut(&[u8]) -> Result<(), E> + Send,
 ) -> Result<(u64, u64), E> {
-    let mut reader = BufReader::with_capacity(1 << 16, fs::File::open(path).map_err(&io)?);
-    let (mut raw, mut len, mut hash) = (Vec::new(), 0u64, Fnv::new());
+    let mut file = fs::File::open(path).map_err(&io)?;
+    let (mut buffer, mut filled, mut len, mut hash) = (vec![0u8; BLOCK], 0usize, 0u64, Fnv::new());
     loop {
-        raw.clear();
-        if reader.read_until(b'\n', &mut raw).map_err(&io)? == 0 {
+        if filled == buffer.len() {
+            buffer.resize(2 * buffer.len(), 0);
+        }
+        let read = match file.read(&mut buffer[filled..]) {
+            Ok(read) => read,
+            Err(e) if e.kind() == io::ErrorKind::Interrupted => continue,
+            Err(e) => return Err(io(e)),
+        };
+        filled += read;
+        // A block ends at its last `\n`; at the end of the file, wherever the file does.
+        let end = match read {
+            0 => filled,
+            _ => match buffer[..filled].iter().rposition(|&b| b == b'\n') {
+                Some(last) if filled == buffer.len() => last + 1,
+                _ => continue,
+            },
+        };
+        if end > 0 {
+            let block = &buffer[..end];
+            let ((), result) = rayon::join(|| hash.update(block), || each(block));
+            result?;
+            len += end as u64;
+        }
+        if read == 0 {
             return Ok((len, hash.0));
         }
-        len += raw.len() as u64;
-        hash.update(&raw);
-        each(&raw)?;
+        buffer.copy_within(end..filled, 0);
+        filled -= end;
     }
+}
+
+/// A block's lines in pieces of about [`PIECE`] bytes, each with the lines, `v` and `vn` statements of the
+/// block before it (counted in parallel: the same statements the parser and the writer see), and the block's
+/// counts.
+type Counts = [usize; 3];
+
+fn pieces(block: &[u8]) -> (Vec<(&[u8], Counts)>, Counts) {
+    let mut bounds = vec![0];
+    while let Some(&from) = bounds.last().filter(|&&b| b < block.len()) {
+        let cut = (from + PIECE).min(block.len());
+        let end = block[cut..].iter().position(|&b| b == b'\n').map_or(block.len(), |k| cut + k + 1);
+        bounds.push(end);
+    }
+    let slices: Vec<&[u8]> = bounds.windows(2).map(|w| &block[w[0]..w[1]]).collect();
+    let counts: Vec<[usize; 3]> = slices
+        .par_iter()
+        .map(|piece| {
+            piece.split_inclusive(|&b| b == b'\n').fold([0; 3], |[lines, v, vn], line| match keyword(line) {
+                b"v" => [lines + 1, v + 1, vn],
+                b"vn" => [lines + 1, v, vn + 1],
+                _ => [lines + 1, v, vn],
+            })
+        })
+        .collect();
+    let mut sum = [0; 3];
+    let before: Vec<Counts> = counts
+        .iter()
+        .map(|c| {
+            let at = sum;
+            sum = [sum[0] + c[0], sum[1] + c[1], sum[2] + c[2]];
+            at
+        })
+        .collect();
+    (slices.into_iter().zip(before).collect(), sum)
+}
+
+/// Parses a block of whole lines into `parser` (the lines right after those it has seen): its pieces in
+/// parallel, each by a parser that starts at the counts before it, appended in order. The first error in the
+/// block is the one the line-by-line parse meets first: pieces before it had none.
+fn parse_block(parser: &mut ObjParser, block: &[u8]) -> Result<(), GeomError> {
+    if block.len() <= PIECE {
+        return block.split_inclusive(|&b| b == b'\n').try_for_each(|raw| parse_line(parser, raw));
+    }
+    let (lines, vertices, normals) = (parser.lines(), parser.vertex_count(), parser.normals);
+    let parsed: Vec<Result<ObjParser, GeomError>> = pieces(block)
+        .0
+        .into_par_iter()
+        .map(|(piece, [l, v, vn])| {
+            let mut own = parser.piece(lines + l, vertices + v, normals + vn);
+            piece.split_inclusive(|&b| b == b'\n').try_for_each(|raw| parse_line(&mut own, raw))?;
+            Ok(own)
+        })
+        .collect();
+    for piece in parsed {
+        parser.append(piece?);
+    }
+    Ok(())
 }
 
 /// Parses OBJ bytes (as [`Mesh::parse_obj`] does) and keeps them for [`write_like`].
 pub(crate) fn parse(text: Vec<u8>) -> Result<(Mesh, ObjSource), GeomError> {
     let mut parser = ObjParser::default();
     parser.track_normals = true;
-    for raw in text.split_inclusive(|&b| b == b'\n') {
-        parse_line(&mut parser, raw)?;
-    }
+    parse_block(&mut parser, &text)?;
     let (mesh, (corner_normals, normals)) = parser.finish_with_normals()?;
     Ok((mesh, ObjSource { text: Text::Kept(text), corner_normals, normals }))
 }
@@ -94,7 +182,12 @@ fn parse_line(parser: &mut ObjParser, raw: &[u8]) -> Result<(), GeomError> {
 
 /// The source text with `vertices` as positions and the normals carried along (see the module documentation),
 /// streamed into `out`.
-pub(crate) fn write_like(source: &ObjSource, rest: &Mesh, vertices: &[Point3], out: &mut dyn Write) -> io::Result<()> {
+pub(crate) fn write_like(
+    source: &ObjSource,
+    rest: &Mesh,
+    vertices: &[Point3],
+    out: &mut (dyn Write + Send),
+) -> io::Result<()> {
     let normals = if source.normals.is_empty() {
         Vec::new()
     } else {
@@ -102,39 +195,49 @@ pub(crate) fn write_like(source: &ObjSource, rest: &Mesh, vertices: &[Point3], o
         let group_of: Vec<u32> = (0..values.len() as u32).collect();
         carry_normals(&rest.vertices, vertices, &rest.faces, &source.corner_normals, &group_of, &values)
     };
-    let (mut v, mut vn) = (0usize, 0usize);
-    let mut scratch = Vec::new();
-    let mut emit = |line: &[u8], out: &mut dyn Write| -> io::Result<()> {
-        match keyword(line) {
-            // The parser accepted this file, so a `v` line has three coordinates and `vertices` its entry.
-            b"v" if v < vertices.len() => {
-                scratch.clear();
-                replace_numbers(line, vertices[v], &mut scratch);
-                v += 1;
-                out.write_all(&scratch)
-            }
-            b"vn" if vn < source.normals.len() => {
-                vn += 1;
-                match source.normals[vn - 1] {
-                    Some(_) => {
-                        scratch.clear();
-                        replace_numbers(line, normals[vn - 1], &mut scratch);
-                        out.write_all(&scratch)
-                    }
-                    None => out.write_all(line),
+    // Line by line, the `v` and `vn` statements counted: the parser accepted this file, so a `v` line has three
+    // coordinates and `vertices` its entry.
+    let render = |piece: &[u8], mut v: usize, mut vn: usize, out: &mut Vec<u8>| {
+        for line in piece.split_inclusive(|&b| b == b'\n') {
+            match keyword(line) {
+                b"v" if v < vertices.len() => {
+                    replace_numbers(line, vertices[v], out);
+                    v += 1;
                 }
+                b"vn" if vn < source.normals.len() => {
+                    match source.normals[vn] {
+                        Some(_) => replace_numbers(line, normals[vn], out),
+                        None => out.extend_from_slice(line),
+                    }
+                    vn += 1;
+                }
+                _ => out.extend_from_slice(line),
             }
-            _ => out.write_all(line),
         }
     };
-    match &source.text {
-        Text::Kept(text) => {
-            for line in text.split_inclusive(|&b| b == b'\n') {
-                emit(line, out)?;
-            }
+    // A block's pieces are rendered in parallel and written in order.
+    let (mut v, mut vn) = (0usize, 0usize);
+    let mut emit = |block: &[u8], out: &mut (dyn Write + Send)| -> io::Result<()> {
+        let (pieces, total) = pieces(block);
+        let texts: Vec<Vec<u8>> = pieces
+            .par_iter()
+            .map(|&(piece, [_, dv, dvn])| {
+                let mut text = Vec::with_capacity(piece.len() + piece.len() / 4);
+                render(piece, v + dv, vn + dvn, &mut text);
+                text
+            })
+            .collect();
+        for text in &texts {
+            out.write_all(text)?;
         }
+        v += total[1];
+        vn += total[2];
+        Ok(())
+    };
+    match &source.text {
+        Text::Kept(text) => emit(text, out)?,
         Text::File { path, len, hash } => {
-            let seen = stream_lines(path, |e| e, |raw| emit(raw, &mut *out))?;
+            let seen = stream_blocks(path, |e| e, |block| emit(block, &mut *out))?;
             if seen != (*len, *hash) {
                 return Err(io::Error::other(format!(
                     "the input {} changed while nsdp worked on it (write another format, or run again)",
@@ -266,6 +369,93 @@ g back\r\nusemtl fur\r\ns 1\r\nf 1/1/1 2/2/1 3/3/1 4/1/1\r\ns off\r\nf 3/3/2 4/1
         let e = write_like(&source, &mesh, &mesh.vertices, &mut out).unwrap_err().to_string();
         assert!(e.contains("changed while nsdp worked on it"), "{e}");
         fs::remove_dir_all(&dir).unwrap();
+    }
+
+    /// A file with everything a piece border can cut: relative indices reaching back over borders, polygons,
+    /// comments, CRLF and LF, the first `vn` after some faces, corners with and without normals, a last line
+    /// without its newline.
+    fn mixed_file(rows: usize) -> String {
+        let mut text = String::from("# mixed\r\nmtllib a.mtl\n");
+        for r in 0..rows {
+            let z = r as f32 * 0.25;
+            text += &format!("v {z} 0 0\nv {z} 1 0 # c\r\nv {z} 1 1 0.5\nv {z} 0 1\n");
+            if r >= rows / 3 {
+                text += &format!("vn 0 0 {}\n", r % 3 + 1);
+            }
+            text += match r % 4 {
+                0 => "f -4 -3 -2\n",
+                1 => "f -4/1 -3/1 -2/1 -1/1\r\n",
+                _ if r >= rows / 3 => "g part\nf -4//-1 -3//-1 -1//1\n",
+                _ => "s 1\nf -3 -2 -1\n",
+            };
+        }
+        text + "f 1 2 3"
+    }
+
+    /// The line-by-line parse every block and piece must agree with.
+    fn parse_by_lines(text: &[u8]) -> Result<(Mesh, CornerNormalsOf), GeomError> {
+        let mut parser = ObjParser::default();
+        parser.track_normals = true;
+        for raw in text.split_inclusive(|&b| b == b'\n') {
+            parse_line(&mut parser, raw)?;
+        }
+        parser.finish_with_normals()
+    }
+
+    type CornerNormalsOf = (Vec<u32>, Vec<Option<Point3>>);
+
+    #[test]
+    fn pieces_parse_as_lines_do() {
+        let text = mixed_file(200);
+        assert!(text.len() > 8 * BLOCK && BLOCK > 8 * PIECE, "many blocks and pieces");
+        let (mesh, source) = parse(text.clone().into_bytes()).unwrap();
+        let (want, (corners, normals)) = parse_by_lines(text.as_bytes()).unwrap();
+        assert_eq!(mesh, want);
+        assert_eq!(source.corner_normals, corners);
+        assert_eq!(source.normals, normals);
+        assert!(corners.contains(&u32::MAX) && corners.iter().any(|&c| c != u32::MAX));
+        // From a file: streamed in blocks, the same again.
+        let dir = std::env::temp_dir().join(format!("nsdp-geom-pieces-{}", std::process::id()));
+        fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("mixed.obj");
+        fs::write(&path, &text).unwrap();
+        let (from_file, file_source) = read(&path).unwrap();
+        assert_eq!(from_file, want);
+        assert_eq!(file_source.corner_normals, source.corner_normals);
+        // Written back: each `v` and `vn` line gets its own vertex's and normal's values.
+        // Rotated 90° about x, each vertex also moved along x by its index (no two `v` lines alike).
+        let moved: Vec<Point3> =
+            want.vertices.iter().enumerate().map(|(i, p)| [p[0] + i as f32, 0.0 - p[2], p[1]]).collect();
+        let by_blocks = like(&file_source, &want, &moved);
+        assert_eq!(by_blocks, like(&source, &want, &moved));
+        let (back, (_, written_normals)) = parse_by_lines(&by_blocks).unwrap();
+        assert_eq!(back.vertices, moved);
+        let values: Vec<Point3> = normals.iter().map(|n| n.unwrap()).collect();
+        let group_of: Vec<u32> = (0..values.len() as u32).collect();
+        let carried = carry_normals(&want.vertices, &moved, &want.faces, &corners, &group_of, &values);
+        assert_eq!(written_normals, carried.into_iter().map(Some).collect::<Vec<_>>());
+        assert!(written_normals != normals, "the normals turned");
+        fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn the_first_error_is_the_one_lines_meet_first() {
+        let text = mixed_file(120);
+        let lines: Vec<&str> = text.split_inclusive('\n').collect();
+        for (at, bad) in [(5, "v 0 0 x\n"), (lines.len() / 2, "f 0 1 2\n"), (lines.len() - 3, "f -100000 1 2\n")] {
+            let mut broken: Vec<&str> = lines.clone();
+            broken.insert(at, bad);
+            // A second error later on: the first must win.
+            broken.insert(broken.len() - 1, "v 1 2\n");
+            let broken = broken.concat().into_bytes();
+            let want = parse_by_lines(&broken).unwrap_err().to_string();
+            assert!(want.contains(&format!("line {}", at + 1)), "{want}");
+            assert_eq!(parse(broken).unwrap_err().to_string(), want);
+        }
+        let forward = format!("{text}\nf 1 2 {}\n", 10_000_000);
+        let want = parse_by_lines(forward.as_bytes()).unwrap_err().to_string();
+        assert!(want.contains("out of range"), "{want}");
+        assert_eq!(parse(forward.into_bytes()).unwrap_err().to_string(), want);
     }
 
     #[test]

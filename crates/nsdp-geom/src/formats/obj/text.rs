@@ -24,6 +24,9 @@ pub(crate) type CornerNormals = (Vec<u32>, Vec<Option<Point3>>);
 #[derive(Default)]
 pub(crate) struct ObjParser {
     vertices: Vec<Point3>,
+    /// Vertices of the file before this parser's first line (a piece of a file parsed in parallel,
+    /// [`ObjParser::piece`]); `vertices` holds only this parser's own.
+    vertices_before: usize,
     faces: Vec<[u32; 3]>,
     line_no: usize,
     polygon: Vec<i64>,
@@ -40,6 +43,45 @@ pub(crate) struct ObjParser {
 }
 
 impl ObjParser {
+    /// A parser for a piece of a file that starts after `lines` lines holding `vertices` `v` and `normals` `vn`
+    /// statements: it parses the piece's lines as one parser of the whole file would (line numbers, relative
+    /// indices, corners' normals), and [`ObjParser::append`] adds its result to the parser of the lines before.
+    pub(crate) fn piece(&self, lines: usize, vertices: usize, normals: usize) -> ObjParser {
+        ObjParser {
+            vertices_before: vertices,
+            line_no: lines,
+            normals,
+            track_normals: self.track_normals,
+            ..ObjParser::default()
+        }
+    }
+
+    /// Adds what `piece` parsed, the lines right after this parser's ([`ObjParser::piece`] made with this
+    /// parser's counts).
+    pub(crate) fn append(&mut self, mut piece: ObjParser) {
+        debug_assert_eq!(piece.vertices_before, self.vertex_count());
+        if !piece.corner_normals.is_empty() {
+            self.corner_normals.resize(3 * self.faces.len(), u32::MAX);
+            self.corner_normals.append(&mut piece.corner_normals);
+        }
+        self.vertices.append(&mut piece.vertices);
+        self.faces.append(&mut piece.faces);
+        self.forward.append(&mut piece.forward);
+        self.normal_values.append(&mut piece.normal_values);
+        self.line_no = piece.line_no;
+        self.normals = piece.normals;
+    }
+
+    /// `v` statements so far, in the whole file.
+    pub(crate) fn vertex_count(&self) -> usize {
+        self.vertices_before + self.vertices.len()
+    }
+
+    /// Lines so far, in the whole file.
+    pub(crate) fn lines(&self) -> usize {
+        self.line_no
+    }
+
     pub(crate) fn line(&mut self, raw: &str) -> Result<(), GeomError> {
         self.line_no += 1;
         let line_no = self.line_no;
@@ -88,18 +130,18 @@ impl ObjParser {
                     let absolute = match index {
                         0 => return Err(err("face index 0 (OBJ indices start at 1)".to_string())),
                         i if i < 0 => {
-                            let a = self.vertices.len() as i64 + i;
+                            let a = self.vertex_count() as i64 + i;
                             if a < 0 {
                                 return Err(err(format!(
                                     "relative face index {i} points before the first vertex ({} defined so far)",
-                                    self.vertices.len()
+                                    self.vertex_count()
                                 )));
                             }
                             a
                         }
                         i => i - 1,
                     };
-                    if absolute >= self.vertices.len() as i64 {
+                    if absolute >= self.vertex_count() as i64 {
                         self.forward.push((line_no, absolute as u64));
                     }
                     self.polygon.push(absolute);
