@@ -301,13 +301,7 @@ impl Surface {
 
     /// The first input vertex of each node.
     pub(crate) fn first_vertices(&self) -> Vec<u32> {
-        let mut first = vec![u32::MAX; self.node_count()];
-        for (v, &i) in self.node_of.iter().enumerate() {
-            if first[i as usize] == u32::MAX {
-                first[i as usize] = v as u32;
-            }
-        }
-        first
+        crate::weld::first_vertices(&self.node_of, self.node_count())
     }
 
     /// Node values from per-vertex values: the mean over each node's vertices.

@@ -59,8 +59,20 @@ impl Welding {
 
     /// The first vertex of every node, in node order (= index order of first appearance).
     pub fn representatives(&self) -> Vec<u32> {
-        (0..self.node_count()).map(|n| self.members[self.start[n]]).collect()
+        first_vertices(&self.node_of, self.node_count())
     }
+}
+
+/// The first vertex of each of `nodes` nodes, given every vertex's node (welded: [`weld`]; [`crate::Surface`]'s
+/// welding too).
+pub(crate) fn first_vertices(node_of: &[u32], nodes: usize) -> Vec<u32> {
+    let mut first = vec![u32::MAX; nodes];
+    for (v, &n) in node_of.iter().enumerate() {
+        if first[n as usize] == u32::MAX {
+            first[n as usize] = v as u32;
+        }
+    }
+    first
 }
 
 #[cfg(test)]
