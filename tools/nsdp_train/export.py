@@ -32,6 +32,10 @@ def trained_on(cfg, state, weights="raw", selection=None):
     data = ("DeformingThings4D animals, the release's train_seen sequences less {dt4d_val_sequences} held out for "
             "val (frames every {dt4d_interval}, {dt4d_pairs} pairs; tools/nsdp_train/dt4d.py)" if dt4d
             else "synthquad train split (tools/synthquad, data seed {data_seed})").format(**t)
+    if not dt4d and t.get("real_share"):
+        data += (f" and, for {t['real_share']:g} of the training pairs, the train species of the rigged real "
+                 "animals (Quaternius, CC0; tools/realanimals, randomised density, proportions and up axis; the val-real "
+                 "species held out)")
     return (f"{data}; recipe tools/train.py, "
             f"config {cfg['name']}: stage 1 (separate backward/forward) {min(state['step'], t['stage1_steps'])} "
             f"steps, stage 2 (end to end) {max(0, state['step'] - t['stage1_steps'])} steps, batch "
@@ -47,8 +51,17 @@ def trained_on(cfg, state, weights="raw", selection=None):
                else " on 2 CPU cores; ")
             + f"BatchNorm statistics recalibrated on {t['calib_pairs']} training pairs"
             + (f"; weights: moving average (decay {t['ema_decay']:g})" if weights == "ema" else "")
-            + (f"; chosen on {'DeformingThings4D' if dt4d else 'synthquad'} {selection['split']} (lowest val l2 + "
-               f"val free-handle l2, {selection['score']:.5f}, of the validations so far)" if selection else ""))
+            + (f"; {chosen(selection, dt4d)}" if selection else ""))
+
+
+def chosen(selection, dt4d):
+    """How best.pt was chosen, in words."""
+    source = "DeformingThings4D" if dt4d else "synthquad"
+    splits, real = selection["split"].split("+")[0], "+val-real" in selection["split"]
+    where = (f"chosen on {splits}+val-real ({source}'s {splits} split and the held-out real animals)" if real
+             else f"chosen on {source} {splits}")
+    return (f"{where}: the lowest sum of the release- and free-handle l2{' over both' if real else ''} of the "
+            f"validations so far, {selection['score']:.5f}")
 
 
 def export_source(run_dir, which="best"):

@@ -768,3 +768,13 @@ def test_selection_adds_val_real_when_the_run_validates_on_it_and_an_init_from_f
     assert selection_score({**metrics, "val-real_l2": 4.0, "val-real_free_l2": 8.0}) == 15.0
     assert selection_label(tiny_config()["train"]) == "val"
     assert selection_label(tiny_config(val_real=True)["train"]) == "val+val-real"
+
+
+def test_an_exported_model_names_the_real_animals_and_both_selection_splits():
+    cfg = tiny_config(real_share=0.5, val_real=True)
+    said = export.trained_on(cfg, {"step": 3, "elapsed_s": 0.0}, "raw", {"split": "val+val-real", "score": 0.25})
+    assert "for 0.5 of the training pairs, the train species of the rigged real animals (Quaternius, CC0" in said
+    assert "the val-real species held out" in said
+    assert "chosen on val+val-real (synthquad's val split and the held-out real animals)" in said
+    plain = export.trained_on(tiny_config(), {"step": 3, "elapsed_s": 0.0}, "raw", {"split": "val", "score": 0.25})
+    assert "real animals" not in plain and "chosen on synthquad val: the lowest sum" in plain
