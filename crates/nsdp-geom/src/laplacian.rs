@@ -6,8 +6,6 @@
 //! nothing. Edge weights ½(cot α + cot β) are clamped to at least [`WEIGHT_FLOOR`] × their mean, so obtuse
 //! triangles cannot make a vertex's rotation fit indefinite.
 
-use std::collections::HashMap;
-use std::hash::{BuildHasherDefault, Hasher};
 
 use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
@@ -16,6 +14,7 @@ use faer::{Mat, Side};
 use rayon::prelude::*;
 
 use crate::mesh::{dot, norm, triangle_cross};
+use crate::weld::weld;
 use crate::{Mesh, Point3};
 
 mod multilevel;
@@ -497,55 +496,6 @@ pub(crate) fn half_cotangent(x: &[[f64; 3]; 3], double_area: f64, k: usize) -> f
     0.5 * (dot(sub(x[(k + 1) % 3], x[k]), sub(x[(k + 2) % 3], x[k])) / double_area)
 }
 
-/// One node per distinct position (bitwise, with −0 = +0), numbered in order of first appearance.
-pub(crate) fn weld(vertices: &[Point3]) -> (Vec<u32>, Vec<[f64; 3]>) {
-    let key = |p: &Point3| p.map(|c| if c == 0.0 { 0u32 } else { c.to_bits() });
-    let mut seen: HashMap<[u32; 3], u32, BuildHasherDefault<PositionHash>> =
-        HashMap::with_capacity_and_hasher(vertices.len(), Default::default());
-    let mut rest = Vec::with_capacity(vertices.len());
-    let node_of = vertices
-        .iter()
-        .map(|p| {
-            *seen.entry(key(p)).or_insert_with(|| {
-                rest.push(p.map(f64::from));
-                (rest.len() - 1) as u32
-            })
-        })
-        .collect();
-    (node_of, rest)
-}
-
-/// The welding map's hash of a position's bits: a folded 64 × 64 → 128-bit multiply per word. The map's keys
-/// are coordinates of one mesh, not chosen by an adversary against a secret seed, and the default SipHash was a
-/// third of a second of one core at a million vertices (this: well under a tenth).
-#[derive(Default)]
-pub(crate) struct PositionHash(u64);
-
-impl PositionHash {
-    fn mix(&mut self, word: u64) {
-        let product = ((self.0 ^ word) as u128).wrapping_mul(0x9e37_79b9_7f4a_7c15);
-        self.0 = (product as u64) ^ ((product >> 64) as u64);
-    }
-}
-
-impl Hasher for PositionHash {
-    fn write(&mut self, bytes: &[u8]) {
-        for chunk in bytes.chunks(8) {
-            let mut word = [0u8; 8];
-            word[..chunk.len()].copy_from_slice(chunk);
-            self.mix(u64::from_le_bytes(word));
-        }
-    }
-
-    fn write_usize(&mut self, _length: usize) {
-        // An array key hashes its (fixed) length first: nothing to mix.
-    }
-
-    fn finish(&self) -> u64 {
-        self.0
-    }
-}
-
 pub(crate) fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
@@ -556,6 +506,8 @@ fn p32(p: [f64; 3]) -> Point3 {
 
 #[cfg(test)]
 mod tests {
+    use std::collections::HashMap;
+
     use super::*;
 
     /// Two triangles sharing an edge, the second written with its own copies of the shared vertices (a seam).

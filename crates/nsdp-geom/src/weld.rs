@@ -1,10 +1,12 @@
 //! Vertices at one position (glTF and OBJ seams: a vertex split for its UVs or normals) as one surface point.
 //!
-//! The Laplacian welds on its own ([`crate::Surface`]); this is the same welding for everything else that must
-//! see the surface rather than the file's vertex list: handle selections by index (selecting a vertex selects
-//! its copies), the `--points vertices` encoder cloud, and the l2 metric.
+//! [`weld`] numbers the nodes, for the Laplacian's [`crate::Surface`] too; [`Welding`] is that welding for
+//! everything else that must see the surface rather than the file's vertex list: handle selections by index
+//! (selecting a vertex selects its copies), the `--points vertices` encoder cloud, and the l2 metric.
 
-use crate::laplacian::weld;
+use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hasher};
+
 use crate::Point3;
 
 /// The copies of every vertex position of a mesh.
@@ -73,6 +75,55 @@ pub(crate) fn first_vertices(node_of: &[u32], nodes: usize) -> Vec<u32> {
         }
     }
     first
+}
+
+/// One node per distinct position (bitwise, with −0 = +0), numbered in order of first appearance.
+pub(crate) fn weld(vertices: &[Point3]) -> (Vec<u32>, Vec<[f64; 3]>) {
+    let key = |p: &Point3| p.map(|c| if c == 0.0 { 0u32 } else { c.to_bits() });
+    let mut seen: HashMap<[u32; 3], u32, BuildHasherDefault<PositionHash>> =
+        HashMap::with_capacity_and_hasher(vertices.len(), Default::default());
+    let mut rest = Vec::with_capacity(vertices.len());
+    let node_of = vertices
+        .iter()
+        .map(|p| {
+            *seen.entry(key(p)).or_insert_with(|| {
+                rest.push(p.map(f64::from));
+                (rest.len() - 1) as u32
+            })
+        })
+        .collect();
+    (node_of, rest)
+}
+
+/// The welding map's hash of a position's bits: a folded 64 × 64 → 128-bit multiply per word. The map's keys
+/// are coordinates of one mesh, not chosen by an adversary against a secret seed, and the default SipHash was a
+/// third of a second of one core at a million vertices (this: well under a tenth).
+#[derive(Default)]
+pub(crate) struct PositionHash(u64);
+
+impl PositionHash {
+    fn mix(&mut self, word: u64) {
+        let product = ((self.0 ^ word) as u128).wrapping_mul(0x9e37_79b9_7f4a_7c15);
+        self.0 = (product as u64) ^ ((product >> 64) as u64);
+    }
+}
+
+impl Hasher for PositionHash {
+    fn write(&mut self, bytes: &[u8]) {
+        for chunk in bytes.chunks(8) {
+            let mut word = [0u8; 8];
+            word[..chunk.len()].copy_from_slice(chunk);
+            self.mix(u64::from_le_bytes(word));
+        }
+    }
+
+    fn write_usize(&mut self, _length: usize) {
+        // An array key hashes its (fixed) length first: nothing to mix.
+    }
+
+    fn finish(&self) -> u64 {
+        self.0
+    }
 }
 
 #[cfg(test)]

@@ -9,7 +9,7 @@
 //! hand-set normals keep their offset from the surface. For per-vertex normals, copies of a vertex at a seam
 //! whose rest normals agree are one group, so a UV seam does not show as a shading crease.
 
-use crate::laplacian::weld;
+use crate::weld::weld;
 use crate::mesh::triangle_cross;
 use crate::Point3;
 
