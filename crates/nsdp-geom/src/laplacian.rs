@@ -6,7 +6,6 @@
 //! nothing. Edge weights ½(cot α + cot β) are clamped to at least [`WEIGHT_FLOOR`] × their mean, so obtuse
 //! triangles cannot make a vertex's rotation fit indefinite.
 
-
 use faer::linalg::solvers::Solve;
 use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
 use faer::sparse::{SparseColMat, SymbolicSparseColMat};

@@ -9,8 +9,8 @@
 //! hand-set normals keep their offset from the surface. For per-vertex normals, copies of a vertex at a seam
 //! whose rest normals agree are one group, so a UV seam does not show as a shading crease.
 
-use crate::weld::weld;
 use crate::mesh::triangle_cross;
+use crate::weld::weld;
 use crate::Point3;
 
 /// Cosine above which two rest normals at one position count as the same smooth normal.
