@@ -570,24 +570,28 @@ RECIPE = TOOLS / "train_config" / "default-recipe.yaml"
 
 
 def test_the_default_recipe_ends_in_the_default_runs_config_at_the_documented_stage_steps():
-    """The recipe's last stage is runs/small-a256's config (the default model's run), and its stage boundaries
-    are the steps docs/MODEL.md names (and the runs' logs show: init records at 11,267 and 27,604)."""
+    """The recipe's last stage is runs/real-a256's config (the default model's run), the one before it
+    runs/small-a256's (the previous default's), and its stage boundaries are the steps docs/MODEL.md names (and
+    the runs' logs show: init records at 11,267 and 27,604; real-a256 began from small-a256's step 29,017)."""
     from nsdp_train.recipe import load_recipe, stage_index
     stages = load_recipe(RECIPE)
     assert [s["start"] for s in stages] == [0, 1853, 4537, 5925, 11000, 11267, 11387, 12201, 15765, 18755,
-                                            23352, 27604]
-    run = json.loads((TOOLS.parent / "runs" / "small-a256" / "config.json").read_text())
-    last = stages[-1]["cfg"]
-    assert last["model"] == run["model"]
-    # Added since the run began: a resume writes them into its config.json (with the values the recipe has).
+                                            23352, 27604, 29017]
+    # Added since a run began: a resume writes them into its config.json (with the values the recipe has).
     new_keys = {"frame_scale", "knn", "val_split", "resume_precision"}
     new_keys |= {"data", "dt4d_root", "dt4d_splits", "dt4d_interval", "dt4d_pairs", "dt4d_val_sequences"}
     new_keys |= {"real_share", "real_root", "real_augment", "val_real", "val_real_pairs", "cap_handle_vertices",
                  "n_edge_faces", "w_edge"}
-    assert {k: v for k, v in last["train"].items() if k not in new_keys} == \
-        {k: v for k, v in run["train"].items() if k not in new_keys}
-    assert all(run["train"][k] == last["train"][k] for k in new_keys & run["train"].keys())
+    for run_name, step in (("real-a256", 10 ** 9), ("small-a256", 29016)):
+        run = json.loads((TOOLS.parent / "runs" / run_name / "config.json").read_text())
+        cfg = stages[stage_index(stages, step)]["cfg"]
+        assert cfg["model"] == run["model"], run_name
+        assert {k: v for k, v in cfg["train"].items() if k not in new_keys} == \
+            {k: v for k, v in run["train"].items() if k not in new_keys}, run_name
+        assert all(run["train"][k] == cfg["train"][k] for k in new_keys & run["train"].keys()), run_name
+    last = stages[-1]["cfg"]
     assert last["train"]["frame_scale"] == "source" and last["train"]["knn"] == "product"
+    assert last["train"]["real_share"] == 0.5 and stages[-2]["cfg"]["train"].get("real_share", 0) == 0
     a192 = json.loads((TOOLS.parent / "runs" / "small-a192" / "config.json").read_text())
     assert stages[stage_index(stages, 27603)]["cfg"]["model"] == a192["model"]
     small = json.loads((TOOLS.parent / "runs" / "small" / "config.json").read_text())

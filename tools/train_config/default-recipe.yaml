@@ -1,10 +1,12 @@
-# The default model's lineage (docs/MODEL.md "Training so far"; runs/small, runs/small-a192, runs/small-a256)
-# as one run from scratch: `python3 tools/train.py --recipe tools/train_config/default-recipe.yaml
+# The default model's lineage (docs/MODEL.md "Training so far"; runs/small, runs/small-a192, runs/small-a256,
+# runs/real-a256) as one run from scratch: `python3 tools/train.py --recipe tools/train_config/default-recipe.yaml
 # --run-dir runs/default` (resumes from runs/default/last.pt). Each stage starts at the previous one's `until`
-# and names only what changed there; the reasons are in the comments of small.yaml, small-a192.yaml and
-# small-a256.yaml, which the original runs used. models/default.safetensors is step 28,350 (stage 12).
-# Validation (and the selection of what export writes) reads synthquad's val split, which the original runs did
-# not (they validated on S1/S2): that changes no training step.
+# and names only what changed there; the reasons are in the comments of small.yaml, small-a192.yaml,
+# small-a256.yaml and real-a256.yaml, which the original runs used. models/default.safetensors is step 29,500
+# (stage 13, which reads the real animals of ../shared/animals); the previous default was step 29,000 (stage 12).
+# Validation (and the selection of what export writes) reads synthquad's val split from the start and val-real
+# in stage 13, which the original runs before real-a256 did not (they validated on S1/S2, then val): that
+# changes no training step.
 name: default
 stages:
   - name: "1: stage 1, 64 anchors, constant lr, frames scaled by the rest pose (synthquad before e13a7f6)"
@@ -45,6 +47,11 @@ stages:
   - name: "11: lr restarts at 1e-4"
     until: 27604
     train: {lr_restart: [[11000, 1.0e-4], [15765, 1.0e-4], [18755, 1.0e-4], [23352, 1.0e-4]]}
-  - name: "12: 256 anchors (runs/small-a256, the default model's run); lr restarts at 1e-4 from step 27,605"
+  - name: "12: 256 anchors (runs/small-a256, the previous default's run); lr restarts at 1e-4 from step 27,605"
+    until: 29017
     model_overrides: {encoder_kwargs: {npoints_per_layer: [1024, 512, 256]}}
     train: {lr_restart: [[11000, 1.0e-4], [15765, 1.0e-4], [18755, 1.0e-4], [23352, 1.0e-4], [27605, 1.0e-4]]}
+  - name: "13: real animals for half the pairs, val-real, capped handle vertices, the edge term (runs/real-a256, the default model's run); lr restarts at 1e-4 from step 29,017"
+    train: {real_share: 0.5, val_real: true, cap_handle_vertices: true, n_edge_faces: 128, w_edge: 3.0,
+            lr_restart: [[11000, 1.0e-4], [15765, 1.0e-4], [18755, 1.0e-4], [23352, 1.0e-4], [27605, 1.0e-4],
+                         [29017, 1.0e-4]]}
