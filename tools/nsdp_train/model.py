@@ -94,6 +94,32 @@ def edge_error(pred, target, n_edge, n_handle=0):
     return ((dp - dt) ** 2).sum(-1).mean()
 
 
+def normal_error(pred, target, n_edge, n_handle=0):
+    """Mean over the queried triangles of 1 - n . n', their unit normals predicted and true: the roughness
+    that FNC (SPEC 9: the mean |n . n'|) sees, as a training term (issue 25, item 3). Zero for a translated or
+    uniformly scaled triangle; a degenerate one (zero area) counts as 1."""
+    if not n_edge:
+        return pred.new_zeros(())
+    end = pred.shape[1] - n_handle
+
+    def unit_normals(x):
+        x = x[:, end - n_edge:end].reshape(x.shape[0], -1, 3, 3)
+        n = torch.linalg.cross(x[:, :, 1] - x[:, :, 0], x[:, :, 2] - x[:, :, 0])
+        return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+    return (1.0 - (unit_normals(pred) * unit_normals(target)).sum(-1)).mean()
+
+
+def smoothness(tcfg, pred, target, n_edge, n_handle):
+    """The weighted edge and normal terms of the queried triangles: (loss, {name: term}) for those weighted."""
+    loss, terms = pred.new_zeros(()), {}
+    for name, fn in (("edge", edge_error), ("normal", normal_error)):
+        w = tcfg.get(f"w_{name}", 0.0)
+        if n_edge and w:
+            terms[name] = fn(pred, target, n_edge, n_handle)
+            loss = loss + w * terms[name]
+    return loss, terms
+
+
 def weighted(tcfg, surface, space, handle=0.0):
     return tcfg["w_surface"] * surface + tcfg["w_space"] * space + tcfg["w_handle"] * handle
 
@@ -109,16 +135,13 @@ def stage1_losses(model, batch, tcfg):
     ne = batch.get("n_edge", 0)
     b_surf, b_space, _ = squared_error(canon, batch["query_canonical"], ns, nh, ne)
     f_surf, f_space, f_handle = squared_error(deformed, batch["query_target"], ns, nh, ne)
-    loss = weighted(tcfg, b_surf, b_space) + weighted(tcfg, f_surf, f_space, f_handle)
-    if ne:
-        f_edge = edge_error(deformed, batch["query_target"], ne, nh)
-        loss = loss + tcfg["w_edge"] * f_edge
+    smooth, smooth_terms = smoothness(tcfg, deformed, batch["query_target"], ne, nh)
+    loss = weighted(tcfg, b_surf, b_space) + weighted(tcfg, f_surf, f_space, f_handle) + smooth
     terms = {"backward_surface": b_surf, "backward_space": b_space,
              "forward_surface": f_surf, "forward_space": f_space}
     if nh:
         terms["forward_handle"] = f_handle
-    if ne:
-        terms["forward_edge"] = f_edge
+    terms.update({f"forward_{name}": t for name, t in smooth_terms.items()})
     return loss, terms
 
 
@@ -129,16 +152,14 @@ def stage2_losses(model, batch, tcfg):
     query_c, query_t = end_to_end(model, batch)
     e_surf, e_space, e_handle = squared_error(query_t, batch["query_target"], ns, nh, ne)
     c_surf, c_space, _ = squared_error(query_c, batch["query_canonical"], ns, nh, ne)
+    smooth, smooth_terms = smoothness(tcfg, query_t, batch["query_target"], ne, nh)
     loss = weighted(tcfg, e_surf, e_space, e_handle) + tcfg["w_canonical_stage2"] * weighted(tcfg, c_surf, c_space)
-    if ne:
-        e_edge = edge_error(query_t, batch["query_target"], ne, nh)
-        loss = loss + tcfg["w_edge"] * e_edge
+    loss = loss + smooth
     terms = {"e2e_surface": e_surf, "e2e_space": e_space,
              "canonical_surface": c_surf, "canonical_space": c_space}
     if nh:
         terms["e2e_handle"] = e_handle
-    if ne:
-        terms["e2e_edge"] = e_edge
+    terms.update({f"e2e_{name}": t for name, t in smooth_terms.items()})
     return loss, terms
 
 

@@ -581,7 +581,7 @@ def test_the_default_recipe_ends_in_the_default_runs_config_at_the_documented_st
     new_keys = {"frame_scale", "knn", "val_split", "resume_precision"}
     new_keys |= {"data", "dt4d_root", "dt4d_splits", "dt4d_interval", "dt4d_pairs", "dt4d_val_sequences"}
     new_keys |= {"real_share", "real_root", "real_augment", "val_real", "val_real_pairs", "cap_handle_vertices",
-                 "n_edge_faces", "w_edge"}
+                 "n_edge_faces", "w_edge", "w_normal"}
     for run_name, step in (("real-a256", 10 ** 9), ("small-a256", 29016)):
         run = json.loads((TOOLS.parent / "runs" / run_name / "config.json").read_text())
         cfg = stages[stage_index(stages, step)]["cfg"]
@@ -747,6 +747,28 @@ def test_edge_queries_are_triangle_corners_and_the_edge_term_ignores_a_translati
     assert model.edge_error(pred, target, 18, 4).item() == pytest.approx(2 * 0.01 / 18, rel=1e-5)
     _, terms = model.stage2_losses(FakeNSDP(), batch, cfg)
     assert "e2e_edge" in terms
+
+
+def test_the_normal_term_sees_a_tilted_triangle_not_a_moved_one_and_weights_select_the_terms():
+    target = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]] * 2 + [[5.0, 5, 5]]).reshape(1, 7, 3)
+    pred = target.clone()
+    pred[:, :6] = pred[:, :6] * 0.5 + torch.tensor([0.2, 0.1, -0.3])  # scaled and moved: normals unchanged
+    assert model.normal_error(pred, target, 6, 1).item() == pytest.approx(0.0, abs=1e-7)
+    theta = 0.3  # the first triangle turned by theta about the x axis: 1 - cos(theta) over two triangles
+    c, s = np.cos(theta), np.sin(theta)
+    pred[:, 2] = pred[:, 0] + 0.5 * torch.tensor([0.0, c, s], dtype=torch.float32)
+    assert model.normal_error(pred, target, 6, 1).item() == pytest.approx((1 - c) / 2, rel=1e-5)
+    pred[:, 3:6] = pred[:, 3:4]  # a collapsed triangle counts as 1, with a finite gradient
+    pred.requires_grad_(True)
+    err = model.normal_error(pred, target, 6, 1)
+    err.backward()
+    assert err.item() == pytest.approx((1 - c + 1) / 2, rel=1e-5) and torch.isfinite(pred.grad).all()
+    assert pred.grad[0, 6].abs().max() == 0  # the handle row takes no part
+    cfg = tiny_config(n_edge_faces=2, w_edge=2.0, w_normal=0.5)["train"]
+    loss, terms = model.smoothness(cfg, pred.detach(), target, 6, 1)
+    assert set(terms) == {"edge", "normal"}
+    assert loss.item() == pytest.approx(2.0 * terms["edge"].item() + 0.5 * terms["normal"].item(), rel=1e-6)
+    assert set(model.smoothness({**cfg, "w_normal": 0.0}, pred.detach(), target, 6, 1)[1]) == {"edge"}
 
 
 def test_the_mixed_training_data_draws_real_pairs_at_their_share():
