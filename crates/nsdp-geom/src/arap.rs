@@ -20,6 +20,7 @@ use rayon::prelude::*;
 
 use crate::laplacian::{energy_triangle, half_cotangent, sub, FreeSystem, Solver, Surface};
 use crate::{GeomError, Point3};
+use crate::mesh::cross;
 
 type Vec3 = [f64; 3];
 type Mat3 = [[f64; 3]; 3];
@@ -491,13 +492,15 @@ fn spokes_right_side(
     i: usize,
     b: &mut Vec3,
 ) {
-    let own = quaternion_matrix(rotations[i]);
+    // Σ_j ½ w_ij R_i e_ij = ½ R_i Σ_j w_ij e_ij: R_i once; each R_j e_ij by its quaternion rather than a stored
+    // matrix per node (72 MB at a million).
+    let mut spokes = [0.0; 3];
     for (j, w) in s.neighbours(i) {
         let j = j as usize;
         let e = sub(s.rest(i), s.rest(j));
-        // R_j from its quaternion here rather than a stored matrix per node (72 MB at a million).
-        let r = add(mul(&own, e), mul(&quaternion_matrix(rotations[j]), e));
+        let r = rotate(rotations[j], e);
         for c in 0..3 {
+            spokes[c] += w * e[c];
             b[c] += 0.5 * w * r[c];
         }
         if known(j) {
@@ -506,6 +509,18 @@ fn spokes_right_side(
             }
         }
     }
+    let own = rotate(rotations[i], spokes);
+    for c in 0..3 {
+        b[c] += 0.5 * own[c];
+    }
+}
+
+/// v rotated by the unit quaternion q = (w, u): v + w t + u × t with t = 2 u × v.
+fn rotate([w, ux, uy, uz]: Quat, v: Vec3) -> Vec3 {
+    let u = [ux, uy, uz];
+    let t = cross(u, v).map(|c| 2.0 * c);
+    let ut = cross(u, t);
+    [0, 1, 2].map(|k| v[k] + w * t[k] + ut[k])
 }
 
 /// The global step's shift for data weight λ: ½λd̄ (the module's derivation; SPEC 8's energy has λd̄).
@@ -579,18 +594,40 @@ fn closest_rotation(a: &Mat3, mut q: Quat) -> Quat {
         let g = [m[2][1] - m[1][2], m[0][2] - m[2][0], m[1][0] - m[0][1]];
         let trace = m[0][0] + m[1][1] + m[2][2];
         let h = [0, 1, 2].map(|i| [0, 1, 2].map(|j| (if i == j { trace } else { 0.0 }) - 0.5 * (m[i][j] + m[j][i])));
-        let omega = solve_positive(&h, g, 1e-9 * size).unwrap_or_else(|| g.map(|c| c / (trace.abs() + 1e-9 * size)));
+        let newton = solve_positive(&h, g, 1e-9 * size);
+        let omega = newton.unwrap_or_else(|| g.map(|c| c / (trace.abs() + 1e-9 * size)));
         let angle = (omega[0] * omega[0] + omega[1] * omega[1] + omega[2] * omega[2]).sqrt();
         if angle < 1e-13 {
             break;
         }
         // A Newton step is only trusted up to a quarter turn.
         let clamped = angle.min(std::f64::consts::FRAC_PI_2);
-        let (sin, cos) = (0.5 * clamped).sin_cos();
-        let axis = omega.map(|c| c / angle * sin);
+        let (sin, cos) = half_angle_sin_cos(clamped);
+        let scale = sin / angle;
+        let axis = omega.map(|c| c * scale);
         q = normalized(multiply([cos, axis[0], axis[1], axis[2]], q));
+        // Newton converges quadratically: after a step this small what is left is of its square's order
+        // (~1e-12), so the evaluations that would only shrink it further are skipped (a third of them on the
+        // fox's refinement; its output is the same f32 bits).
+        if newton.is_some() && angle < NEWTON_LAST_STEP {
+            break;
+        }
     }
     q
+}
+
+/// The Newton step of a rotation fit after which the fit stops (see `closest_rotation`).
+const NEWTON_LAST_STEP: f64 = 1e-6;
+
+/// (sin θ/2, cos θ/2); below 1e-3 by their Taylor series (errors under 3e-15 and 3e-19), which a warm fit's
+/// every step is, without the libm call.
+fn half_angle_sin_cos(theta: f64) -> (f64, f64) {
+    if theta < 1e-3 {
+        let t2 = theta * theta;
+        (0.5 * theta * (1.0 - t2 / 24.0), 1.0 - t2 / 8.0)
+    } else {
+        (0.5 * theta).sin_cos()
+    }
 }
 
 /// H⁻¹ g when the symmetric H is positive definite with every pivot above `floor`.
@@ -610,7 +647,8 @@ fn solve_positive(h: &Mat3, g: Vec3, floor: f64) -> Option<Vec3> {
         [cof[1], h[0][0] * h[2][2] - h[0][2] * h[2][0], h[0][2] * h[1][0] - h[0][0] * h[1][2]],
         [cof[2], h[0][1] * h[2][0] - h[0][0] * h[2][1], h[0][0] * h[1][1] - h[0][1] * h[1][0]],
     ];
-    Some([0, 1, 2].map(|i| (inv[i][0] * g[0] + inv[i][1] * g[1] + inv[i][2] * g[2]) / det))
+    let scale = 1.0 / det;
+    Some([0, 1, 2].map(|i| (inv[i][0] * g[0] + inv[i][1] * g[1] + inv[i][2] * g[2]) * scale))
 }
 
 /// Hamilton product: the rotation of `p` after that of `q`.
@@ -624,8 +662,8 @@ fn multiply(p: Quat, q: Quat) -> Quat {
 }
 
 fn normalized(q: Quat) -> Quat {
-    let n = (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
-    q.map(|c| c / n)
+    let scale = 1.0 / (q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+    q.map(|c| c * scale)
 }
 
 /// The rotation matrix of a unit quaternion (w, x, y, z).
