@@ -19,8 +19,8 @@
 use rayon::prelude::*;
 
 use crate::laplacian::{energy_triangle, half_cotangent, sub, FreeSystem, Solver, Surface};
-use crate::{GeomError, Point3};
 use crate::mesh::cross;
+use crate::{GeomError, Point3};
 
 type Vec3 = [f64; 3];
 type Mat3 = [[f64; 3]; 3];
