@@ -5,7 +5,7 @@ the moving handle a little further each frame — one after another, as the page
 and 95th percentile of the server's time and of the round trip.
 
     python3 tools/bench_serve.py [--nsdp target/release/nsdp] [--mesh examples/fox_pose.obj] [--threads 2]
-        [--frames 60] [--method nsdp] [--preview] [--json OUT]
+        [--frames 60] [--method nsdp] [--preview] [--against NSDP2] [--json OUT]
 
 The handles are those of examples/lift_front_left_foot.json as the page sends them (vertex lists in mesh
 units): the front-left foot moves, the other feet, the head and the tail are pinned.
@@ -40,6 +40,13 @@ def parse_args():
         action="store_true",
         help="time the page's drag updates (`preview`: the last prediction refined, no network); the warm-up "
         "updates are full ones",
+    )
+    p.add_argument(
+        "--against",
+        metavar="NSDP",
+        help="a second binary, served beside the first on the same mesh and handles; the two take turns, one "
+        "request at a time, and the median of the per-frame ratios of their server times (against / first) is "
+        "printed: a comparison that the machine's drift between runs does not decide",
     )
     p.add_argument("--json", help="write the numbers here too")
     return p.parse_args()
@@ -77,58 +84,87 @@ def percentile(values, q):
     return ordered[min(len(ordered) - 1, round(q * (len(ordered) - 1)))]
 
 
+class Drag:
+    """One `nsdp serve` with the mesh opened: the drag's requests to it, timed."""
+
+    def __init__(self, nsdp, args):
+        self.server, hostport = start_server(nsdp, args.threads, args.model)
+        self.conn = http.client.HTTPConnection(hostport, timeout=600)
+        self.args = args
+        t = time.perf_counter()
+        self.opened = json.loads(self.post("/api/mesh", Path(args.mesh).read_bytes(), "text/plain"))
+        self.open_ms = (time.perf_counter() - t) * 1e3
+        self.server_ms, self.round_ms, self.info = [], [], None
+
+    def post(self, path, body, content_type):
+        self.conn.request("POST", path, body=body, headers={"Content-Type": content_type})
+        reply = self.conn.getresponse()
+        data = reply.read()
+        if reply.status != 200:
+            sys.exit(f"{path}: {reply.status} {data[:300]!r}")
+        return data
+
+    def frame(self, k):
+        """Update k of the drag (the first `--warmup` untimed)."""
+        a = self.args
+        handles = drag_handles(self.opened["regions"], (k + 1) / (a.frames + a.warmup))
+        body = {"session": self.opened["session"], "method": a.method, "handles": handles}
+        body["preview"] = a.preview and k >= a.warmup
+        t = time.perf_counter()
+        data = self.post("/api/deform", json.dumps(body), "application/json")
+        elapsed = (time.perf_counter() - t) * 1e3
+        self.info, _ = decode_deform(data)
+        if k >= a.warmup:
+            self.server_ms.append(self.info["ms"])
+            self.round_ms.append(elapsed)
+
+    def summary(self):
+        return {
+            "server_ms": {"median": round(statistics.median(self.server_ms), 1),
+                          "p95": round(percentile(self.server_ms, 0.95), 1)},
+            "round_trip_ms": {"median": round(statistics.median(self.round_ms), 1),
+                              "p95": round(percentile(self.round_ms, 0.95), 1)},
+        }
+
+    def close(self):
+        self.server.kill()
+        self.server.wait()
+
+
 def main():
     args = parse_args()
-    server, hostport = start_server(args.nsdp, args.threads, args.model)
+    drags = []
     try:
-        conn = http.client.HTTPConnection(hostport, timeout=600)
-
-        def post(path, body, content_type):
-            conn.request("POST", path, body=body, headers={"Content-Type": content_type})
-            reply = conn.getresponse()
-            data = reply.read()
-            if reply.status != 200:
-                sys.exit(f"{path}: {reply.status} {data[:300]!r}")
-            return data
-
-        t = time.perf_counter()
-        opened = json.loads(post("/api/mesh", Path(args.mesh).read_bytes(), "text/plain"))
-        open_ms = (time.perf_counter() - t) * 1e3
-
-        def request(k):
-            handles = drag_handles(opened["regions"], (k + 1) / (args.frames + args.warmup))
-            body = {"session": opened["session"], "method": args.method, "handles": handles}
-            body["preview"] = args.preview and k >= args.warmup
-            return json.dumps(body)
-
-        server_ms, round_ms = [], []
+        drags.append(Drag(args.nsdp, args))
+        if args.against:
+            drags.append(Drag(args.against, args))
         for k in range(args.warmup + args.frames):
-            body = request(k)
-            t = time.perf_counter()
-            data = post("/api/deform", body, "application/json")
-            elapsed = (time.perf_counter() - t) * 1e3
-            info, _ = decode_deform(data)
-            if k >= args.warmup:
-                server_ms.append(info["ms"])
-                round_ms.append(elapsed)
+            # With --against, the two servers take turns going first, one request at a time.
+            for d in drags if k % 2 == 0 else drags[::-1]:
+                d.frame(k)
+        first = drags[0]
         result = {
             "mesh": args.mesh,
-            "vertices": len(opened["vertices"]) // 3,
-            "handle_vertices": info["after"]["count"],
+            "vertices": len(first.opened["vertices"]) // 3,
+            "handle_vertices": first.info["after"]["count"],
             "method": args.method,
-            "preview": info.get("preview", False),
+            "preview": first.info.get("preview", False),
             "threads": args.threads,
             "frames": args.frames,
-            "open_ms": round(open_ms, 1),
-            "server_ms": {"median": round(statistics.median(server_ms), 1), "p95": round(percentile(server_ms, 0.95), 1)},
-            "round_trip_ms": {"median": round(statistics.median(round_ms), 1), "p95": round(percentile(round_ms, 0.95), 1)},
+            "open_ms": round(first.open_ms, 1),
+            **first.summary(),
         }
+        if args.against:
+            other = drags[1]
+            ratios = [b / a for a, b in zip(first.server_ms, other.server_ms)]
+            result["against"] = {"nsdp": args.against, **other.summary()}
+            result["server_ms_ratio_median"] = round(statistics.median(ratios), 3)
         print(json.dumps(result, indent=1))
         if args.json:
             Path(args.json).write_text(json.dumps(result, indent=1) + "\n")
     finally:
-        server.kill()
-        server.wait()
+        for d in drags:
+            d.close()
 
 
 if __name__ == "__main__":
