@@ -1,5 +1,6 @@
 """The Trainer: one run's model, optimiser, data and loop; resumable from `run_dir/last.pt`."""
 
+import contextlib
 import json
 import math
 import time
@@ -44,6 +45,36 @@ def _silent(_message):
     """The log of ranks other than 0 (rank 0 speaks for the job)."""
 
 
+def autocast(tcfg, device):
+    """The forward passes' precision (`train.autocast`): torch.autocast to bfloat16, or nothing."""
+    if tcfg["autocast"] is None:
+        return contextlib.nullcontext()
+    return torch.autocast(device.type, dtype=torch.bfloat16)
+
+
+# Modules that run in float32 under `train.autocast` (by the last part of their name): the positional MLPs
+# (fc_delta*: relative positions of nearby points) and the decoder's per-query MLP down to the output (its
+# fc_c conditioning layers stay in bfloat16). In
+# bfloat16 they raised the trained model's losses by up to 2x (canonical surface) and its normal term by up to
+# 50 % on the same batches; with them in float32 the losses moved by about ±10 % either way (docs/MODEL.md).
+FLOAT32_MODULES = ("fc_delta", "fc_delta1", "fc_delta2", "init_enc", "fc_0", "fc_1", "fc_out")
+
+
+def keep_float32(model):
+    """Makes FLOAT32_MODULES of `model` run in float32 inside an autocast region (their inputs cast up)."""
+    def wrapped(forward):
+        def run(*args, **kwargs):
+            with torch.autocast("cpu", enabled=False), torch.autocast("cuda", enabled=False):
+                return forward(*[a.float() if torch.is_tensor(a) else a for a in args], **kwargs)
+        return run
+    count = 0
+    for name, module in model.named_modules():
+        if name.rsplit(".", 1)[-1] in FLOAT32_MODULES:
+            module.forward = wrapped(module.forward)
+            count += 1
+    return count
+
+
 class Trainer:
     """One run: model, optimiser, data and the loop; resumable from `run_dir/last.pt`.
 
@@ -68,6 +99,8 @@ class Trainer:
         torch.manual_seed(self.tcfg["seed"])
         self.device = torch.device(device)
         self.model = model_factory(cfg).to(self.device)
+        if self.tcfg["autocast"]:
+            keep_float32(self.model)
         self.model.train()
         self.prefetch = None
         self.rng = np.random.default_rng(self.tcfg["seed"])
@@ -199,10 +232,11 @@ class Trainer:
             self.state["bn_frozen"] = True
         set_train_mode(self.model, freeze)
         batch = to_device(self.next_batch(), self.device)
-        if self.ddp is not None:
-            loss, terms = self.ddp(losses(stage), batch, self.tcfg)
-        else:
-            loss, terms = losses(stage)(self.model, batch, self.tcfg)
+        with autocast(self.tcfg, self.device):
+            if self.ddp is not None:
+                loss, terms = self.ddp(losses(stage), batch, self.tcfg)
+            else:
+                loss, terms = losses(stage)(self.model, batch, self.tcfg)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.tcfg["grad_clip"]:

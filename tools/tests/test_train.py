@@ -492,6 +492,38 @@ def test_reference_model_trains_a_step(tmp_path):
     assert trainer.state["stage"] == 2
 
 
+def test_bfloat16_autocast_trains_the_real_networks_in_float32_state_close_to_float32(tmp_path):
+    """train.autocast: the losses' forward passes in bfloat16 (their matmuls), everything kept in float32; on
+    one batch the loss is within a few per cent of the float32 one, and steps train; other values refused."""
+    pytest.importorskip("nsdp_ref")
+    with pytest.raises(ValueError, match="autocast"):
+        tiny_config(autocast="float16")
+    cfg = tiny_config(stage1_steps=1, autocast="bfloat16")
+    rng = np.random.default_rng(8)
+    batch = batching.collate([examples.make_example(FakePair(rng), rng, cfg["train"], 64) for _ in range(2)], rng)
+    trainer = loop.Trainer(cfg, tmp_path / "bf16", fake_datasets(), log=lambda *_: None)
+    net = trainer.model
+    net.eval()  # BatchNorm on its running statistics: the two passes see the same function
+    full, _ = model.stage2_losses(net, batch, cfg["train"])
+    with loop.autocast(cfg["train"], torch.device("cpu")):
+        low, terms = model.stage2_losses(net, batch, cfg["train"])
+    assert low.dtype == torch.float32 and all(t.dtype == torch.float32 for t in terms.values())
+    assert low.item() != full.item() and abs(low.item() - full.item()) < 0.05 * full.item()
+    for _ in range(2):
+        assert all(np.isfinite(v) for v in trainer.step().values())
+    assert all(p.dtype == torch.float32 for p in net.parameters())
+    # The positional MLPs and the per-query MLP stay float32 inside the autocast region, the rest does not.
+    kept = {n.rsplit(".", 1)[-1] for n, _ in net.named_modules()} & set(loop.FLOAT32_MODULES)
+    assert {"fc_delta", "fc_out", "fc_0", "init_enc"} <= kept
+    fc_delta = next(m for n, m in net.named_modules() if n.endswith("fc_delta"))
+    fc_gamma = next(m for n, m in net.named_modules() if n.endswith("fc_gamma"))
+    x = torch.randn(5, 3)
+    with loop.autocast(cfg["train"], torch.device("cpu")):
+        assert fc_delta(x.bfloat16()).dtype == torch.float32
+        assert fc_gamma(fc_delta(x)).dtype == torch.bfloat16
+    assert all(p.grad is None or p.grad.dtype == torch.float32 for p in net.parameters())
+
+
 def test_fast_knn_finds_the_reference_neighbours():
     geometry = pytest.importorskip("nsdp_ref.geometry")
     g = torch.Generator().manual_seed(7)
@@ -581,7 +613,7 @@ def test_the_default_recipe_ends_in_the_default_runs_config_at_the_documented_st
     new_keys = {"frame_scale", "knn", "val_split", "resume_precision"}
     new_keys |= {"data", "dt4d_root", "dt4d_splits", "dt4d_interval", "dt4d_pairs", "dt4d_val_sequences"}
     new_keys |= {"real_share", "real_root", "real_augment", "val_real", "val_real_pairs", "cap_handle_vertices",
-                 "n_edge_faces", "w_edge", "w_normal"}
+                 "n_edge_faces", "w_edge", "w_normal", "autocast"}
     for run_name, step in (("real-a256", 10 ** 9), ("small-a256", 29016)):
         run = json.loads((TOOLS.parent / "runs" / run_name / "config.json").read_text())
         cfg = stages[stage_index(stages, step)]["cfg"]

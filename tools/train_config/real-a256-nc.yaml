@@ -6,4 +6,6 @@
 # 0.00055 (/tmp script, 2026-12-25). Validation and best.pt as real-a256's: synthquad val + val-real.
 name: real-a256-nc
 base: real-a256.yaml
-train: {w_normal: 0.05}
+# From step 30,903 (session 21, 06:03 UTC) on, bfloat16 autocast (train.autocast; the positional MLPs and the decoder's
+# per-query MLP in float32, nsdp_train.loop.FLOAT32_MODULES): 1.5-1.7x the steps per second here.
+train: {w_normal: 0.05, autocast: bfloat16}
