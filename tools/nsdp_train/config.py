@@ -57,6 +57,7 @@ DEFAULT_TRAIN = {
     "val_split": "val",          # the split validation and checkpoint selection read; never s1/s2 (issue 19)
     "val_pairs": 8,              # per handle set
     "val_seed": 1234,
+    "selection_val_max": None,   # a float: best.pt only among validations whose val l2 + val_free l2 is at most it
     # real rigged animals (tools/realanimals; issue 25): the share of training pairs drawn from them (the rest
     # synthquad), their folder (relative to the repository), and whether validation adds the val-real split
     "real_share": 0.0,

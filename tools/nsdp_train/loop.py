@@ -17,7 +17,7 @@ from .data import VAL_REAL
 from .ema import parameter_copy, swapped_in, update_ema
 from .model import build_model, losses
 from .schedule import learning_rate, make_optimizer, regrouped_optimizer_state, set_lr, stage_for
-from .validation import evaluate, selection_label, selection_score, validation_sets
+from .validation import evaluate, selectable, selection_label, selection_score, validation_sets
 from .workers import Prefetcher
 
 
@@ -264,14 +264,18 @@ class Trainer:
             metrics = evaluate(self.model, self.val_sets)
             score = selection_score(metrics, split)
             best = self.state.get("best") or {}
-            if math.isfinite(score) and score < best.get("score", math.inf):
+            eligible = selectable(metrics, self.tcfg)
+            if math.isfinite(score) and eligible and score < best.get("score", math.inf):
                 self.state["best"] = {"step": self.state["step"], "score": score, "split": selection_label(self.tcfg)}
                 save_selected(self.best, self.model, self.state, self.cfg, weights, self.state["best"])
         record = {"kind": "val", "step": self.state["step"], "stage": self.state["stage"], "weights": weights,
                   "elapsed_s": round(self.state["elapsed_s"], 1), **metrics, "score": score}
+        if self.tcfg["selection_val_max"] is not None:
+            record["selectable"] = eligible
         self.write_log(record)
+        best_step = (self.state.get("best") or {}).get("step", "none yet")
         self.log("val " + " ".join(f"{k}={v:.5f}" for k, v in metrics.items() if not k.endswith("identity_l2"))
-                 + f" score={score:.5f} (best: step {self.state['best']['step']})")
+                 + f" score={score:.5f} (best: step {best_step})")
 
     def run(self, max_minutes=None, max_steps=None):
         """Trains until `max_minutes` of wall time, `max_steps` total steps, or a stop signal; then saves."""

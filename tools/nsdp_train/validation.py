@@ -38,6 +38,15 @@ def selection_score(metrics, split="val"):
     return sum(metrics[f"{s}_l2"] + metrics[f"{s}_free_l2"] for s in splits)
 
 
+def selectable(metrics, tcfg):
+    """Whether a validation may become best.pt: always, or with `train.selection_val_max` only while its
+    synthquad l2 (release + free handles, the network's) stays at most that — the shape of the export rules'
+    (b), which a score summed over the splits does not see when val-real's larger numbers move (MODEL.md)."""
+    limit = tcfg.get("selection_val_max")
+    split = tcfg["val_split"]
+    return limit is None or metrics[f"{split}_l2"] + metrics[f"{split}_free_l2"] <= limit
+
+
 @torch.no_grad()
 def evaluate(model, val_sets):
     """Surface l2 of the end-to-end output, of the canonical pose, and of 'no deformation', per val set."""

@@ -613,7 +613,7 @@ def test_the_default_recipe_ends_in_the_default_runs_config_at_the_documented_st
     new_keys = {"frame_scale", "knn", "val_split", "resume_precision"}
     new_keys |= {"data", "dt4d_root", "dt4d_splits", "dt4d_interval", "dt4d_pairs", "dt4d_val_sequences"}
     new_keys |= {"real_share", "real_root", "real_augment", "val_real", "val_real_pairs", "cap_handle_vertices",
-                 "n_edge_faces", "w_edge", "w_normal", "autocast"}
+                 "n_edge_faces", "w_edge", "w_normal", "autocast", "selection_val_max"}
     for run_name, step in (("real-a256", 10 ** 9), ("small-a256", 29016)):
         run = json.loads((TOOLS.parent / "runs" / run_name / "config.json").read_text())
         cfg = stages[stage_index(stages, step)]["cfg"]
@@ -694,6 +694,34 @@ def test_export_writes_the_checkpoint_chosen_on_validation(tmp_path):
     assert export.export_source(tmp_path / "run") == tmp_path / "run" / "best.pt"
     assert export.export_source(tmp_path / "run", "last") == tmp_path / "run" / "last.pt"
     assert "chosen on synthquad val" in export.trained_on(cfg, blob["state"], "raw", blob["selection"])
+
+
+def test_selection_val_max_keeps_best_pt_among_validations_whose_synthquad_l2_stays_under_it(tmp_path):
+    """train.selection_val_max: a validation whose val l2 + val_free l2 is above it never becomes best.pt,
+    whatever its score; none eligible leaves no best.pt (and the log says so) rather than failing."""
+    from nsdp_train import validation
+    metrics = {"val_l2": 0.001, "val_free_l2": 0.009, "val-real_l2": 0.01, "val-real_free_l2": 0.04}
+    assert validation.selectable(metrics, tiny_config()["train"])
+    assert validation.selectable(metrics, tiny_config(selection_val_max=0.0101)["train"])
+    assert not validation.selectable(metrics, tiny_config(selection_val_max=0.0099)["train"])
+    free = loop.Trainer(tiny_config(stage1_steps=1, val_every=1), tmp_path / "free", fake_datasets(),
+                        model_factory=FakeNSDP, log=lambda *_: None)
+    free.run(max_steps=4)
+    vals = [json.loads(l) for l in (tmp_path / "free" / "log.jsonl").read_text().splitlines() if '"val"' in l]
+    sums = sorted(r["val_l2"] + r["val_free_l2"] for r in vals)
+    limit = sums[len(sums) // 2]  # about half of the same run's validations qualify
+    cfg = tiny_config(stage1_steps=1, val_every=1, selection_val_max=limit)
+    trainer = loop.Trainer(cfg, tmp_path / "run", fake_datasets(), model_factory=FakeNSDP, log=lambda *_: None)
+    trainer.run(max_steps=4)
+    vals = [json.loads(l) for l in (tmp_path / "run" / "log.jsonl").read_text().splitlines() if '"val"' in l]
+    eligible = {r["step"]: r["score"] for r in vals if r["selectable"]}
+    assert eligible and len(eligible) < len(vals)
+    assert all(r["selectable"] == (r["val_l2"] + r["val_free_l2"] <= limit) for r in vals)
+    assert trainer.state["best"]["step"] == min(eligible, key=eligible.get)
+    none = loop.Trainer(tiny_config(stage1_steps=1, val_every=1, selection_val_max=0.0), tmp_path / "none",
+                        fake_datasets(), model_factory=FakeNSDP, log=lambda *_: None)
+    none.run(max_steps=2)
+    assert "best" not in none.state and not (tmp_path / "none" / "best.pt").exists()
 
 
 def test_compact_resume_state_is_smaller_loads_like_the_old_format_and_resumes_close(tmp_path):
