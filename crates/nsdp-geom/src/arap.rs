@@ -450,7 +450,8 @@ impl Rims {
         let mut b = [0.0; 3];
         for &f in self.faces_around(i) {
             let face = s.faces()[f as usize];
-            let r = face.map(|v| quaternion_matrix(rotations[v as usize]));
+            // Both of the face's edges at i are turned by the same R_a + R_b + R_c: their weighted sum, once.
+            let mut spokes = [0.0; 3];
             for k in 0..3 {
                 let (p, q) = (face[(k + 1) % 3] as usize, face[(k + 2) % 3] as usize);
                 let other = if p == i {
@@ -461,11 +462,13 @@ impl Rims {
                     continue;
                 };
                 let e = sub(s.rest(i), s.rest(other));
-                let turned = add(add(mul(&r[0], e), mul(&r[1], e)), mul(&r[2], e));
                 let c = self.weight[f as usize][k] / 3.0;
                 for d in 0..3 {
-                    b[d] += c * turned[d];
+                    spokes[d] += c * e[d];
                 }
+            }
+            for v in face {
+                b = add(b, rotate(rotations[v as usize], spokes));
             }
         }
         b
@@ -675,6 +678,7 @@ fn quaternion_matrix([w, x, y, z]: Quat) -> Mat3 {
     ]
 }
 
+#[cfg(test)]
 fn mul(r: &Mat3, e: Vec3) -> Vec3 {
     [0, 1, 2].map(|k| r[k][0] * e[0] + r[k][1] * e[1] + r[k][2] * e[2])
 }
