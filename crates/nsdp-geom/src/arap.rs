@@ -610,7 +610,7 @@ fn closest_rotation(a: &Mat3, mut q: Quat) -> Quat {
         let axis = omega.map(|c| c * scale);
         q = normalized(multiply([cos, axis[0], axis[1], axis[2]], q));
         // Newton converges quadratically: after a step this small what is left is of its square's order
-        // (~1e-12), so the evaluations that would only shrink it further are skipped (a third of them on the
+        // (~1e-12), so the evaluations that would only shrink it further are skipped (a quarter of them on the
         // fox's refinement; its output is the same f32 bits).
         if newton.is_some() && angle < NEWTON_LAST_STEP {
             break;
