@@ -1,0 +1,93 @@
+#!/usr/bin/env python3
+"""Where a method's normals are off: per handle set, the face-normal error of its outputs against the target
+on the handle faces (a vertex of the face is a handle vertex), the faces one ring around them, and the rest.
+
+Reads a `tools/evaluate.py --out` folder (its pairs, handle files and the method's OBJ outputs, which share the
+target's connectivity). The error of a face is 1 − n·n′ of its unit normals in the output and the target; each
+region's number is the area-weighted mean over the region's faces (target areas), averaged over pairs.
+
+  python3 tools/normals_by_region.py --out target/eval-real --split val-real --tag model-92d770c10fff_refine-none
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REGIONS = ("handle", "ring", "rest")
+
+
+def read_obj(path):
+    """Vertices and triangles of an OBJ written by nsdp or tools/evaluate.py."""
+    vertices, faces = [], []
+    for line in Path(path).read_text().splitlines():
+        if line.startswith("v "):
+            vertices.append([float(x) for x in line.split()[1:4]])
+        elif line.startswith("f "):
+            faces.append([int(x.split("/")[0]) - 1 for x in line.split()[1:4]])
+    return np.array(vertices, dtype=np.float64), np.array(faces, dtype=np.int64)
+
+
+def unit_normals(vertices, faces):
+    """Unit normals and areas of the triangles."""
+    n = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
+    length = np.linalg.norm(n, axis=1)
+    return n / np.maximum(length, 1e-30)[:, None], 0.5 * length
+
+
+def region_errors(target, output, faces, handle_vertices):
+    """{region: area-weighted mean 1 − n·n′} of one output (regions without faces are left out)."""
+    nt, area = unit_normals(target, faces)
+    no, _ = unit_normals(output, faces)
+    error = 1.0 - (nt * no).sum(1)
+    marked = np.zeros(len(target), bool)
+    marked[list(handle_vertices)] = True
+    handle = marked[faces].any(1)
+    near = np.zeros(len(target), bool)
+    near[faces[handle].ravel()] = True
+    ring = near[faces].any(1) & ~handle
+    out = {}
+    for name, mask in zip(REGIONS, (handle, ring, ~handle & ~ring)):
+        if mask.any() and area[mask].sum() > 0:
+            out[name] = float(np.average(error[mask], weights=area[mask]))
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--out", required=True, help="a tools/evaluate.py --out folder")
+    p.add_argument("--split", default="val-real", help="split folder under the pairs (default val-real)")
+    p.add_argument("--tag", required=True,
+                   help="the outputs' name before _<handles>.obj, e.g. model-<sha12>_refine-none")
+    args = p.parse_args(argv)
+    pairs = sorted(d for d in Path(args.out).glob(f"pairs-*/{args.split}/*") if (d / "target.obj").exists())
+    if not pairs:
+        sys.exit(f"no pairs under {args.out}/pairs-*/{args.split}")
+    for handles in ("release", "free"):
+        per_region = {r: [] for r in REGIONS}
+        shares = []
+        for d in pairs:
+            output = d / f"{args.tag}_{handles}.obj"
+            if not output.exists():
+                continue
+            target, faces = read_obj(d / "target.obj")
+            vertices = set()
+            for h in json.loads((d / f"handles_{handles}.json").read_text())["handles"]:
+                vertices.update(h["vertices"])
+            errors = region_errors(target, read_obj(output)[0], faces, vertices)
+            for r, e in errors.items():
+                per_region[r].append(e)
+            shares.append(np.isin(faces, list(vertices)).any(1).mean())
+        if not shares:
+            print(f"{handles}: no outputs named {args.tag}_{handles}.obj")
+            continue
+        cells = ", ".join(f"{r} {np.mean(v):.4f}" for r, v in per_region.items() if v)
+        print(f"{handles} ({len(shares)} pairs, handle faces {100 * np.mean(shares):.0f} % of the faces): {cells}")
+
+
+if __name__ == "__main__":
+    main()
