@@ -18,35 +18,22 @@ from pathlib import Path
 
 import numpy as np
 
+from nsdp_mesh.obj import read_obj
+from nsdp_mesh.sampling import face_areas, face_normals
+
 REGIONS = ("handle", "ring", "rest")
 
 
-def read_obj(path):
-    """Vertices and triangles of an OBJ written by nsdp or tools/evaluate.py."""
-    vertices, faces = [], []
-    for line in Path(path).read_text().splitlines():
-        if line.startswith("v "):
-            vertices.append([float(x) for x in line.split()[1:4]])
-        elif line.startswith("f "):
-            faces.append([int(x.split("/")[0]) - 1 for x in line.split()[1:4]])
-    return np.array(vertices, dtype=np.float64), np.array(faces, dtype=np.int64)
-
-
-def unit_normals(vertices, faces):
-    """Unit normals and areas of the triangles."""
-    n = np.cross(vertices[faces[:, 1]] - vertices[faces[:, 0]], vertices[faces[:, 2]] - vertices[faces[:, 0]])
-    length = np.linalg.norm(n, axis=1)
-    return n / np.maximum(length, 1e-30)[:, None], 0.5 * length
+def handle_faces(faces, handle_vertices):
+    """The faces with a handle vertex (mask [F])."""
+    return np.isin(faces, list(handle_vertices)).any(1)
 
 
 def region_errors(target, output, faces, handle_vertices):
     """{region: area-weighted mean 1 − n·n′} of one output (regions without faces are left out)."""
-    nt, area = unit_normals(target, faces)
-    no, _ = unit_normals(output, faces)
-    error = 1.0 - (nt * no).sum(1)
-    marked = np.zeros(len(target), bool)
-    marked[list(handle_vertices)] = True
-    handle = marked[faces].any(1)
+    area = face_areas(target, faces)
+    error = 1.0 - (face_normals(target, faces) * face_normals(output, faces)).sum(1)
+    handle = handle_faces(faces, handle_vertices)
     near = np.zeros(len(target), bool)
     near[faces[handle].ravel()] = True
     ring = near[faces].any(1) & ~handle
@@ -81,7 +68,7 @@ def main(argv=None):
             errors = region_errors(target, read_obj(output)[0], faces, vertices)
             for r, e in errors.items():
                 per_region[r].append(e)
-            shares.append(np.isin(faces, list(vertices)).any(1).mean())
+            shares.append(handle_faces(faces, vertices).mean())
         if not shares:
             print(f"{handles}: no outputs named {args.tag}_{handles}.obj")
             continue
