@@ -67,12 +67,9 @@ def keep_float32(model):
             with torch.autocast("cpu", enabled=False), torch.autocast("cuda", enabled=False):
                 return forward(*[a.float() if torch.is_tensor(a) else a for a in args], **kwargs)
         return run
-    count = 0
     for name, module in model.named_modules():
         if name.rsplit(".", 1)[-1] in FLOAT32_MODULES:
             module.forward = wrapped(module.forward)
-            count += 1
-    return count
 
 
 class Trainer:

@@ -82,14 +82,18 @@ def squared_error(pred, target, n_surface, n_handle=0, n_edge=0):
     return mean(d[:, :n_surface]), mean(d[:, n_surface:end - n_edge]), mean(d[:, end:])
 
 
+def triangles(x, n_edge, n_handle=0):
+    """The queried triangles' corners [B, T, 3, 3]: the n_edge rows before the last n_handle."""
+    end = x.shape[1] - n_handle
+    return x[:, end - n_edge:end].reshape(x.shape[0], -1, 3, 3)
+
+
 def edge_error(pred, target, n_edge, n_handle=0):
     """Mean over the edges of the queried triangles of |(x_b - x_a) - (t_b - t_a)|^2: a smoothness term on
     the predicted surface (issue 25, item 3), zero for any rigid translation of a triangle's error."""
     if not n_edge:
         return pred.new_zeros(())
-    end = pred.shape[1] - n_handle
-    p = pred[:, end - n_edge:end].reshape(pred.shape[0], -1, 3, 3)
-    t = target[:, end - n_edge:end].reshape(pred.shape[0], -1, 3, 3)
+    p, t = triangles(pred, n_edge, n_handle), triangles(target, n_edge, n_handle)
     dp, dt = p - p.roll(1, dims=2), t - t.roll(1, dims=2)
     return ((dp - dt) ** 2).sum(-1).mean()
 
@@ -100,10 +104,9 @@ def normal_error(pred, target, n_edge, n_handle=0):
     uniformly scaled triangle; a degenerate one (zero area) counts as 1."""
     if not n_edge:
         return pred.new_zeros(())
-    end = pred.shape[1] - n_handle
 
     def unit_normals(x):
-        x = x[:, end - n_edge:end].reshape(x.shape[0], -1, 3, 3)
+        x = triangles(x, n_edge, n_handle)
         n = torch.linalg.cross(x[:, :, 1] - x[:, :, 0], x[:, :, 2] - x[:, :, 0])
         return n / n.norm(dim=-1, keepdim=True).clamp_min(1e-12)
     return (1.0 - (unit_normals(pred) * unit_normals(target)).sum(-1)).mean()
