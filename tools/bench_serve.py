@@ -92,7 +92,11 @@ class Drag:
         self.conn = http.client.HTTPConnection(hostport, timeout=600)
         self.args = args
         t = time.perf_counter()
-        self.opened = json.loads(self.post("/api/mesh", Path(args.mesh).read_bytes(), "text/plain"))
+        try:
+            self.opened = json.loads(self.post("/api/mesh", Path(args.mesh).read_bytes(), "text/plain"))
+        except BaseException:  # not yet in main's list of servers to stop
+            self.close()
+            raise
         self.open_ms = (time.perf_counter() - t) * 1e3
         self.server_ms, self.round_ms, self.info = [], [], None
 
