@@ -69,6 +69,7 @@ DEFAULT_TRAIN = {
     "n_edge_faces": 0,           # faces per pair whose three vertices are queried for the edge term
     "w_edge": 0.0,               # weight of the edge term: mean |(x_b - x_a) - (t_b - t_a)|^2 over their edges
     "w_normal": 0.0,             # weight of the normal term: mean 1 - n . n' over those faces' unit normals
+    "edge_faces_by": "area",     # those faces drawn by source area, or "count": every face alike (as FNC counts)
     # The data source: "synthquad" (data_root) or "dt4d", DeformingThings4D with the release's splits
     # (nsdp_train.dt4d; docs/MODEL.md "The paper's data path"); the dt4d_* keys are read only by "dt4d".
     "data": "synthquad",

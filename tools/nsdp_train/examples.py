@@ -92,12 +92,18 @@ def appended_handles(handle_mask, source, n_cloud, cap):
     return idx
 
 
-def edge_queries(poses, faces, n_faces, rng):
-    """The three vertices of `n_faces` area-weighted random faces of the source, per pose [3 n_faces, 3]
-    (rows 3i..3i+2 one triangle): the edge term compares their edges between prediction and truth."""
-    from nsdp_mesh.sampling import face_areas
-    area = face_areas(poses[0], faces)
-    fidx = rng.choice(len(faces), size=n_faces, p=area / area.sum())
+def edge_queries(poses, faces, n_faces, rng, by="area"):
+    """The three vertices of `n_faces` random faces of the source, per pose [3 n_faces, 3] (rows 3i..3i+2 one
+    triangle): the edge and normal terms compare them between prediction and truth. `by` "area" draws faces
+    in proportion to their source area, "count" every face alike (FNC, SPEC 7, is a mean over faces)."""
+    if by == "count":
+        fidx = rng.choice(len(faces), size=n_faces)
+    elif by == "area":
+        from nsdp_mesh.sampling import face_areas
+        area = face_areas(poses[0], faces)
+        fidx = rng.choice(len(faces), size=n_faces, p=area / area.sum())
+    else:
+        raise ValueError(f"edge_faces_by must be 'area' or 'count', not {by!r}")
     corners = faces[fidx].reshape(-1)
     return [p[corners] for p in poses]
 
@@ -118,7 +124,8 @@ def make_example(pair, rng, tcfg, n_cloud, handle_mask=None):
     queries = sample_queries(poses, faces, tcfg["n_surface"], tcfg["n_space"], tcfg["space_sigmas"], rng)
     n_edge_faces = tcfg.get("n_edge_faces", 0)
     if n_edge_faces:  # rows after the space samples, before the handle vertices (model.squared_error)
-        queries = [np.concatenate([q, e]) for q, e in zip(queries, edge_queries(poses, faces, n_edge_faces, rng))]
+        corners = edge_queries(poses, faces, n_edge_faces, rng, tcfg.get("edge_faces_by", "area"))
+        queries = [np.concatenate([q, e]) for q, e in zip(queries, corners)]
     n_handle = tcfg["n_handle_queries"]
     if n_handle:
         idx = rng.choice(np.flatnonzero(handle_mask), size=n_handle)

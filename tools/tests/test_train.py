@@ -809,6 +809,21 @@ def test_edge_queries_are_triangle_corners_and_the_edge_term_ignores_a_translati
     assert "e2e_edge" in terms
 
 
+def test_edge_faces_by_count_draws_every_face_alike_and_by_area_follows_the_area():
+    # one big triangle and 99 tiny ones: by area nearly every draw is the big one, by count about 1 %
+    tiny = [[0.0, 0, 0], [1e-3, 0, 0], [0, 1e-3, 0]]
+    verts = np.array([[0.0, 0, 0], [10, 0, 0], [0, 10, 0]] + [[x + i, y + 20, z] for i in range(99) for x, y, z in tiny])
+    faces = np.arange(len(verts)).reshape(-1, 3)
+    poses = [verts, verts * 2, verts * 3]
+    big = lambda rows: np.mean([np.abs(rows[3 * i:3 * i + 3] - verts[:3]).max() == 0 for i in range(len(rows) // 3)])
+    by_area = examples.edge_queries(poses, faces, 2000, np.random.default_rng(1))
+    by_count = examples.edge_queries(poses, faces, 2000, np.random.default_rng(1), by="count")
+    assert big(by_area[0]) > 0.99 and big(by_count[0]) < 0.03
+    assert np.array_equal(by_count[1], 2 * by_count[0]) and np.array_equal(by_count[2], 3 * by_count[0])
+    with pytest.raises(ValueError, match="edge_faces_by"):
+        examples.edge_queries(poses, faces, 4, np.random.default_rng(1), by="volume")
+
+
 def test_the_normal_term_sees_a_tilted_triangle_not_a_moved_one_and_weights_select_the_terms():
     target = torch.tensor([[0.0, 0, 0], [1, 0, 0], [0, 1, 0]] * 2 + [[5.0, 5, 5]]).reshape(1, 7, 3)
     pred = target.clone()
