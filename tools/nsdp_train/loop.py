@@ -163,12 +163,13 @@ class Trainer:
         """A new run that continues another run's checkpoint under a model config with the same weights (for
         example more anchors: npoints_per_layer sets no tensor shape), or with `widen` under one with more
         channels (tools/widen.py: the same function to start with): weights, optimiser, step, elapsed time
-        and RNG carry over, and so does the other run's log up to that step, so the history stays whole."""
+        and RNG carry over, and so does the other run's log up to that step, so the history stays whole. The
+        other run's best score does not: this run's best.pt is the lowest of its own validations (a carried
+        score would keep every validation of the new run from being saved until one beats the other run's)."""
         if not path.is_file():
             raise SystemExit(f"--init-from {path}: no such checkpoint")
         saved = self._resume(path, same_model=False, widen=widen)
-        if (self.state.get("best") or {}).get("split") != selection_label(self.tcfg):
-            self.state.pop("best", None)  # scored on other validation splits: not comparable
+        self.state.pop("best", None)
         kept = [r for r in read_log(path.parent / "log.jsonl") if r["step"] <= self.state["step"]]
         if self.main:
             (self.run_dir / "log.jsonl").write_text("".join(json.dumps(r) + "\n" for r in kept))

@@ -280,13 +280,16 @@ def test_init_from_continues_another_run_under_a_new_config(tmp_path):
     old = tiny_config()
     first = loop.Trainer(old, tmp_path / "old", fake_datasets(), log=lambda *_: None)
     first.run(max_steps=2)
+    blob = checkpoint.load_checkpoint(tmp_path / "old" / "last.pt")  # the old run's best score, as if validated
+    blob["state"] = {**blob["state"], "best": {"step": 2, "score": 1e-9, "split": "val"}}
+    checkpoint.atomic_save(blob, tmp_path / "old" / "last.pt")
     new = tiny_config()
     new["model"]["encoder_kwargs"]["npoints_per_layer"] = [64, 16, 12]  # more anchors, same tensors
     with pytest.raises(SystemExit, match="model config differs"):
         loop.Trainer(new, tmp_path / "old", fake_datasets(), log=lambda *_: None)
     second = loop.Trainer(new, tmp_path / "new", fake_datasets(), log=lambda *_: None,
                            init_from=tmp_path / "old" / "last.pt")
-    assert second.state["step"] == 2
+    assert second.state["step"] == 2 and "best" not in second.state  # its best.pt will be its own
     for a, b in zip(first.model.state_dict().values(), second.model.state_dict().values()):
         assert torch.equal(a, b)
     records = [json.loads(l) for l in (tmp_path / "new" / "log.jsonl").read_text().splitlines()]
@@ -862,7 +865,7 @@ def test_the_mixed_training_data_draws_real_pairs_at_their_share():
     assert mixed.identities == ["synthetic", "real"]
 
 
-def test_selection_adds_val_real_when_the_run_validates_on_it_and_an_init_from_forgets_other_bests():
+def test_selection_adds_val_real_when_the_run_validates_on_it():
     from nsdp_train.validation import selection_label, selection_score
     metrics = {"val_l2": 1.0, "val_free_l2": 2.0}
     assert selection_score(metrics) == 3.0
