@@ -562,7 +562,9 @@ def report(rows, failures, args, context):
         lines += [f"- Model: `{context['model']}` (sha256 {context['model_sha'][:12]}), "
                   f"`nsdp.trained_on`: {context['trained_on']}; `nsdp.refine`: "
                   + (f"`{refine}`" if refine else "(not given)")]
-    lines += [f"- nsdp: `{context['nsdp_version']}` at commit {context['commit']}; metrics by `nsdp eval --json` "
+    # the binary may be another commit's (--nsdp): it is named by its hash, the commit is the tools'
+    lines += [f"- nsdp: `{context['nsdp_version']}`, binary sha256 {context['nsdp_sha'][:12]} (`--nsdp "
+              f"{args.nsdp}`); tools/evaluate.py at commit {context['commit']}; metrics by `nsdp eval --json` "
               f"(SPEC 7, in the ground truth's model space); `nsdp deform --seed 0` with the model's default cloud.",
               f"- Pairs: source and target frames of one sequence; {split_description(context)}. Handle vertices "
               f"per pair (mean): release {context['handle_counts']['release']:.0f}, free "
@@ -761,7 +763,8 @@ def main(argv=None):
     nsdp, version = install_nsdp(args.nsdp, out)
 
     context = {"date": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
-               "nsdp_version": version, "commit": git_commit(), "identities": {}, "model": None,
+               "nsdp_version": version, "nsdp_sha": file_hash(nsdp), "commit": git_commit(), "identities": {},
+               "model": None,
                "command": reproduce_command(argv if argv is not None else sys.argv[1:])}
     try:
         from importlib.metadata import version as pkg_version
