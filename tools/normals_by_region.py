@@ -4,7 +4,9 @@ on the handle faces (a vertex of the face is a handle vertex), the faces one rin
 
 Reads a `tools/evaluate.py --out` folder (its pairs, handle files and the method's OBJ outputs, which share the
 target's connectivity). The error of a face is 1 − n·n′ of its unit normals in the output and the target; each
-region's number is the area-weighted mean over the region's faces (target areas), averaged over pairs.
+region's number is the area-weighted mean over the region's faces (target areas), averaged over pairs. Then the
+FNC points each region loses (SPEC 7's FNC is the mean over all faces of |n·n′|: a region loses the sum of its
+faces' 1 − |n·n′| over the face count, ×100), which add up to 100 − FNC.
 
   python3 tools/normals_by_region.py --out target/eval-real --split val-real --tag model-92d770c10fff_refine-none
 """
@@ -33,15 +35,27 @@ def region_errors(target, output, faces, handle_vertices):
     """{region: area-weighted mean 1 − n·n′} of one output (regions without faces are left out)."""
     area = face_areas(target, faces)
     error = 1.0 - (face_normals(target, faces) * face_normals(output, faces)).sum(1)
-    handle = handle_faces(faces, handle_vertices)
-    near = np.zeros(len(target), bool)
-    near[faces[handle].ravel()] = True
-    ring = near[faces].any(1) & ~handle
     out = {}
-    for name, mask in zip(REGIONS, (handle, ring, ~handle & ~ring)):
+    for name, mask in zip(REGIONS, regions(faces, handle_vertices)):
         if mask.any() and area[mask].sum() > 0:
             out[name] = float(np.average(error[mask], weights=area[mask]))
     return out
+
+
+def regions(faces, handle_vertices):
+    """(handle, ring, rest) face masks."""
+    handle = handle_faces(faces, handle_vertices)
+    near = np.zeros(faces.max() + 1, bool)
+    near[faces[handle].ravel()] = True
+    ring = near[faces].any(1) & ~handle
+    return handle, ring, ~handle & ~ring
+
+
+def fnc_lost(target, output, faces, handle_vertices):
+    """{region: FNC points it loses}: Σ over its faces of 1 − |n·n′|, over all faces, ×100."""
+    lost = 1.0 - np.abs((face_normals(target, faces) * face_normals(output, faces)).sum(1))
+    return {name: 100.0 * float(lost[mask].sum()) / len(faces)
+            for name, mask in zip(REGIONS, regions(faces, handle_vertices))}
 
 
 def main(argv=None):
@@ -56,6 +70,7 @@ def main(argv=None):
         sys.exit(f"no pairs under {args.out}/pairs-*/{args.split}")
     for handles in ("release", "free"):
         per_region = {r: [] for r in REGIONS}
+        lost = {r: [] for r in REGIONS}
         shares = []
         for d in pairs:
             output = d / f"{args.tag}_{handles}.obj"
@@ -65,15 +80,20 @@ def main(argv=None):
             vertices = set()
             for h in json.loads((d / f"handles_{handles}.json").read_text())["handles"]:
                 vertices.update(h["vertices"])
-            errors = region_errors(target, read_obj(output)[0], faces, vertices)
-            for r, e in errors.items():
+            out = read_obj(output)[0]
+            for r, e in region_errors(target, out, faces, vertices).items():
                 per_region[r].append(e)
+            for r, e in fnc_lost(target, out, faces, vertices).items():
+                lost[r].append(e)
             shares.append(handle_faces(faces, vertices).mean())
         if not shares:
             print(f"{handles}: no outputs named {args.tag}_{handles}.obj")
             continue
         cells = ", ".join(f"{r} {np.mean(v):.4f}" for r, v in per_region.items() if v)
         print(f"{handles} ({len(shares)} pairs, handle faces {100 * np.mean(shares):.0f} % of the faces): {cells}")
+        points = {r: np.mean(v) for r, v in lost.items()}
+        print(f"  FNC points lost: " + ", ".join(f"{r} {v:.2f}" for r, v in points.items())
+              + f" (FNC {100 - sum(points.values()):.2f})")
 
 
 if __name__ == "__main__":

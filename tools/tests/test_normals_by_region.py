@@ -3,6 +3,7 @@
 import json
 
 import numpy as np
+import pytest
 
 import normals_by_region as nbr
 
@@ -43,4 +44,18 @@ def test_the_script_reads_an_evaluate_folder(tmp_path, capsys):
     rest = nbr.region_errors(GRID, lifted, FACES, {0})["rest"]  # the far corner's two faces among the rest
     assert rest > 0.01
     assert out[0] == f"release (1 pairs, handle faces 6 % of the faces): handle 0.0000, ring 0.0000, rest {rest:.4f}"
-    assert out[1] == "free (1 pairs, handle faces 6 % of the faces): handle 0.2929, ring 0.0000, rest 0.0000"
+    lost = 100 * 2 * (1 - 1 / np.sqrt(2)) / 32  # two of the 32 faces at 45 degrees
+    assert out[1] == f"  FNC points lost: handle 0.00, ring 0.00, rest {lost:.2f} (FNC {100 - lost:.2f})"
+    assert out[2] == "free (1 pairs, handle faces 6 % of the faces): handle 0.2929, ring 0.0000, rest 0.0000"
+
+
+def test_the_points_lost_by_region_add_up_to_what_fnc_misses():
+    rng = np.random.default_rng(3)
+    noisy = GRID + rng.normal(scale=0.2, size=GRID.shape)
+    lost = nbr.fnc_lost(GRID, noisy, FACES, {0, 12})
+    n, m = nbr.face_normals(GRID, FACES), nbr.face_normals(noisy, FACES)
+    fnc = np.abs((n * m).sum(1)).mean()
+    assert sum(lost.values()) == pytest.approx(100 * (1 - fnc), rel=1e-12)
+    assert all(v > 0 for v in lost.values())
+    flipped = GRID[:, [1, 0, 2]]  # every normal reversed: FNC counts |n . n'|, so nothing is lost
+    assert sum(nbr.fnc_lost(GRID, flipped, FACES, {0}).values()) == pytest.approx(0.0, abs=1e-12)
