@@ -1,8 +1,11 @@
 //! The matrix product every layer runs on: `C = A Wᵀ + b` (optionally ReLU'd), with `W` packed once at load.
 //!
-//! On x86-64 with AVX-512 an in-house kernel computes 12 rows × 32 columns per step from panels of `W`
-//! packed as `[panel][k][32]` (zero-padded), with the bias and ReLU fused in; with AVX2+FMA but no AVX-512
-//! another computes 6 rows × 16 columns (half a panel) per step from the same panels. Both start each output
+//! `W` is packed once into panels `[panel][k][width]` (zero-padded), the panel width a multiple of 16 chosen
+//! per layer to compute the fewest padded columns (80 for the model's 80-wide layers, 48 for its 40-wide ones:
+//! a fixed 32 computed 96 and 64 columns for them). On x86-64 with AVX-512 an in-house kernel computes a whole
+//! panel for 5–12 rows per step (`width / 16` vectors × rows ≤ 25 accumulators), with the bias and ReLU fused
+//! in; with AVX2+FMA but no AVX-512 another computes 6 rows × 16 columns per step from the same panels. Both
+//! start each output
 //! at its bias and add one fused multiply-add per `k` in order, so they give the same bits. Elsewhere, for
 //! strided inputs, or with `NSDP_PORTABLE` set ([`crate::simd`]), `ndarray`'s `general_mat_mul` does the same
 //! product (rounded differently: it adds the bias last). Each output element is one sequential sum over `k`,
@@ -11,19 +14,31 @@
 use ndarray::linalg::general_mat_mul;
 use ndarray::{Array2, ArrayView2, ArrayViewMut2};
 
-/// Output columns per packed panel (two 16-float vectors).
-const NR: usize = 32;
-/// Rows per kernel step.
-const MR: usize = 12;
+/// Floats per AVX-512 vector: panel widths are multiples of it.
+const LANES: usize = 16;
+/// The widest panel, in vectors.
+const MAX_VECTORS: usize = 5;
+
+/// The panel width for `n` outputs: 16 up to 16 outputs, else the multiple of 16 from 32 to 80 that pads `n`
+/// the least (the wider on a tie, for fewer passes over the input; one-vector panels load a weight vector per
+/// row and `k` where wider ones share it, so they serve only the narrowest layers).
+fn panel_width(n: usize) -> usize {
+    if n <= LANES {
+        return LANES;
+    }
+    (2..=MAX_VECTORS).map(|v| v * LANES).min_by_key(|&w| (n.div_ceil(w) * w, usize::MAX - w)).expect("widths")
+}
 
 /// The weights `[out, in]` and bias of a linear layer, plus the panel packing of the fast kernel.
 #[derive(Debug, Clone)]
 pub struct PackedLinear {
     w: Array2<f32>,
     bias: Vec<f32>,
-    /// `[ceil(out / NR)][in][NR]`, zero-padded past `out`.
+    /// Columns per panel ([`panel_width`]).
+    width: usize,
+    /// `[ceil(out / width)][in][width]`, zero-padded past `out`.
     panels: Vec<f32>,
-    /// `bias` zero-padded to a multiple of NR.
+    /// `bias` zero-padded to a multiple of `width`.
     padded_bias: Vec<f32>,
 }
 
@@ -32,17 +47,18 @@ impl PackedLinear {
     pub fn new(w: Array2<f32>, bias: Vec<f32>) -> Self {
         assert_eq!(bias.len(), w.nrows(), "PackedLinear: {} bias values for {} outputs", bias.len(), w.nrows());
         let (n, k) = w.dim();
-        let np = n.div_ceil(NR);
-        let mut panels = vec![0.0; np * k * NR];
+        let width = panel_width(n);
+        let np = n.div_ceil(width);
+        let mut panels = vec![0.0; np * k * width];
         for j in 0..n {
-            let (p, c) = (j / NR, j % NR);
+            let (p, c) = (j / width, j % width);
             for q in 0..k {
-                panels[(p * k + q) * NR + c] = w[[j, q]];
+                panels[(p * k + q) * width + c] = w[[j, q]];
             }
         }
         let mut padded_bias = bias.clone();
-        padded_bias.resize(np * NR, 0.0);
-        PackedLinear { w, bias, panels, padded_bias }
+        padded_bias.resize(np * width, 0.0);
+        PackedLinear { w, bias, width, panels, padded_bias }
     }
 
     /// The weights, `[out, in]`.
@@ -95,14 +111,15 @@ impl PackedLinear {
 }
 
 /// One microkernel call's operands: `k` products of rows of `a` (`lda` apart) with the packed weights at `b`
-/// (`NR` floats per `k`; the AVX2 kernel reads half a panel, 16 weights per `k`), plus `bias`, into `cols`
-/// columns of `c` (`ldc` apart), ReLU'd when `relu`.
+/// (`ldb` floats apart per `k`: the panel width; the AVX-512 kernel reads the whole panel, the AVX2 kernel 16
+/// of its columns), plus `bias`, into `cols` columns of `c` (`ldc` apart), ReLU'd when `relu`.
 #[cfg(target_arch = "x86_64")]
 struct Tile {
     k: usize,
     a: *const f32,
     lda: usize,
     b: *const f32,
+    ldb: usize,
     bias: *const f32,
     c: *mut f32,
     ldc: usize,
@@ -116,90 +133,116 @@ mod avx512 {
 
     use ndarray::{ArrayView2, ArrayViewMut2};
 
-    use super::{PackedLinear, Tile, MR, NR};
+    use super::{PackedLinear, Tile, LANES};
+
+    /// Rows per step for a panel of `V` vectors: `V × rows` accumulators (at most 25) plus `V` weight vectors
+    /// and a broadcast fit the 32 registers.
+    const fn rows_for(v: usize) -> usize {
+        match v {
+            1 | 2 => 12,
+            3 => 8,
+            4 => 6,
+            _ => 5,
+        }
+    }
 
     /// # Safety
     /// AVX-512F must be available; `a` is `[m, k]` and `out` `[m, n]` for `pl`'s `[n, k]` weights, both with
     /// unit column stride and non-negative row stride.
     #[target_feature(enable = "avx512f")]
-    pub unsafe fn linear(pl: &PackedLinear, a: ArrayView2<f32>, mut out: ArrayViewMut2<f32>, relu: bool) {
+    pub unsafe fn linear(pl: &PackedLinear, a: ArrayView2<f32>, out: ArrayViewMut2<f32>, relu: bool) {
+        match pl.width / LANES {
+            1 => panels::<1>(pl, a, out, relu),
+            2 => panels::<2>(pl, a, out, relu),
+            3 => panels::<3>(pl, a, out, relu),
+            4 => panels::<4>(pl, a, out, relu),
+            _ => panels::<5>(pl, a, out, relu),
+        }
+    }
+
+    /// [`linear`] for panels of `V` vectors (`pl.width == 16 V`).
+    #[target_feature(enable = "avx512f")]
+    unsafe fn panels<const V: usize>(pl: &PackedLinear, a: ArrayView2<f32>, mut out: ArrayViewMut2<f32>, relu: bool) {
         let (m, k) = a.dim();
-        let n = pl.w.nrows();
+        let (n, width) = (pl.w.nrows(), pl.width);
         let (lda, ldc) = (a.strides()[0] as usize, out.strides()[0] as usize);
         let (ap, cp) = (a.as_ptr(), out.as_mut_ptr());
-        let np = n.div_ceil(NR);
+        let step = const { rows_for(V) };
         let mut row = 0;
         while row < m {
-            let rows = MR.min(m - row);
-            for p in 0..np {
-                let cols = NR.min(n - p * NR);
+            let rows = step.min(m - row);
+            for p in 0..n.div_ceil(width) {
                 let args = Tile {
                     k,
                     a: ap.add(row * lda),
                     lda,
-                    b: pl.panels.as_ptr().add(p * k * NR),
-                    bias: pl.padded_bias.as_ptr().add(p * NR),
-                    c: cp.add(row * ldc + p * NR),
+                    b: pl.panels.as_ptr().add(p * k * width),
+                    ldb: width,
+                    bias: pl.padded_bias.as_ptr().add(p * width),
+                    c: cp.add(row * ldc + p * width),
                     ldc,
-                    cols,
+                    cols: width.min(n - p * width),
                     relu,
                 };
                 match rows {
-                    12 => tile::<12>(&args),
-                    11 => tile::<11>(&args),
-                    10 => tile::<10>(&args),
-                    9 => tile::<9>(&args),
-                    8 => tile::<8>(&args),
-                    7 => tile::<7>(&args),
-                    6 => tile::<6>(&args),
-                    5 => tile::<5>(&args),
-                    4 => tile::<4>(&args),
-                    3 => tile::<3>(&args),
-                    2 => tile::<2>(&args),
-                    _ => tile::<1>(&args),
+                    12 => tile::<V, 12>(&args),
+                    11 => tile::<V, 11>(&args),
+                    10 => tile::<V, 10>(&args),
+                    9 => tile::<V, 9>(&args),
+                    8 => tile::<V, 8>(&args),
+                    7 => tile::<V, 7>(&args),
+                    6 => tile::<V, 6>(&args),
+                    5 => tile::<V, 5>(&args),
+                    4 => tile::<V, 4>(&args),
+                    3 => tile::<V, 3>(&args),
+                    2 => tile::<V, 2>(&args),
+                    _ => tile::<V, 1>(&args),
                 }
             }
             row += rows;
         }
     }
 
-    /// `R` rows × 32 columns: accumulators start at the bias, one FMA per row and vector per `k`.
+    /// `R` rows × `V` vectors of columns: accumulators start at the bias, one FMA per row and vector per `k`.
     #[target_feature(enable = "avx512f")]
     #[inline]
-    unsafe fn tile<const R: usize>(t: &Tile) {
-        let b0 = _mm512_loadu_ps(t.bias);
-        let b1 = _mm512_loadu_ps(t.bias.add(16));
-        let mut lo = [b0; R];
-        let mut hi = [b1; R];
+    unsafe fn tile<const V: usize, const R: usize>(t: &Tile) {
+        let mut acc = [[_mm512_setzero_ps(); V]; R];
+        for v in 0..V {
+            let b = _mm512_loadu_ps(t.bias.add(v * LANES));
+            for row in acc.iter_mut() {
+                row[v] = b;
+            }
+        }
         for q in 0..t.k {
-            let w0 = _mm512_loadu_ps(t.b.add(q * NR));
-            let w1 = _mm512_loadu_ps(t.b.add(q * NR + 16));
-            for i in 0..R {
+            let mut w = [_mm512_setzero_ps(); V];
+            for (v, wv) in w.iter_mut().enumerate() {
+                *wv = _mm512_loadu_ps(t.b.add(q * t.ldb + v * LANES));
+            }
+            for (i, row) in acc.iter_mut().enumerate() {
                 let x = _mm512_set1_ps(*t.a.add(i * t.lda + q));
-                lo[i] = _mm512_fmadd_ps(x, w0, lo[i]);
-                hi[i] = _mm512_fmadd_ps(x, w1, hi[i]);
+                for v in 0..V {
+                    row[v] = _mm512_fmadd_ps(x, w[v], row[v]);
+                }
             }
         }
         if t.relu {
             let z = _mm512_setzero_ps();
-            for i in 0..R {
-                lo[i] = _mm512_max_ps(lo[i], z);
-                hi[i] = _mm512_max_ps(hi[i], z);
+            for row in acc.iter_mut() {
+                for x in row.iter_mut() {
+                    *x = _mm512_max_ps(*x, z);
+                }
             }
         }
-        if t.cols == NR {
-            for i in 0..R {
-                let c = t.c.add(i * t.ldc);
-                _mm512_storeu_ps(c, lo[i]);
-                _mm512_storeu_ps(c.add(16), hi[i]);
-            }
-        } else {
-            let m0: __mmask16 = if t.cols >= 16 { 0xffff } else { (1u32 << t.cols) as u16 - 1 };
-            let m1: __mmask16 = if t.cols <= 16 { 0 } else { ((1u32 << (t.cols - 16)) - 1) as u16 };
-            for i in 0..R {
-                let c = t.c.add(i * t.ldc);
-                _mm512_mask_storeu_ps(c, m0, lo[i]);
-                _mm512_mask_storeu_ps(c.add(16), m1, hi[i]);
+        for (i, row) in acc.iter().enumerate() {
+            let c = t.c.add(i * t.ldc);
+            for (v, x) in row.iter().enumerate() {
+                let lanes = t.cols.saturating_sub(v * LANES).min(LANES);
+                if lanes == LANES {
+                    _mm512_storeu_ps(c.add(v * LANES), *x);
+                } else if lanes > 0 {
+                    _mm512_mask_storeu_ps(c.add(v * LANES), ((1u32 << lanes) - 1) as __mmask16, *x);
+                }
             }
         }
     }
@@ -211,13 +254,13 @@ mod avx2 {
 
     use ndarray::{ArrayView2, ArrayViewMut2};
 
-    use super::{PackedLinear, Tile, NR};
+    use super::{PackedLinear, Tile, LANES};
 
     /// Rows per step: 6 rows × 2 vectors = 12 accumulators, plus 2 weight vectors and a broadcast, fill 15 of
     /// the 16 registers.
     const MR: usize = 6;
-    /// Columns per step: half a packed panel.
-    const HALF: usize = NR / 2;
+    /// Columns per step: 16 of a packed panel's.
+    const HALF: usize = LANES;
 
     /// # Safety
     /// AVX2 and FMA must be available; `a` is `[m, k]` and `out` `[m, n]` for `pl`'s `[n, k]` weights, both
@@ -225,20 +268,21 @@ mod avx2 {
     #[target_feature(enable = "avx2,fma")]
     pub unsafe fn linear(pl: &PackedLinear, a: ArrayView2<f32>, mut out: ArrayViewMut2<f32>, relu: bool) {
         let (m, k) = a.dim();
-        let n = pl.w.nrows();
+        let (n, width) = (pl.w.nrows(), pl.width);
         let (lda, ldc) = (a.strides()[0] as usize, out.strides()[0] as usize);
         let (ap, cp) = (a.as_ptr(), out.as_mut_ptr());
         let mut row = 0;
         while row < m {
             let rows = MR.min(m - row);
             for c0 in (0..n).step_by(HALF) {
-                // Columns c0 .. c0 + 16 are half h of panel p: at offset h * 16 of each k-row of 32.
-                let (p, h) = (c0 / NR, (c0 % NR) / HALF);
+                // Columns c0 .. c0 + 16 are in panel p at offset c0 % width of each of its k-rows.
+                let p = c0 / width;
                 let args = Tile {
                     k,
                     a: ap.add(row * lda),
                     lda,
-                    b: pl.panels.as_ptr().add(p * k * NR + h * HALF),
+                    b: pl.panels.as_ptr().add(p * k * width + c0 % width),
+                    ldb: width,
                     bias: pl.padded_bias.as_ptr().add(c0),
                     c: cp.add(row * ldc + c0),
                     ldc,
@@ -267,8 +311,8 @@ mod avx2 {
         let mut lo = [b0; R];
         let mut hi = [b1; R];
         for q in 0..t.k {
-            let w0 = _mm256_loadu_ps(t.b.add(q * NR));
-            let w1 = _mm256_loadu_ps(t.b.add(q * NR + 8));
+            let w0 = _mm256_loadu_ps(t.b.add(q * t.ldb));
+            let w1 = _mm256_loadu_ps(t.b.add(q * t.ldb + 8));
             for i in 0..R {
                 let x = _mm256_broadcast_ss(&*t.a.add(i * t.lda + q));
                 lo[i] = _mm256_fmadd_ps(x, w0, lo[i]);
@@ -354,8 +398,29 @@ mod tests {
         (a, pl)
     }
 
-    const SHAPES: [(usize, usize, usize); 8] =
-        [(1, 3, 5), (13, 7, 33), (25, 200, 200), (12, 256, 768), (7, 120, 3), (0, 4, 8), (6, 16, 48), (19, 0, 9)];
+    /// Every panel width (16 … 80) and ragged row counts for each one's rows per step.
+    const SHAPES: [(usize, usize, usize); 14] = [
+        (1, 3, 5),
+        (13, 7, 33),
+        (25, 200, 200),
+        (12, 256, 768),
+        (7, 120, 3),
+        (0, 4, 8),
+        (6, 16, 48),
+        (19, 0, 9),
+        (23, 80, 80),
+        (17, 40, 40),
+        (11, 64, 64),
+        (9, 80, 79),
+        (31, 3, 80),
+        (14, 5, 120),
+    ];
+
+    #[test]
+    fn panel_widths_pad_the_least() {
+        let widths: Vec<_> = [1, 3, 16, 17, 32, 40, 48, 64, 80, 96, 120, 200, 768].map(panel_width).into();
+        assert_eq!(widths, [16, 16, 16, 32, 32, 48, 48, 64, 80, 48, 64, 32, 64]);
+    }
 
     fn fast_and_portable_products_agree(fast: crate::simd::Kernels) {
         if let Some(why) = crate::simd::no_comparison(fast) {
