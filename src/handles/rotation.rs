@@ -1,6 +1,6 @@
 //! Handle rotations (SPEC 5 `rotate`): unit quaternions about a pivot, in model space, f64 arithmetic.
 
-use nsdp_geom::Point3;
+use nsdp_geom::{cross, Point3};
 
 /// A rotation of a handle's vertices about a pivot, in model space: p ↦ R (p − pivot) + pivot.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -71,10 +71,6 @@ fn positive(q: [f64; 4]) -> [f64; 4] {
     } else {
         q
     }
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 
 #[cfg(test)]

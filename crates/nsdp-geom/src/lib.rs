@@ -28,7 +28,7 @@ pub use formats::{
 pub use fps::{farthest_point_order, farthest_point_sampling};
 pub use knn::{knn, knn_with, KnnIndex, KnnMethod, BRUTE_FORCE_MAX_REFERENCE};
 pub use laplacian::{Solver, Surface, MULTILEVEL_ABOVE, WEIGHT_FLOOR};
-pub use mesh::{bounding_box, Mesh, MIN_RELATIVE_AREA};
+pub use mesh::{bounding_box, cross, Mesh, MIN_RELATIVE_AREA};
 pub use metrics::{metrics, Metrics, CD_SAMPLES};
 pub use normalize::{model_space, surface_moments, Similarity, UpAxis, MODEL_SPACE_EXTENT};
 pub use point::{squared_distance, Point3};

@@ -114,7 +114,8 @@ pub(crate) fn triangle_cross(a: Point3, b: Point3, c: Point3) -> [f64; 3] {
     cross(u, v)
 }
 
-pub(crate) fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+/// a × b.
+pub fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 }
 
