@@ -51,14 +51,25 @@ class TransformerBlock(nn.Module):
         self.w_ks = nn.Linear(d, d, bias=False)
         self.w_vs = nn.Linear(d, d, bias=False)
 
-    def forward(self, xyz: torch.Tensor, features: torch.Tensor | None, neighbours: torch.Tensor) -> torch.Tensor:
-        """xyz [B, N, 3], features [B, N, d] (None when pos_only), neighbours [B, N, k] -> [B, N, d]."""
-        delta = self.fc_delta(xyz[:, :, None, :] - gather_points(xyz, neighbours))
+    def forward(
+        self, xyz: torch.Tensor, features: torch.Tensor | None, neighbours: torch.Tensor | None
+    ) -> torch.Tensor:
+        """xyz [B, N, 3], features [B, N, d] (None when pos_only), neighbours [B, N, k] -> [B, N, d].
+
+        neighbours None is full self-attention (every point, in index order, is every point's neighbour): the
+        same values as neighbours = arange(N) for every point, by broadcasting instead of gathering N² rows,
+        which under autocast trains a 256-point block in ~60 % of the time (the gradients then sum in another
+        order: equal up to rounding)."""
+
+        def neighbourhood(t: torch.Tensor) -> torch.Tensor:
+            return t[:, None, :, :] if neighbours is None else gather_points(t, neighbours)
+
+        delta = self.fc_delta(xyz[:, :, None, :] - neighbourhood(xyz))
         if self.pos_only:
             return batch_norm(self.bn, attend(self.fc_gamma(delta), delta))
         q = self.w_qs(features)
-        k = gather_points(self.w_ks(features), neighbours)
-        v = gather_points(self.w_vs(features), neighbours)
+        k = neighbourhood(self.w_ks(features))
+        v = neighbourhood(self.w_vs(features))
         attention = self.fc_gamma(q[:, :, None, :] - k + delta)
         return batch_norm(self.bn, features + attend(attention, v + delta))
 

@@ -101,8 +101,7 @@ class PointTransformerEncoder(nn.Module):
 
         for i in range(cfg.nfinal_transformers):
             if cfg.full_SA:
-                everyone = torch.arange(xyz.shape[1], device=xyz.device)
-                neighbours = everyone.expand(xyz.shape[0], xyz.shape[1], -1)
+                neighbours = None  # every point attends to all (TransformerBlock broadcasts them)
             else:
                 neighbours = self.knn(xyz, xyz, min(2 * cfg.nneighbor, xyz.shape[1]))
                 _record(trace, f"knn.final_transformers.{i}", neighbours)

@@ -242,3 +242,19 @@ def test_equal_widths_have_no_fc1_and_still_run():
     assert out.shape == (1, 50, 3) and "backward.stage.fc1" not in trace
     assert trace["forward.knn.final_transformers.0"].shape == (1, 12, 12)
     assert trace["backward.knn.transition_downs.1"].shape == (1, 12, 8)
+
+
+def test_full_attention_without_neighbour_lists_is_attention_to_every_point():
+    """neighbours None (full self-attention) broadcasts the points instead of gathering N² rows: the same
+    outputs, bit for bit, as neighbours = arange(N) for every point, and the same gradients up to rounding."""
+    m = randomise(TransformerBlock(4), 21)
+    xyz, f = data(2, 6, 4)
+    everyone = torch.arange(6).expand(1, 6, -1)
+    f1, f2 = f.clone().requires_grad_(), f.clone().requires_grad_()
+    gathered, broadcast = m(xyz, f1, everyone), m(xyz, f2, None)
+    assert torch.equal(gathered, broadcast)
+    gathered.square().sum().backward()
+    broadcast.square().sum().backward()
+    assert torch.allclose(f1.grad, f2.grad, rtol=1e-5, atol=1e-6)
+    p = randomise(TransformerBlock(4, pos_only=True), 22)
+    assert torch.equal(p(xyz, None, everyone), p(xyz, None, None))

@@ -616,7 +616,7 @@ def test_the_default_recipe_ends_in_the_default_runs_config_at_the_documented_st
     new_keys = {"frame_scale", "knn", "val_split", "resume_precision"}
     new_keys |= {"data", "dt4d_root", "dt4d_splits", "dt4d_interval", "dt4d_pairs", "dt4d_val_sequences"}
     new_keys |= {"real_share", "real_root", "real_augment", "val_real", "val_real_pairs", "cap_handle_vertices",
-                 "n_edge_faces", "w_edge", "w_normal", "autocast", "selection_val_max"}
+                 "n_edge_faces", "w_edge", "w_normal", "autocast", "selection_val_max", "edge_faces_by"}
     for run_name, step in (("real-a256", 10 ** 9), ("small-a256", 29016)):
         run = json.loads((TOOLS.parent / "runs" / run_name / "config.json").read_text())
         cfg = stages[stage_index(stages, step)]["cfg"]
