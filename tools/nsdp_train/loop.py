@@ -3,6 +3,7 @@
 import contextlib
 import json
 import math
+import re
 import time
 from pathlib import Path
 
@@ -60,16 +61,28 @@ def autocast(tcfg, device):
 FLOAT32_MODULES = ("fc_delta", "fc_delta1", "fc_delta2", "init_enc", "fc_0", "fc_1", "fc_out")
 
 
-def keep_float32(model):
-    """Makes FLOAT32_MODULES of `model` run in float32 inside an autocast region (their inputs cast up)."""
-    def wrapped(forward):
+# Of those, the positional MLPs of the encoders' full self-attention (final_transformers: 256 × 256 pairs a block,
+# most of a step's memory traffic) hand their float32 output back rounded to the autocast dtype, so that the
+# attention around them (q − k + δ into fc_gamma, v + δ into the weighted sum) stays in bfloat16 instead of being
+# promoted to float32 and cast back per pair. Their inputs (relative positions) are still resolved in float32.
+ROUNDED_OUTPUT = re.compile(r"encoder\.final_transformers\.\d+\.fc_delta$")
+
+
+def keep_float32(model, rounded_output=ROUNDED_OUTPUT):
+    """Makes FLOAT32_MODULES of `model` run in float32 inside an autocast region (their inputs cast up); those
+    whose full name `rounded_output` matches return their output in the autocast dtype."""
+    def wrapped(forward, rounded):
         def run(*args, **kwargs):
+            device = next((a.device.type for a in args if torch.is_tensor(a)), "cpu")
+            dtype = torch.get_autocast_dtype(device) if rounded and torch.is_autocast_enabled(device) else None
             with torch.autocast("cpu", enabled=False), torch.autocast("cuda", enabled=False):
-                return forward(*[a.float() if torch.is_tensor(a) else a for a in args], **kwargs)
+                out = forward(*[a.float() if torch.is_tensor(a) else a for a in args], **kwargs)
+            return out if dtype is None else out.to(dtype)
         return run
     for name, module in model.named_modules():
         if name.rsplit(".", 1)[-1] in FLOAT32_MODULES:
-            module.forward = wrapped(module.forward)
+            rounded = rounded_output is not None and rounded_output.search(name) is not None
+            module.forward = wrapped(module.forward, rounded)
 
 
 class Trainer:

@@ -524,6 +524,13 @@ def test_bfloat16_autocast_trains_the_real_networks_in_float32_state_close_to_fl
     with loop.autocast(cfg["train"], torch.device("cpu")):
         assert fc_delta(x.bfloat16()).dtype == torch.float32
         assert fc_gamma(fc_delta(x)).dtype == torch.bfloat16
+    # The full self-attention's positional MLPs compute in float32 and hand back their output rounded once.
+    final = [m for n, m in net.named_modules() if loop.ROUNDED_OUTPUT.search(n)]
+    assert final and all(n.endswith("fc_delta") for n, m in net.named_modules() if m in final)
+    with loop.autocast(cfg["train"], torch.device("cpu")):
+        rounded = final[0](x)
+    assert rounded.dtype == torch.bfloat16 and torch.equal(rounded, final[0](x).bfloat16())
+    assert final[0](x).dtype == torch.float32  # outside autocast: float32 as always
     assert all(p.grad is None or p.grad.dtype == torch.float32 for p in net.parameters())
 
 
