@@ -54,11 +54,12 @@ def autocast(tcfg, device):
 
 
 # Modules that run in float32 under `train.autocast` (by the last part of their name): the positional MLPs
-# (fc_delta*: relative positions of nearby points) and the decoder's per-query MLP down to the output (its
-# fc_c conditioning layers stay in bfloat16). In
-# bfloat16 they raised the trained model's losses by up to 2x (canonical surface) and its normal term by up to
-# 50 % on the same batches; with them in float32 the losses moved by about ±10 % either way (docs/MODEL.md).
-FLOAT32_MODULES = ("fc_delta", "fc_delta1", "fc_delta2", "init_enc", "fc_0", "fc_1", "fc_out")
+# (fc_delta*: relative positions of nearby points) and the whole decoder (its cross-attention and per-query MLP
+# down to the output positions). In bfloat16 they raised the trained model's losses by up to 2x (canonical
+# surface) and its normal term by up to 50 % on the same batches (session 21, with the kNN then in bfloat16
+# too); the per-query MLP alone in float32 left the normal term 5-22 % above float32's, the whole decoder
+# -5 to +2 %, at the same step time (docs/MODEL.md). The encoders' attention stays in bfloat16.
+FLOAT32_MODULES = ("fc_delta", "fc_delta1", "fc_delta2", "decoder", "init_enc", "fc_0", "fc_1", "fc_out")
 
 
 # Of those, the positional MLPs of the encoders' full self-attention (final_transformers: 256 × 256 pairs a block,
@@ -66,6 +67,15 @@ FLOAT32_MODULES = ("fc_delta", "fc_delta1", "fc_delta2", "init_enc", "fc_0", "fc
 # attention around them (q − k + δ into fc_gamma, v + δ into the weighted sum) stays in bfloat16 instead of being
 # promoted to float32 and cast back per pair. Their inputs (relative positions) are still resolved in float32.
 ROUNDED_OUTPUT = re.compile(r"encoder\.final_transformers\.\d+\.fc_delta$")
+
+
+def _float32(value):
+    """A tensor as float32, a named tuple of them (the decoder's Encoding) field by field; anything else as is."""
+    if torch.is_tensor(value):
+        return value.float()
+    if isinstance(value, tuple) and hasattr(value, "_fields"):
+        return type(value)(*[_float32(v) for v in value])
+    return value
 
 
 def keep_float32(model, rounded_output=ROUNDED_OUTPUT):
@@ -76,7 +86,7 @@ def keep_float32(model, rounded_output=ROUNDED_OUTPUT):
             device = next((a.device.type for a in args if torch.is_tensor(a)), "cpu")
             dtype = torch.get_autocast_dtype(device) if rounded and torch.is_autocast_enabled(device) else None
             with torch.autocast("cpu", enabled=False), torch.autocast("cuda", enabled=False):
-                out = forward(*[a.float() if torch.is_tensor(a) else a for a in args], **kwargs)
+                out = forward(*[_float32(a) for a in args], **{k: _float32(v) for k, v in kwargs.items()})
             return out if dtype is None else out.to(dtype)
         return run
     for name, module in model.named_modules():

@@ -19,10 +19,13 @@ def fast_knn(queries, points, k):
     p2 = (points * points).sum(-1).unsqueeze(1)
     pt = points.transpose(1, 2)
     chunks = []
-    for start in range(0, queries.shape[1], 1024):
-        q = queries[:, start:start + 1024]
-        d = torch.baddbmm(p2, q, pt, alpha=-2.0).add_((q * q).sum(-1, keepdim=True))
-        chunks.append(torch.topk(d, k, dim=-1, largest=False, sorted=True).indices)
+    # In float32 under train.autocast too: autocast would run the product in bfloat16, whose 8 bits change
+    # 40 % of the neighbour sets of a 1,616-point cloud (3 % of the neighbours) from those nsdp uses.
+    with torch.autocast(queries.device.type, enabled=False):
+        for start in range(0, queries.shape[1], 1024):
+            q = queries[:, start:start + 1024]
+            d = torch.baddbmm(p2, q, pt, alpha=-2.0).add_((q * q).sum(-1, keepdim=True))
+            chunks.append(torch.topk(d, k, dim=-1, largest=False, sorted=True).indices)
     return torch.cat(chunks, dim=1)
 
 

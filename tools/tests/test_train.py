@@ -517,7 +517,18 @@ def test_bfloat16_autocast_trains_the_real_networks_in_float32_state_close_to_fl
     assert all(p.dtype == torch.float32 for p in net.parameters())
     # The positional MLPs and the per-query MLP stay float32 inside the autocast region, the rest does not.
     kept = {n.rsplit(".", 1)[-1] for n, _ in net.named_modules()} & set(loop.FLOAT32_MODULES)
-    assert {"fc_delta", "fc_out", "fc_0", "init_enc"} <= kept
+    assert {"fc_delta", "decoder", "fc_out", "fc_0", "init_enc"} <= kept
+    # The whole decoder (cross-attention included) is the float32 function inside the autocast region.
+    net_model = net.model_canonicalize
+    cloud = torch.randn(1, 64, 3)
+    encoding = net_model.encode(cloud)
+    queries = torch.randn(1, 9, 3)
+    with loop.autocast(cfg["train"], torch.device("cpu")):
+        low_encoding = type(encoding)(*[t.bfloat16() for t in encoding])
+        inside = net_model.decode(low_encoding, queries.bfloat16())
+    assert inside.dtype == torch.float32
+    assert torch.equal(inside, net_model.decode(type(encoding)(*[t.bfloat16().float() for t in encoding]),
+                                                queries.bfloat16().float()))
     fc_delta = next(m for n, m in net.named_modules() if n.endswith("fc_delta"))
     fc_gamma = next(m for n, m in net.named_modules() if n.endswith("fc_gamma"))
     x = torch.randn(5, 3)
@@ -532,6 +543,17 @@ def test_bfloat16_autocast_trains_the_real_networks_in_float32_state_close_to_fl
     assert rounded.dtype == torch.bfloat16 and torch.equal(rounded, final[0](x).bfloat16())
     assert final[0](x).dtype == torch.float32  # outside autocast: float32 as always
     assert all(p.grad is None or p.grad.dtype == torch.float32 for p in net.parameters())
+
+
+def test_fast_knn_is_float32_under_autocast():
+    """The training kNN picks the same neighbours inside train.autocast's region as outside it (autocast would
+    otherwise run its distance product in bfloat16: 40 % of a cloud's neighbour sets change)."""
+    g = torch.Generator().manual_seed(0)
+    points = (torch.rand(2, 1616, 3, generator=g) - 0.5) * 0.8
+    outside = model.fast_knn(points, points, 16)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        inside = model.fast_knn(points, points, 16)
+    assert torch.equal(inside, outside)
 
 
 def test_fast_knn_finds_the_reference_neighbours():
