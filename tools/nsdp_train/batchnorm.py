@@ -4,6 +4,7 @@ import numpy as np
 import torch
 
 from .batching import collate
+from .data import calibration_dataset
 from .examples import make_example
 from .model import end_to_end
 
@@ -13,8 +14,10 @@ def is_batchnorm(module):
 
 
 def calibration_batch(tcfg, n_cloud, dataset):
-    """A fixed batch of `calib_pairs` training pairs (training's handle mix), seeded apart from training;
-    no handle queries, so the statistics are those of the queries nsdp decodes."""
+    """A fixed batch of `calib_pairs` training pairs (training's handle mix; drawn from
+    `data.calibration_dataset`), seeded apart from training; no handle queries, so the statistics are those of
+    the queries nsdp decodes."""
+    dataset = calibration_dataset(dataset, tcfg)
     tcfg = dict(tcfg, n_handle_queries=0, n_edge_faces=0)
     rng = np.random.default_rng([tcfg["calib_seed"], 0])
     return collate([make_example(dataset.sample_pair(rng), rng, tcfg, n_cloud) for _ in range(tcfg["calib_pairs"])], rng)

@@ -40,6 +40,9 @@ DEFAULT_TRAIN = {
     "freeze_bn_step": None,      # from this step on BatchNorm runs on its running statistics (docs/MODEL.md)
     "calib_pairs": 32,           # training pairs whose joint batch statistics become BatchNorm's running stats
     "calib_seed": 4321,
+    "calib_real_share": None,    # None: the calibration pairs drawn as training's; a float: that share of them
+                                 # from the real animals' train species, whatever real_share is (a synthquad-only
+                                 # phase keeps the BatchNorm statistics of a mixed run)
     "w_canonical_stage2": 1.0,   # stage 2 keeps the canonical pose anchored with this weight
     "lr_mult": None,             # {parameter-name suffix: factor}: those parameters train at factor x the lr
     "adam_betas": [0.9, 0.999],
@@ -131,6 +134,9 @@ def complete_config(raw, name="config"):
         raise ValueError("release_handle_prob must be in [0.5, 1] (issue 4: at least half use the release set)")
     if train["real_share"] and not 0.0 < train["real_share"] < 1.0:
         raise ValueError("real_share must lie in [0, 1): the share of training pairs from real animals")
+    share = train["calib_real_share"]
+    if share is not None and not (0.0 <= share < 1.0 and train["data"] == "synthquad"):
+        raise ValueError("calib_real_share must lie in [0, 1), with synthquad data: the calibration pairs' real share")
     if train["data"] not in ("synthquad", "dt4d"):
         raise ValueError(f"train.data must be synthquad or dt4d, got {train['data']!r}")
     if train["autocast"] not in (None, "bfloat16"):

@@ -34,6 +34,19 @@ def open_dataset(split, tcfg, log=print):
     return ds
 
 
+def calibration_dataset(train, tcfg, real=None):
+    """What BatchNorm's calibration pairs are drawn from (nsdp_train.batchnorm): the training data, or with
+    `calib_real_share` set, its synthquad part mixed with the real animals' train species at that share
+    (`real`, opened here when not given) — with the same draws as training data of that real_share."""
+    share = tcfg.get("calib_real_share")
+    if share is None:
+        return train
+    synthetic = train.synthetic if isinstance(train, Mixed) else train
+    if not share:
+        return synthetic
+    return Mixed(synthetic, open_real("train", tcfg) if real is None else real, share)
+
+
 def open_real(split, tcfg):
     from realanimals import RealAnimals
     return RealAnimals(split, root=(REPO / tcfg["real_root"]).resolve(), settings=tcfg.get("real_augment"))

@@ -50,6 +50,7 @@ def trained_on(cfg, state, weights="raw", selection=None):
             + (f" ({state['gpu_s'] / 3600:.2f} h of them on a GPU, the rest on 2 CPU cores); " if state.get("gpu_s")
                else " on 2 CPU cores; ")
             + f"BatchNorm statistics recalibrated on {t['calib_pairs']} training pairs"
+            + (f" ({t['calib_real_share']:g} of them real animals)" if t.get("calib_real_share") is not None else "")
             + (f"; weights: moving average (decay {t['ema_decay']:g})" if weights == "ema" else "")
             + (f"; {chosen(selection, dt4d)}" if selection else ""))
 

@@ -645,7 +645,8 @@ def test_the_default_recipe_ends_in_the_default_runs_config_at_the_documented_st
     new_keys = {"frame_scale", "knn", "val_split", "resume_precision"}
     new_keys |= {"data", "dt4d_root", "dt4d_splits", "dt4d_interval", "dt4d_pairs", "dt4d_val_sequences"}
     new_keys |= {"real_share", "real_root", "real_augment", "val_real", "val_real_pairs", "cap_handle_vertices",
-                 "n_edge_faces", "w_edge", "w_normal", "autocast", "selection_val_max", "edge_faces_by"}
+                 "n_edge_faces", "w_edge", "w_normal", "autocast", "selection_val_max", "edge_faces_by",
+                 "calib_real_share"}
     for run_name, step in (("real-a256", 10 ** 9), ("small-a256", 29016)):
         run = json.loads((TOOLS.parent / "runs" / run_name / "config.json").read_text())
         cfg = stages[stage_index(stages, step)]["cfg"]
@@ -892,6 +893,29 @@ def test_the_mixed_training_data_draws_real_pairs_at_their_share():
     draws = [mixed.sample_pair(rng) for _ in range(4000)]
     assert abs(draws.count("real") / 4000 - 0.3) < 0.03
     assert mixed.identities == ["synthetic", "real"]
+
+
+def test_calibration_pairs_keep_their_real_share_when_training_draws_none():
+    from nsdp_train.data import Mixed, calibration_dataset
+
+    class Tagged:
+        def __init__(self, tag):
+            self.tag, self.identities = tag, [tag]
+
+        def sample_pair(self, rng):
+            return self.tag + str(rng.integers(1000))
+    synthetic, real = Tagged("synthetic"), Tagged("real")
+    mixed = Mixed(synthetic, real, 0.5)
+    assert calibration_dataset(mixed, {"calib_real_share": None}) is mixed
+    assert calibration_dataset(synthetic, {"calib_real_share": None}) is synthetic
+    assert calibration_dataset(mixed, {"calib_real_share": 0.0}) is synthetic
+    # A synthquad-only phase calibrated as its mixed run was: the same pairs, drawn the same way.
+    for train in (synthetic, Mixed(synthetic, real, 0.2)):
+        calib = calibration_dataset(train, {"calib_real_share": 0.5}, real=real)
+        rng_a, rng_b = np.random.default_rng(7), np.random.default_rng(7)
+        assert [calib.sample_pair(rng_a) for _ in range(50)] == [mixed.sample_pair(rng_b) for _ in range(50)]
+    with pytest.raises(ValueError, match="calib_real_share"):
+        tiny_config(calib_real_share=1.0)
 
 
 def test_selection_adds_val_real_when_the_run_validates_on_it():
