@@ -1,0 +1,8 @@
+# Issue 25: the synthquad phase of real-a256-nc2s.yaml from runs/real-a256/last.pt (step 30,763) instead of
+# from real-a256-nc2's last.pt (session 25, 2026-12-25). nc2s's start was lost with session 24's machine, and
+# rebuilding it costs 1,000 steps (~85 min here) before the phase itself; real-a256 at 30,763 is the only
+# resume state left, and its export failed the rule on synthquad val alone ((b): 1.073x, 1.02x allowed).
+# Same settings as nc2s: synthquad pairs only, the normal term (w_normal 0.05), BatchNorm calibrated on the
+# half-real pairs of the real runs (calib_real_share 0.5). Validation and best.pt as theirs.
+name: real-a256-s
+base: real-a256-nc2s.yaml
