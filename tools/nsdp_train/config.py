@@ -50,7 +50,9 @@ DEFAULT_TRAIN = {
     "grad_clip": 10.0,
     "autocast": None,            # "bfloat16": the training losses' forward passes under torch.autocast (CPU:
                                  # AVX512-BF16 matmuls, 2.0x per step on the Zen 5 machine; docs/MODEL.md),
-                                 # weights, gradients, optimiser and validation in float32
+                                 # weights, gradients, optimiser and validation in float32. "auto": bfloat16
+                                 # where the device multiplies it natively (loop.native_bfloat16), else float32
+                                 # (on an AVX2 CPU bfloat16 is emulated: 3.3x slower a step on Zen 3)
     "ema_decay": None,           # e.g. 0.999: validation, export and diagnose use this moving average of the weights
     "checkpoint_minutes": 5.0,
     "resume_precision": "bfloat16",  # optimiser moments and moving average in last.pt (nsdp_train.checkpoint);
@@ -139,8 +141,8 @@ def complete_config(raw, name="config"):
         raise ValueError("calib_real_share must lie in [0, 1), with synthquad data: the calibration pairs' real share")
     if train["data"] not in ("synthquad", "dt4d"):
         raise ValueError(f"train.data must be synthquad or dt4d, got {train['data']!r}")
-    if train["autocast"] not in (None, "bfloat16"):
-        raise ValueError(f"train.autocast must be null or bfloat16, got {train['autocast']!r}")
+    if train["autocast"] not in (None, "bfloat16", "auto"):
+        raise ValueError(f"train.autocast must be null, bfloat16 or auto, got {train['autocast']!r}")
     if train["val_split"] in ("s1", "s2"):
         raise ValueError("val_split: validation and checkpoint selection read the val split, not S1/S2 (issue 19)")
     return {"name": raw.get("name", name), "model": model, "train": train}

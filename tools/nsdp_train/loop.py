@@ -46,9 +46,34 @@ def _silent(_message):
     """The log of ranks other than 0 (rank 0 speaks for the job)."""
 
 
+def native_bfloat16(device, cpu_flags=None):
+    """Whether `device` multiplies bfloat16 in hardware: a CUDA device that supports it, or a CPU with AVX512-BF16
+    or AMX-BF16 (`cpu_flags`: the flags of /proc/cpuinfo, read when None; unknown elsewhere: False). On other CPUs
+    torch emulates bfloat16 matmuls, slower than float32 (docs/MODEL.md)."""
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    if device.type != "cpu":
+        return False
+    if cpu_flags is None:
+        try:
+            text = Path("/proc/cpuinfo").read_text()
+        except OSError:
+            return False
+        line = next((line for line in text.splitlines() if line.startswith("flags")), "")
+        cpu_flags = line.partition(":")[2].split()
+    return bool({"avx512_bf16", "amx_bf16"} & set(cpu_flags))
+
+
+def autocast_enabled(tcfg, device):
+    """Whether the forward passes run under bfloat16 autocast (`train.autocast`: bfloat16 always, auto where
+    the device has it natively, null never)."""
+    mode = tcfg["autocast"]
+    return mode == "bfloat16" or (mode == "auto" and native_bfloat16(device))
+
+
 def autocast(tcfg, device):
     """The forward passes' precision (`train.autocast`): torch.autocast to bfloat16, or nothing."""
-    if tcfg["autocast"] is None:
+    if not autocast_enabled(tcfg, device):
         return contextlib.nullcontext()
     return torch.autocast(device.type, dtype=torch.bfloat16)
 
@@ -119,8 +144,14 @@ class Trainer:
         torch.manual_seed(self.tcfg["seed"])
         self.device = torch.device(device)
         self.model = model_factory(cfg).to(self.device)
-        if self.tcfg["autocast"]:
+        if autocast_enabled(self.tcfg, self.device):
             keep_float32(self.model)
+        if self.tcfg["autocast"] == "auto":
+            log(f"train.autocast auto: {'bfloat16' if autocast_enabled(self.tcfg, self.device) else 'float32'} "
+                f"on this {self.device.type}")
+        elif self.tcfg["autocast"] == "bfloat16" and not native_bfloat16(self.device):
+            log("warning: bfloat16 autocast on a device without native bfloat16 matmuls (slower than float32 "
+                "here; train.autocast auto picks per device)")
         self.model.train()
         self.prefetch = None
         self.rng = np.random.default_rng(self.tcfg["seed"])

@@ -495,6 +495,27 @@ def test_reference_model_trains_a_step(tmp_path):
     assert trainer.state["stage"] == 2
 
 
+def test_autocast_auto_uses_bfloat16_only_where_the_cpu_multiplies_it(tmp_path, monkeypatch):
+    """train.autocast auto: bfloat16 on a CPU with AVX512-BF16 or AMX-BF16, float32 on one without (where torch
+    emulates it, 3.3x slower a step on a Zen 3); the Trainer says which it picked."""
+    cpu = torch.device("cpu")
+    assert loop.native_bfloat16(cpu, ["avx2", "avx512f", "avx512_bf16"])
+    assert loop.native_bfloat16(cpu, ["amx_bf16"])
+    assert not loop.native_bfloat16(cpu, ["sse2", "avx", "avx2", "fma"])
+    assert not loop.native_bfloat16(torch.device("meta"))
+    cfg = tiny_config(stage1_steps=1, autocast="auto")
+    for native in (False, True):
+        monkeypatch.setattr(loop, "native_bfloat16", lambda device, flags=None: native)
+        assert loop.autocast_enabled(cfg["train"], cpu) is native
+        with loop.autocast(cfg["train"], cpu):
+            assert torch.is_autocast_enabled("cpu") is native
+        said = []
+        loop.Trainer(cfg, tmp_path / f"auto{native}", fake_datasets(), log=said.append)
+        assert f"train.autocast auto: {'bfloat16' if native else 'float32'} on this cpu" in said
+    assert loop.autocast_enabled(tiny_config(autocast="bfloat16")["train"], cpu)
+    assert not loop.autocast_enabled(tiny_config()["train"], cpu)
+
+
 def test_bfloat16_autocast_trains_the_real_networks_in_float32_state_close_to_float32(tmp_path):
     """train.autocast: the losses' forward passes in bfloat16 (their matmuls), everything kept in float32; on
     one batch the loss is within a few per cent of the float32 one, and steps train; other values refused."""

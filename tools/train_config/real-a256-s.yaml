@@ -6,3 +6,7 @@
 # half-real pairs of the real runs (calib_real_share 0.5). Validation and best.pt as theirs.
 name: real-a256-s
 base: real-a256-nc2s.yaml
+# autocast auto (session 25): bfloat16 where the CPU multiplies it natively (the Zen 5 of nc2s), float32 on this
+# session's AVX2 Zen 3, where bfloat16 is emulated (python3 tools/train.py --config ... --bench 3 --stage 2:
+# 25.8 s a step under bfloat16 autocast, 7.7 s in float32).
+train: {autocast: auto}
