@@ -1,6 +1,7 @@
 """The Trainer: one run's model, optimiser, data and loop; resumable from `run_dir/last.pt`."""
 
 import contextlib
+import functools
 import json
 import math
 import re
@@ -54,14 +55,20 @@ def native_bfloat16(device, cpu_flags=None):
         return torch.cuda.is_bf16_supported()
     if device.type != "cpu":
         return False
-    if cpu_flags is None:
-        try:
-            text = Path("/proc/cpuinfo").read_text()
-        except OSError:
-            return False
-        line = next((line for line in text.splitlines() if line.startswith("flags")), "")
-        cpu_flags = line.partition(":")[2].split()
-    return bool({"avx512_bf16", "amx_bf16"} & set(cpu_flags))
+    flags = _cpu_flags() if cpu_flags is None else set(cpu_flags)
+    return bool({"avx512_bf16", "amx_bf16"} & flags)
+
+
+@functools.cache
+def _cpu_flags():
+    """The flags of /proc/cpuinfo's first CPU, read once (`autocast` asks every training step); empty where
+    there is no such file."""
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return frozenset()
+    line = next((line for line in text.splitlines() if line.startswith("flags")), "")
+    return frozenset(line.partition(":")[2].split())
 
 
 def autocast_enabled(tcfg, device):
@@ -144,11 +151,11 @@ class Trainer:
         torch.manual_seed(self.tcfg["seed"])
         self.device = torch.device(device)
         self.model = model_factory(cfg).to(self.device)
-        if autocast_enabled(self.tcfg, self.device):
+        bfloat16 = autocast_enabled(self.tcfg, self.device)
+        if bfloat16:
             keep_float32(self.model)
         if self.tcfg["autocast"] == "auto":
-            log(f"train.autocast auto: {'bfloat16' if autocast_enabled(self.tcfg, self.device) else 'float32'} "
-                f"on this {self.device.type}")
+            log(f"train.autocast auto: {'bfloat16' if bfloat16 else 'float32'} on this {self.device.type}")
         elif self.tcfg["autocast"] == "bfloat16" and not native_bfloat16(self.device):
             log("warning: bfloat16 autocast on a device without native bfloat16 matmuls (slower than float32 "
                 "here; train.autocast auto picks per device)")
